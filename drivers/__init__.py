@@ -1,0 +1,1 @@
+"""Device adapters for the Aberdeen rig over python-can. Imports nothing of ``rig`` or ``sim``."""
