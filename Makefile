@@ -24,7 +24,7 @@ demo: $(STAMP)
 	$(RIG) check --bus sim --duration 2
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -m "not socketcan"
 	@if command -v qemu-system-x86_64 >/dev/null 2>&1 || ip link show vcan0 >/dev/null 2>&1; then \
 		$(MAKE) test-vcan; \
 	else \
