@@ -1,0 +1,7 @@
+"""Experiment plans: generators of messages that say what to do; ``rig.runner`` does it."""
+
+from rig.plans.config import TobPlanConfig, load_tob_plan_config
+from rig.plans.messages import StepSpec
+from rig.plans.tob import plan_steps, tob_plan
+
+__all__ = ["TobPlanConfig", "load_tob_plan_config", "StepSpec", "plan_steps", "tob_plan"]
