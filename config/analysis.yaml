@@ -1,0 +1,68 @@
+# Settings of `rig analyze`: the torque-on-bit (TOB) model fitted to TOB against bottom speed
+# for each WOB, the spectral estimate, the regenerative-effect check, stick-slip and whirl.
+# Loaded and validated by rig.analysis.config. SI inside; keys carry their unit.
+
+tob_fit:
+  # Which model of `models` is fitted. The formula is an ASSUMPTION (the seed does not give
+  # its fitted formula, see ../docs/regenerative-study.md and ../../shared/MODEL.md).
+  model: stribeck_viscous
+  speed: bottom                  # bottom | top: which encoder's mean speed is the abscissa
+  min_points: 4                  # fewer steps at one WOB than this: no fit for that WOB
+  models:
+    # T(w) = Tc + (Ts - Tc) exp(-|w/ws|^delta) + b |w|     (Stribeck curve with a viscous term)
+    stribeck_viscous:
+      parameters:
+        Tc_Nm:          {start: 10.0, min: 0.0,   max: 300.0}   # Coulomb (kinetic) level
+        Ts_Nm:          {start: 15.0, min: 0.0,   max: 300.0}   # static (breakaway) level
+        ws_rad_s:       {start: 1.0,  min: 0.01,  max: 50.0}    # Stribeck speed
+        delta:          {start: 1.0,  min: 0.3,   max: 4.0}     # Stribeck exponent
+        b_Nm_s_per_rad: {start: 0.5,  min: -20.0, max: 50.0}    # viscous slope
+    # T(w) = Tc + (Ts - Tc) exp(-|w/ws|) + b |w|  (exponent fixed at 1: 4 parameters)
+    stribeck_exp_viscous:
+      parameters:
+        Tc_Nm:          {start: 10.0, min: 0.0,   max: 300.0}
+        Ts_Nm:          {start: 15.0, min: 0.0,   max: 300.0}
+        ws_rad_s:       {start: 1.0,  min: 0.01,  max: 50.0}
+        b_Nm_s_per_rad: {start: 0.5,  min: -20.0, max: 50.0}
+    # T(w) = (mu_c + (mu_s - mu_c) exp(-gamma_b |w|)) W r_bit + b |w|   (Navarro-Lopez type,
+    # friction coefficient times WOB W (the step's mean Fz) times the bit radius)
+    friction_coefficient:
+      constants:
+        bit_radius_m: 0.0254
+      parameters:
+        mu_c:           {start: 0.3,  min: 0.0,   max: 5.0}
+        mu_s:           {start: 0.4,  min: 0.0,   max: 5.0}
+        gamma_b_s_per_rad: {start: 1.0, min: 0.001, max: 100.0}
+        b_Nm_s_per_rad: {start: 0.5,  min: -20.0, max: 50.0}
+
+spectra:
+  window: hann
+  detrend: linear
+  segment_revolutions: 8         # Welch segment length in bit revolutions (resolution f_rot/8)
+  overlap: 0.5
+  min_segment_s: 2.0             # never shorter segments than this
+  max_frequency_Hz: 200.0        # spectra stored and drawn up to this
+
+regenerative:
+  # Index of a step: 10 log10(peak PSD within +-line_halfwidth_rel of n f_rot / median PSD of
+  # the band n f_rot (1 +- floor_band_rel) without the peak's neighbourhood), in dB, the
+  # larger of the WOB (Fz) and TOB (Mz) spectra. A step shows the effect when it exceeds
+  # threshold_dB; it is not computed (null) when the spectrum cannot resolve n f_rot.
+  threshold_dB: 10.0
+  line_halfwidth_rel: 0.04
+  floor_band_rel: 0.5
+  min_floor_bins: 6
+
+stick_slip:
+  # severity = (max - min) / mean of the bottom speed over the step's window
+  threshold: 1.0                 # >= 1: the bit stops (stick-slip); reported as `stick_slip`
+  smoothing_s: 0.01              # moving average before max/min (removes encoder noise)
+
+whirl:
+  min_radius_m: 2.0e-5           # mean orbit radius below this: no whirl
+  min_coherence: 0.5             # |net orbit angle| / total |orbit angle| below this: no whirl
+  orbit_sign: 1                  # +1: the probes' x->y rotation is the bit's positive rotation
+
+figures:
+  steps: true                    # one time-history + spectrum figure per step
+  dpi: 90

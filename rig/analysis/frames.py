@@ -1,0 +1,238 @@
+"""Raw CAN frames to calibrated channels, independently of the drivers.
+
+The analysis recomputes every per-step number from the raw frames of a recording, so it does
+not reuse the drivers' codec: frames are grouped by id into arrays and each DBC signal is
+unpacked for all frames at once (little-endian signals vectorised with numpy; others through
+cantools frame by frame). Sample times are rebuilt like the drivers do (ARCHITECTURE.md, Time):
+the rolling 8-bit counter is unwrapped and ``t_s = t_first + k * period`` with the period from
+the DBC's ``GenMsgCycleTime``. Calibration comes from the rig config's ``calibration`` section.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rig.errors import ConfigError
+
+Array = NDArray[np.float64]
+
+
+@dataclass(slots=True)
+class FrameArrays:
+    """All frames of one arbitration id: host timestamps and the 8 data bytes."""
+
+    arbitration_id: int
+    timestamp_s: Array
+    data: NDArray[np.uint8]          # shape (n, 8), zero-padded
+
+
+class FrameCollector:
+    """Accumulates ``can.Message`` objects into :class:`FrameArrays` per id."""
+
+    def __init__(self, ids: Iterable[int] | None = None) -> None:
+        self._wanted = set(ids) if ids is not None else None
+        self._times: dict[int, list[float]] = {}
+        self._data: dict[int, bytearray] = {}
+        self.count = 0
+
+    def add(self, msg: Any) -> None:
+        arb = msg.arbitration_id
+        if self._wanted is not None and arb not in self._wanted:
+            return
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        times = self._times.get(arb)
+        if times is None:
+            times = self._times[arb] = []
+            self._data[arb] = bytearray()
+        times.append(msg.timestamp)
+        payload = bytes(msg.data[:8])
+        self._data[arb] += payload + bytes(8 - len(payload))
+        self.count += 1
+
+    def arrays(self) -> dict[int, FrameArrays]:
+        out = {}
+        for arb, times in self._times.items():
+            data = np.frombuffer(bytes(self._data[arb]), dtype=np.uint8).reshape(-1, 8)
+            out[arb] = FrameArrays(arb, np.asarray(times, dtype=float), data)
+        return out
+
+
+def decode_signals(message: Any, frames: FrameArrays) -> dict[str, Array]:
+    """Every signal of the cantools ``message`` for all frames, as float arrays (raw * scale +
+    offset, no choices)."""
+    n = frames.data.shape[0]
+    words = np.ascontiguousarray(frames.data).view("<u8").reshape(n)
+    out: dict[str, Array] = {}
+    slow = []
+    for sig in message.signals:
+        if sig.byte_order != "little_endian" or sig.is_float or sig.is_multiplexer \
+                or sig.multiplexer_ids:
+            slow.append(sig)
+            continue
+        mask = np.uint64((1 << sig.length) - 1)
+        raw = ((words >> np.uint64(sig.start)) & mask).astype(np.int64)
+        if sig.is_signed:
+            raw = np.where(raw >= (1 << (sig.length - 1)), raw - (1 << sig.length), raw)
+        out[sig.name] = raw.astype(float) * float(sig.scale) + float(sig.offset)
+    if slow:
+        rows = [message.decode(bytes(row[: message.length]), decode_choices=False, scaling=True)
+                for row in frames.data]
+        for sig in slow:
+            out[sig.name] = np.array([float(r.get(sig.name, np.nan)) for r in rows])
+    return out
+
+
+def device_times(counter: Array, timestamp_s: Array, period_s: float) -> Array:
+    """Sample times from the rolling 8-bit counter: ``t_first + k * period``, k unwrapped."""
+    if counter.size == 0:
+        return np.zeros(0)
+    steps = np.diff(counter.astype(np.int64)) % 256
+    k = np.concatenate([[0], np.cumsum(steps)])
+    return timestamp_s[0] + k * period_s
+
+
+@dataclass(slots=True)
+class Channels:
+    """Calibrated signals of a recording, each with its device sample times (s)."""
+
+    dyn_t_s: Array = field(default_factory=lambda: np.zeros(0))
+    fz_N: Array = field(default_factory=lambda: np.zeros(0))
+    mz_Nm: Array = field(default_factory=lambda: np.zeros(0))
+    fx_N: Array = field(default_factory=lambda: np.zeros(0))
+    fy_N: Array = field(default_factory=lambda: np.zeros(0))
+    fxy_t_s: Array = field(default_factory=lambda: np.zeros(0))
+    bottom_t_s: Array = field(default_factory=lambda: np.zeros(0))
+    bottom_speed_rad_s: Array = field(default_factory=lambda: np.zeros(0))
+    bottom_angle_rad: Array = field(default_factory=lambda: np.zeros(0))
+    top_t_s: Array = field(default_factory=lambda: np.zeros(0))
+    top_speed_rad_s: Array = field(default_factory=lambda: np.zeros(0))
+    eddy_t_s: Array = field(default_factory=lambda: np.zeros(0))
+    eddy_x_m: Array = field(default_factory=lambda: np.zeros(0))
+    eddy_y_m: Array = field(default_factory=lambda: np.zeros(0))
+    lvdt_t_s: Array = field(default_factory=lambda: np.zeros(0))
+    lvdt_position_m: Array = field(default_factory=lambda: np.zeros(0))
+    cmd_t_s: Array = field(default_factory=lambda: np.zeros(0))
+    cmd_speed_rpm: Array = field(default_factory=lambda: np.zeros(0))
+    cmd_enable: Array = field(default_factory=lambda: np.zeros(0))
+    frames_used: int = 0
+
+    @property
+    def periods_s(self) -> dict[str, float]:
+        return {name: _period(getattr(self, f"{name}_t_s")) for name in
+                ("dyn", "bottom", "top", "eddy", "lvdt")}
+
+
+def _period(t: Array) -> float:
+    return float(np.median(np.diff(t))) if t.size > 1 else float("nan")
+
+
+def _cal(calibration: Mapping[str, Any], device: str, key: str, file: str) -> float:
+    section = calibration.get(device)
+    if not isinstance(section, Mapping) or key not in section:
+        raise ConfigError(file, f"calibration.{device}.{key}", "a number", "nothing")
+    value = section[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or value == 0 and \
+            key.endswith(("_per_N", "_per_Nm", "_per_rev")):
+        raise ConfigError(file, f"calibration.{device}.{key}", "a non-zero number", value)
+    return float(value)
+
+
+def _cycle_time_s(message: Any) -> float:
+    """Nominal period of a message from the DBC's ``GenMsgCycleTime`` (ms)."""
+    if not message.cycle_time:
+        raise ConfigError("DBC", f"{message.name}.GenMsgCycleTime", "a cycle time > 0 ms",
+                          message.cycle_time)
+    return float(message.cycle_time) / 1000.0
+
+
+def frames_to_channels(frames: Mapping[int, FrameArrays], db: Any,
+                       rig_config: Mapping[str, Any], file: str = "rig.yaml") -> Channels:
+    """Decode and calibrate the frames of the rig's devices (DBC message names of
+    ARCHITECTURE.md). Missing devices leave empty arrays."""
+    calibration = rig_config.get("calibration", {})
+    if not isinstance(calibration, Mapping):
+        raise ConfigError(file, "calibration", "a mapping", calibration)
+    ch = Channels()
+
+    def get(name: str) -> tuple[Any, FrameArrays] | None:
+        msg = db.get_message_by_name(name)
+        arrays = frames.get(msg.frame_id)
+        return (msg, arrays) if arrays is not None and arrays.data.shape[0] else None
+
+    def times(msg: Any, arrays: FrameArrays, signals: dict[str, Array], counter: str) -> Array:
+        return device_times(signals[counter], arrays.timestamp_s, _cycle_time_s(msg))
+
+    got = get("DYN_FZMZ")
+    if got:
+        msg, arrays = got
+        s = decode_signals(msg, arrays)
+        ch.dyn_t_s = times(msg, arrays, s, "Dyn_FzMz_Counter")
+        ch.fz_N = s["Dyn_FzCharge"] / _cal(calibration, "dynamometer", "fz_pC_per_N", file)
+        ch.mz_Nm = s["Dyn_MzCharge"] / _cal(calibration, "dynamometer", "mz_pC_per_Nm", file)
+        ch.frames_used += arrays.data.shape[0]
+    got = get("DYN_FXY")
+    if got:
+        msg, arrays = got
+        s = decode_signals(msg, arrays)
+        ch.fxy_t_s = times(msg, arrays, s, "Dyn_Fxy_Counter")
+        ch.fx_N = s["Dyn_FxCharge"] / _cal(calibration, "dynamometer", "fx_pC_per_N", file)
+        ch.fy_N = s["Dyn_FyCharge"] / _cal(calibration, "dynamometer", "fy_pC_per_N", file)
+        ch.frames_used += arrays.data.shape[0]
+    for which, name, prefix in (("bottom", "ENC_BOT", "EncBot"), ("top", "ENC_TOP", "EncTop")):
+        got = get(name)
+        if not got:
+            continue
+        msg, arrays = got
+        s = decode_signals(msg, arrays)
+        setattr(ch, f"{which}_t_s", times(msg, arrays, s, f"{prefix}_Counter"))
+        setattr(ch, f"{which}_speed_rad_s", s[f"{prefix}_Speed"])
+        if which == "bottom":
+            cpr = _cal(calibration, "bottom_encoder", "counts_per_rev", file)
+            steps = np.diff(s[f"{prefix}_Count"]) % 65536
+            steps = np.where(steps >= 32768, steps - 65536, steps)
+            counts = np.concatenate([[0.0], np.cumsum(steps)])
+            ch.bottom_angle_rad = (s[f"{prefix}_Count"][0] + counts) * 2 * np.pi / cpr
+        ch.frames_used += arrays.data.shape[0]
+    got = get("EDDY_XY")
+    if got:
+        msg, arrays = got
+        s = decode_signals(msg, arrays)
+        ch.eddy_t_s = times(msg, arrays, s, "Eddy_Counter")
+        ch.eddy_x_m = s["Eddy_XVoltage"] * _cal(calibration, "eddy_probes", "x_gain_m_per_V",
+                                                file) \
+            + _cal(calibration, "eddy_probes", "x_offset_m", file)
+        ch.eddy_y_m = s["Eddy_YVoltage"] * _cal(calibration, "eddy_probes", "y_gain_m_per_V",
+                                                file) \
+            + _cal(calibration, "eddy_probes", "y_offset_m", file)
+        ch.frames_used += arrays.data.shape[0]
+    got = get("LVDT")
+    if got:
+        msg, arrays = got
+        s = decode_signals(msg, arrays)
+        ch.lvdt_t_s = times(msg, arrays, s, "Lvdt_Counter")
+        ch.lvdt_position_m = s["Lvdt_Voltage"] * _cal(calibration, "lvdt", "gain_m_per_V", file) \
+            + _cal(calibration, "lvdt", "offset_m", file)
+        ch.frames_used += arrays.data.shape[0]
+    got = get("MOTOR_CMD")
+    if got:
+        msg, arrays = got
+        s = decode_signals(msg, arrays)
+        ch.cmd_t_s = arrays.timestamp_s
+        ch.cmd_speed_rpm = s["MotorCmd_TargetSpeed"]
+        ch.cmd_enable = s["MotorCmd_Enable"]
+        ch.frames_used += arrays.data.shape[0]
+    return ch
+
+
+def window(t: Array, *values: Array, start_s: float, end_s: float) -> tuple[Array, ...]:
+    """The samples with ``start_s <= t <= end_s`` of ``t`` and each of ``values``."""
+    if t.size == 0:
+        return (t,) + tuple(values)
+    i0 = int(np.searchsorted(t, start_s, side="left"))
+    i1 = int(np.searchsorted(t, end_s, side="right"))
+    return (t[i0:i1],) + tuple(v[i0:i1] for v in values)
