@@ -57,10 +57,14 @@ class ForceTorqueLimits:
     def check_dynamometer(
         self, t_s: float, fz_N: float, mz_Nm: float, fx_N: float = 0.0, fy_N: float = 0.0
     ) -> Trip | None:
-        """The fast path: called for every dynamometer sample (keep it cheap)."""
-        if -self.tob_limit_Nm <= mz_Nm <= self.tob_limit_Nm and (
-            self.wob_min_N <= fz_N <= self.wob_max_N
-        ) and abs(fx_N) <= self.lateral_N and abs(fy_N) <= self.lateral_N:
+        """The fast path: called for every dynamometer sample (keep it cheap). NaN (a channel
+        not received) never trips."""
+        lat = self.lateral_N
+        if not (
+            mz_Nm > self.tob_limit_Nm or mz_Nm < -self.tob_limit_Nm
+            or fz_N > self.wob_max_N or fz_N < self.wob_min_N
+            or abs(fx_N) > lat or abs(fy_N) > lat
+        ):
             return None
         if abs(mz_Nm) > self.tob_limit_Nm:
             return self._trip("tob_Nm", t_s, mz_Nm, self.tob_limit_Nm, "TOB")
@@ -68,8 +72,8 @@ class ForceTorqueLimits:
             return self._trip("wob_N", t_s, fz_N, self.wob_max_N, "WOB")
         if fz_N < self.wob_min_N:
             return self._trip("wob_N", t_s, fz_N, self.wob_min_N, "WOB (tension)")
-        name, value = ("fx_N", fx_N) if abs(fx_N) > self.lateral_N else ("fy_N", fy_N)
-        return self._trip(name, t_s, value, self.lateral_N, "lateral force")
+        name, value = ("fx_N", fx_N) if abs(fx_N) > lat else ("fy_N", fy_N)
+        return self._trip(name, t_s, value, lat, "lateral force")
 
     def check_motor_torque(self, t_s: float, torque_Nm: float) -> Trip | None:
         if abs(torque_Nm) <= self.motor_torque_Nm:
