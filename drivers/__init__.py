@@ -1,1 +1,32 @@
-"""Device adapters for the Aberdeen rig over python-can. Imports nothing of ``rig`` or ``sim``."""
+"""Device adapters for the Aberdeen rig over python-can. Imports nothing of ``rig`` or ``sim``.
+
+Every driver is a ``can.Listener`` built as ``Driver(bus, db, config)`` (never creating the
+bus or the database); :class:`DriverSet` is the one listener that dispatches by frame id.
+"""
+
+from drivers.base import DeviceDriver, DriverHealth, SampleClock
+from drivers.codec import Codec, CodecError, MessageCodec
+from drivers.devices import (
+    BottomEncoderDriver,
+    DynamometerDriver,
+    DynamometerSample,
+    EddyProbeDriver,
+    EddyProbeSample,
+    EncoderDriver,
+    EncoderSample,
+    LoadCellDriver,
+    LoadCellSample,
+    LvdtDriver,
+    LvdtSample,
+    TopEncoderDriver,
+)
+from drivers.driverset import DRIVER_CLASSES, BusHealth, DriverSet, device_config
+from drivers.motor import MotorCommand, MotorDriver, MotorStatusSample
+
+__all__ = [
+    "BottomEncoderDriver", "BusHealth", "Codec", "CodecError", "DRIVER_CLASSES", "DeviceDriver",
+    "DriverHealth", "DriverSet", "DynamometerDriver", "DynamometerSample", "EddyProbeDriver",
+    "EddyProbeSample", "EncoderDriver", "EncoderSample", "LoadCellDriver", "LoadCellSample",
+    "LvdtDriver", "LvdtSample", "MessageCodec", "MotorCommand", "MotorDriver",
+    "MotorStatusSample", "SampleClock", "TopEncoderDriver", "device_config",
+]

@@ -1,0 +1,203 @@
+"""``DriverSet``: the one listener of a bus, dispatching frames by id to the device drivers."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass
+from typing import Any, Iterator, Mapping
+
+import can
+
+from drivers.base import DeviceDriver, Route
+from drivers.devices import (
+    BottomEncoderDriver,
+    DynamometerDriver,
+    EddyProbeDriver,
+    LoadCellDriver,
+    LvdtDriver,
+    TopEncoderDriver,
+)
+from drivers.errors import DriverError
+from drivers.motor import MotorDriver
+
+log = logging.getLogger("drivers")
+
+#: The driver class of each device name of rig.yaml ``devices``.
+DRIVER_CLASSES: dict[str, type[DeviceDriver[Any]]] = {
+    "motor": MotorDriver,
+    "dynamometer": DynamometerDriver,
+    "top_encoder": TopEncoderDriver,
+    "bottom_encoder": BottomEncoderDriver,
+    "eddy_probes": EddyProbeDriver,
+    "lvdt": LvdtDriver,
+    "load_cell": LoadCellDriver,
+}
+
+
+def device_config(rig_config: Mapping[str, Any], device: str) -> dict[str, Any]:
+    """The config dict one driver is handed, cut from the rig.yaml mapping."""
+    try:
+        section = dict(rig_config["devices"][device])
+    except (KeyError, TypeError):
+        raise DriverError(f"rig config has no devices.{device}") from None
+    section["name"] = device
+    section["stale_periods"] = rig_config.get("stale_periods", 5)
+    section["calibration"] = dict((rig_config.get("calibration") or {}).get(device) or {})
+    section["limits"] = dict(rig_config.get("limits") or {})
+    return section
+
+
+@dataclass(slots=True)
+class BusHealth:
+    """Frames the set itself accounts for (no driver owns them)."""
+
+    received: int = 0
+    unknown: int = 0
+    error_frames: int = 0
+    remote_frames: int = 0
+    listener_errors: int = 0
+
+
+class DriverSet(can.Listener):
+    """Dispatches each frame to the driver owning its id; counts the rest itself.
+
+    Every frame received is counted exactly once: in ``health`` (unknown, error and remote
+    frames) or in one driver's health categories, so :meth:`accounted` equals
+    ``health.received``.
+    """
+
+    def __init__(self, drivers: Mapping[str, DeviceDriver[Any]]) -> None:
+        self.drivers: dict[str, DeviceDriver[Any]] = dict(drivers)
+        self.health = BusHealth()
+        self._routes: dict[int, tuple[DeviceDriver[Any], Route]] = {}
+        for driver in self.drivers.values():
+            for frame_id, route in driver._routes.items():
+                if frame_id in self._routes:
+                    other = self._routes[frame_id][0]
+                    raise DriverError(f"frame 0x{frame_id:X} claimed by both {other.name} "
+                                      f"and {driver.name}")
+                self._routes[frame_id] = (driver, route)
+        self._logged: set[str] = set()
+        self._closed = False
+
+    @classmethod
+    def from_config(cls, bus: can.BusABC | None, db: Any,
+                    rig_config: Mapping[str, Any]) -> "DriverSet":
+        """One driver per device of the rig.yaml mapping ``rig_config`` (``RigConfig.raw``)."""
+        drivers: dict[str, DeviceDriver[Any]] = {}
+        for device in rig_config.get("devices") or {}:
+            driver_class = DRIVER_CLASSES.get(device)
+            if driver_class is None:
+                raise DriverError(f"no driver for device {device!r}")
+            drivers[device] = driver_class(bus, db, device_config(rig_config, device))
+        return cls(drivers)
+
+    # ----- access ---------------------------------------------------------------------
+    def __getitem__(self, device: str) -> DeviceDriver[Any]:
+        return self.drivers[device]
+
+    def __contains__(self, device: object) -> bool:
+        return device in self.drivers
+
+    def __iter__(self) -> Iterator[DeviceDriver[Any]]:
+        return iter(self.drivers.values())
+
+    @property
+    def motor(self) -> MotorDriver:
+        return self.drivers["motor"]  # type: ignore[return-value]
+
+    @property
+    def dynamometer(self) -> DynamometerDriver:
+        return self.drivers["dynamometer"]  # type: ignore[return-value]
+
+    @property
+    def top_encoder(self) -> TopEncoderDriver:
+        return self.drivers["top_encoder"]  # type: ignore[return-value]
+
+    @property
+    def bottom_encoder(self) -> BottomEncoderDriver:
+        return self.drivers["bottom_encoder"]  # type: ignore[return-value]
+
+    @property
+    def eddy_probes(self) -> EddyProbeDriver:
+        return self.drivers["eddy_probes"]  # type: ignore[return-value]
+
+    @property
+    def lvdt(self) -> LvdtDriver:
+        return self.drivers["lvdt"]  # type: ignore[return-value]
+
+    @property
+    def load_cell(self) -> LoadCellDriver:
+        return self.drivers["load_cell"]  # type: ignore[return-value]
+
+    # ----- listener -------------------------------------------------------------------
+    def on_message_received(self, msg: can.Message) -> None:
+        health = self.health
+        health.received += 1
+        try:
+            if msg.is_error_frame:
+                health.error_frames += 1
+                self._note("error_frame", "error frame on the bus: %s", msg)
+                return
+            if msg.is_remote_frame:
+                health.remote_frames += 1
+                self._note("remote_frame", "remote frame 0x%X ignored", msg.arbitration_id)
+                return
+            entry = None if msg.is_extended_id else self._routes.get(msg.arbitration_id)
+        except Exception as err:  # not a can.Message
+            health.unknown += 1
+            self._note("bad_object", "not a CAN frame: %r", err)
+            return
+        if entry is None:
+            health.unknown += 1
+            self._note("unknown", "frame 0x%X not in the rig's database", msg.arbitration_id)
+            return
+        entry[0]._accept(entry[1], msg)
+
+    def on_error(self, exc: Exception) -> None:
+        """A Notifier's receive error: counted and logged once, never re-raised."""
+        self.health.listener_errors += 1
+        self._note("listener_error", "receive error: %r", exc)
+
+    def stop(self) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Close every driver (the motor sends its last zero command); idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        errors = []
+        for driver in self.drivers.values():
+            try:
+                driver.close()
+            except Exception as err:  # keep closing the others
+                errors.append(err)
+        if errors:
+            log.warning("closing drivers: %r", errors)
+
+    def __enter__(self) -> "DriverSet":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ----- health ---------------------------------------------------------------------
+    def accounted(self) -> int:
+        """Frames accounted in the set's and the drivers' category counters."""
+        own = self.health.unknown + self.health.error_frames + self.health.remote_frames
+        return own + sum(d.health.received for d in self.drivers.values())
+
+    def report(self, now_s: float | None = None) -> dict[str, Any]:
+        """Health of the bus and of each driver as plain dicts (updates staleness if now_s)."""
+        devices = {}
+        for name, driver in self.drivers.items():
+            if now_s is not None:
+                driver.is_stale(now_s)
+            devices[name] = driver.health.as_dict()
+        return {"bus": asdict(self.health), "devices": devices}
+
+    def _note(self, kind: str, fmt: str, *args: object) -> None:
+        if kind not in self._logged:
+            self._logged.add(kind)
+            log.warning(fmt + " (further ones counted, not logged)", *args)

@@ -1,0 +1,142 @@
+"""Clocks: who owns time in a session.
+
+- :class:`AcceleratedClock` (bus spec ``sim``): the simulator owns time. ``sleep(dt)``
+  advances in chunks of at most 5 ms of simulated time; per chunk: the pollers (the motor
+  driver's ``poll(now)`` sends due MOTOR_CMD frames), ``sim.advance(chunk)``, then the host
+  bus is drained synchronously (``bus.recv(timeout=0)``) into the listeners, then the tick
+  hooks (``on_tick``: the runner's interlocks) run with the new time. No threads: a run is
+  deterministic for a seed. Time is kept as integer nanoseconds, never ``t += dt``.
+- :class:`WallClock` (any other bus): ``now()`` is ``time.time()`` (the time base of received
+  frames), ``sleep`` sleeps in chunks of at most 5 ms and runs the tick hooks after each.
+
+A tick hook that raises stops the ``sleep`` and the exception propagates to the caller.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable, Protocol, Sequence
+
+import can
+
+TickHook = Callable[[float], None]
+CHUNK_S = 0.005
+
+
+class Clock(Protocol):
+    """What plans and the runner see of time."""
+
+    def now(self) -> float: ...
+
+    def sleep(self, dt_s: float) -> None: ...
+
+    def on_tick(self, callback: TickHook) -> Callable[[], None]: ...
+
+
+def _check_duration(dt_s: float) -> float:
+    if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float)) or not math.isfinite(dt_s) \
+            or dt_s < 0:
+        raise ValueError(f"sleep duration must be a finite number >= 0 s, got {dt_s!r}")
+    return float(dt_s)
+
+
+class _Ticking:
+    def __init__(self) -> None:
+        self._ticks: list[TickHook] = []
+
+    def on_tick(self, callback: TickHook) -> Callable[[], None]:
+        """Call ``callback(now_s)`` after every chunk of a sleep; returns a remover."""
+        self._ticks.append(callback)
+
+        def remove() -> None:
+            if callback in self._ticks:
+                self._ticks.remove(callback)
+
+        return remove
+
+    def _run_ticks(self, now_s: float) -> None:
+        for callback in list(self._ticks):
+            callback(now_s)
+
+
+class AcceleratedClock(_Ticking):
+    """Simulated time driven by ``sleep``; see the module docstring."""
+
+    def __init__(
+        self,
+        sim: Any,
+        bus: can.BusABC,
+        listeners: Sequence[can.Listener],
+        pollers: Sequence[Callable[[float], Any]] = (),
+        *,
+        chunk_s: float = CHUNK_S,
+    ) -> None:
+        super().__init__()
+        if not 0 < chunk_s <= CHUNK_S:
+            raise ValueError(f"chunk_s must be in (0, {CHUNK_S}] s, got {chunk_s!r}")
+        self.sim = sim
+        self.bus = bus
+        self.listeners = listeners  # live: the session's list (listeners may be added later)
+        self.pollers = list(pollers)
+        self._chunk_ns = round(chunk_s * 1e9)
+        self._ns = round(float(getattr(sim, "time_s", 0.0)) * 1e9)
+        self.frames_drained = 0
+
+    def now(self) -> float:
+        return self._ns / 1e9
+
+    def sleep(self, dt_s: float) -> None:
+        target = self._ns + round(_check_duration(dt_s) * 1e9)
+        while self._ns < target:
+            self._step(min(self._chunk_ns, target - self._ns))
+
+    def _step(self, chunk_ns: int) -> None:
+        now = self._ns / 1e9
+        for poll in self.pollers:
+            poll(now)
+        self.sim.advance(chunk_ns / 1e9)
+        self._ns += chunk_ns
+        self.drain()
+        self._run_ticks(self._ns / 1e9)
+
+    def drain(self) -> int:
+        """Hand every frame waiting on the host bus to the listeners; returns how many."""
+        recv = self.bus.recv
+        listeners = self.listeners
+        n = 0
+        while True:
+            msg = recv(timeout=0)
+            if msg is None:
+                break
+            n += 1
+            for listener in listeners:
+                try:
+                    listener.on_message_received(msg)
+                except Exception as err:  # like can.Notifier: the listener's on_error decides
+                    listener.on_error(err)
+        self.frames_drained += n
+        return n
+
+
+class WallClock(_Ticking):
+    """Real time. ``check`` (e.g. the session's Notifier health) runs after every chunk."""
+
+    def __init__(self, check: Callable[[], None] | None = None, *, chunk_s: float = CHUNK_S):
+        super().__init__()
+        self._check = check
+        self._chunk_s = chunk_s
+
+    def now(self) -> float:
+        return time.time()
+
+    def sleep(self, dt_s: float) -> None:
+        deadline = time.monotonic() + _check_duration(dt_s)
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                break
+            time.sleep(min(self._chunk_s, remaining))
+            if self._check is not None:
+                self._check()
+            self._run_ticks(self.now())

@@ -1,0 +1,206 @@
+"""A session: one bus, the rig's drivers on it, a clock, and (for ``sim``) the simulated rig.
+
+    with Session("sim", seed=1) as s:          # accelerated, deterministic
+        s.motor.enable(); s.motor.set_speed_rpm(30)
+        s.sleep(5.0)                           # 5 s of simulated time
+        print(s.drivers.dynamometer.latest)
+
+Bus spec ``sim``: a private virtual channel (unique name), a host bus and a sim bus (both
+``preserve_timestamps=True``: frames carry simulated time), the simulated rig from
+``sim.rig`` and an :class:`~rig.clock.AcceleratedClock`. Any other spec: the bus from
+:func:`rig.bus.open_bus`, a ``can.Notifier`` owned by the session feeding the listeners, the
+motor heartbeat with ``send_periodic`` and a :class:`~rig.clock.WallClock`.
+
+With ``control=False`` (monitor, check) the session never sends a command frame.
+Closing (idempotent, also on errors) leaves the motor at zero: the motor driver sends a last
+zero/disabled command, then listeners are stopped (like ``can.Notifier.stop``), the simulated
+rig is closed and every bus is shut down, so no virtual channel stays open.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import uuid
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import can
+
+from rig.bus import SIM_SPEC, open_bus
+from rig.clock import AcceleratedClock, Clock, TickHook, WallClock
+from rig.config import RigConfig, load_rig_config
+from rig.errors import BusError, RigError
+
+log = logging.getLogger("rig.session")
+
+#: ``factory(bus, db, rig_config_dict, plant_config, seed, faults)`` -> a simulated rig with
+#: ``advance(dt_s)``, ``time_s``, ``set_disk_stack(n)``, ``close()`` (``sim.rig.SimulatedRig``).
+RigFactory = Callable[..., Any]
+
+
+def _default_rig_factory(bus: can.BusABC, db: Any, rig_config: dict[str, Any],
+                         plant_config: dict[str, Any] | None, seed: int,
+                         faults: Sequence[Any]) -> Any:
+    try:
+        from sim.rig import SimulatedRig
+    except ImportError as err:
+        raise RigError(f"bus spec 'sim': the simulated rig (sim.rig) is not available: {err}") \
+            from err
+    return SimulatedRig(bus, db, rig_config, plant_config=plant_config, seed=seed,
+                        faults=tuple(faults))
+
+
+class Session:
+    """Bus + drivers + clock (+ simulated rig). See the module docstring."""
+
+    def __init__(
+        self,
+        bus_spec: str | None = None,
+        *,
+        config: RigConfig | str | Path | None = None,
+        db: Any = None,
+        control: bool = True,
+        seed: int = 0,
+        faults: Sequence[Any] = (),
+        plant_config: dict[str, Any] | None = None,
+        rig_factory: RigFactory | None = None,
+        bus_kwargs: dict[str, Any] | None = None,
+    ) -> None:
+        from drivers import DriverSet
+
+        self.config: RigConfig = config if isinstance(config, RigConfig) \
+            else load_rig_config(config)
+        self.spec: str = bus_spec or self.config.bus_spec
+        self.db = db if db is not None else self.config.load_dbc()
+        self.control = control
+        self.sim: Any = None
+        self.notifier: can.Notifier | None = None
+        self.channel: str | None = None
+        self._buses: list[can.BusABC] = []
+        self._listeners: list[can.Listener] = []
+        self._closed = False
+        try:
+            if self.spec == SIM_SPEC:
+                self.mode = "accelerated"
+                self.bus = self._open_sim(rig_factory or _default_rig_factory, seed, faults,
+                                          plant_config)
+            else:
+                self.mode = "realtime"
+                self.bus = open_bus(self.spec, **(bus_kwargs or {}))
+                self._buses.append(self.bus)
+            self.drivers = DriverSet.from_config(self.bus, self.db, self.config.raw)
+            self._listeners.append(self.drivers)
+            self.clock: Clock
+            if self.mode == "accelerated":
+                pollers = [self.drivers.motor.poll] if control and "motor" in self.drivers else []
+                self.clock = AcceleratedClock(self.sim, self.bus, self._listeners, pollers)
+            else:
+                self.notifier = can.Notifier(self.bus, list(self._listeners), timeout=0.05)
+                self.clock = WallClock(self._check_notifier)
+                if control and "motor" in self.drivers:
+                    self.drivers.motor.start_heartbeat()
+        except BaseException:
+            self.close()
+            raise
+
+    def _open_sim(self, factory: RigFactory, seed: int, faults: Sequence[Any],
+                  plant_config: dict[str, Any] | None) -> can.BusABC:
+        self.channel = f"rig-sim-{os.getpid()}-{uuid.uuid4().hex[:12]}"
+        sim_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
+                          preserve_timestamps=True)
+        self._buses.append(sim_bus)
+        host_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
+                           preserve_timestamps=True)
+        self._buses.append(host_bus)
+        self.sim = factory(sim_bus, self.db, self.config.raw, plant_config, seed, faults)
+        return host_bus
+
+    # ----- use ------------------------------------------------------------------------
+    @property
+    def motor(self) -> Any:
+        """The motor driver (``drivers.MotorDriver``)."""
+        return self.drivers.motor
+
+    def now(self) -> float:
+        """Current time of the session's clock (sim time, or wall-clock epoch seconds)."""
+        return self.clock.now()
+
+    def sleep(self, dt_s: float) -> None:
+        """Let ``dt_s`` seconds pass on the session's clock (frames flow meanwhile)."""
+        if self._closed:
+            raise RigError("session is closed")
+        self.clock.sleep(dt_s)
+
+    def on_tick(self, callback: TickHook) -> Callable[[], None]:
+        """Run ``callback(now_s)`` after every clock chunk (<= 5 ms); returns a remover."""
+        return self.clock.on_tick(callback)
+
+    def set_disk_stack(self, n_disks: int) -> None:
+        """Simulated rig only: the operator's disk-stack change (an action on the plant)."""
+        if self.sim is None:
+            raise RigError("set_disk_stack: only the simulated rig can change its own disks; "
+                           "on the real rig the operator does it")
+        self.sim.set_disk_stack(n_disks)
+
+    def add_listener(self, listener: can.Listener, *, include_sent: bool = True) -> None:
+        """Feed ``listener`` every received frame (and, with ``include_sent``, every frame
+        the host sends). It is stopped when the session closes, like with ``can.Notifier``."""
+        self._listeners.append(listener)
+        if self.notifier is not None:
+            self.notifier.add_listener(listener)
+        if include_sent and "motor" in self.drivers:
+            self.drivers.motor.on_sent(listener.on_message_received)
+
+    def remove_listener(self, listener: can.Listener) -> None:
+        """Stop feeding ``listener`` received frames (it is not stopped)."""
+        if listener in self._listeners:
+            self._listeners.remove(listener)
+        if self.notifier is not None and listener in self.notifier.listeners:
+            self.notifier.remove_listener(listener)
+        if "motor" in self.drivers:
+            motor = self.drivers.motor
+            sent = getattr(listener, "on_message_received", None)
+            if sent in motor._sent_listeners:
+                motor._sent_listeners.remove(sent)
+
+    def _check_notifier(self) -> None:
+        if self.notifier is not None and self.notifier.exception is not None:
+            raise BusError(f"bus {self.spec!r}: receiving stopped: {self.notifier.exception!r}")
+
+    # ----- close ----------------------------------------------------------------------
+    def close(self) -> None:
+        """Motor to zero, listeners stopped, simulated rig closed, buses shut down."""
+        if self._closed:
+            return
+        self._closed = True
+        drivers = getattr(self, "drivers", None)
+        steps: list[tuple[str, Callable[[], None]]] = []
+        if drivers is not None:
+            steps.append(("drivers", drivers.close))  # the motor's last zero frame
+        if self.notifier is not None:
+            steps.append(("notifier", self.notifier.stop))  # stops its listeners too
+        else:
+            for listener in self._listeners:
+                stop = getattr(listener, "stop", None)
+                if stop is not None and listener is not drivers:
+                    steps.append((f"listener {listener!r}", stop))
+        if self.sim is not None:
+            steps.append(("simulated rig", self.sim.close))
+        for bus in self._buses:
+            steps.append((f"bus {bus.channel_info}", bus.shutdown))
+        for what, step in steps:
+            try:
+                step()
+            except Exception as err:  # keep closing the rest
+                log.warning("session close: %s failed: %r", what, err)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def __enter__(self) -> "Session":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
