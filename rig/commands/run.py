@@ -1,0 +1,492 @@
+"""``rig run tob``: the TOB-characteristic experiment (default: built-in simulated rig,
+accelerated, default protocol), recorded to ``recordings/<session>/``.
+
+    rig run tob [--protocol PATH] [--rig PATH] [--bus SPEC] [--out DIR] [--realtime]
+                [--resume PATH] [--live/--no-live] [--rrd PATH] [--fault SPEC]... [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import sys
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("plan", choices=["tob"], help="the experiment plan (tob: TOB characteristic)")
+    parser.add_argument("--protocol", metavar="PATH",
+                        help="protocol file (default config/protocols/tob.yaml)")
+    parser.add_argument("--rig", metavar="PATH", help="rig config (default config/rig.yaml)")
+    parser.add_argument("--bus", metavar="SPEC", default=None,
+                        help="bus spec: sim (built-in simulated rig, default), socketcan:can0, "
+                        "socketcan:vcan0, virtual:NAME, INTERFACE:CHANNEL")
+    parser.add_argument("--out", metavar="DIR", default="recordings",
+                        help="parent folder of the session's recording folder (default recordings)")
+    parser.add_argument("--realtime", action="store_true",
+                        help="built-in simulated rig in real time (wall clock) instead of accelerated")
+    parser.add_argument("--resume", metavar="PATH",
+                        help="continue an interrupted session (its folder, checkpoint.json or .mcap)")
+    parser.add_argument("--live", dest="live", action="store_true", default=None,
+                        help="live view (rerun): the viewer where there is a display, else --rrd")
+    parser.add_argument("--no-live", dest="live", action="store_false", help="no live view")
+    parser.add_argument("--rrd", metavar="PATH",
+                        help="write the live view to this .rrd file (default with no display: "
+                        "<recording folder>/<session>.rrd)")
+    parser.add_argument("--fault", metavar="SPEC", action="append", default=[],
+                        help="simulated rig fault NAME@T (repeatable), e.g. torque_spike@30")
+    parser.add_argument("--seed", type=int, default=0, help="simulated rig seed (default 0)")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def new_session_id() -> str:
+    now = _dt.datetime.now(_dt.timezone.utc)
+    return f"tob-{now:%Y%m%dT%H%M%SZ}-{uuid.uuid4().hex[:6]}"
+
+
+def run(args: argparse.Namespace) -> int:
+    options = TobRunOptions(
+        protocol=args.protocol,
+        rig=args.rig,
+        bus=args.bus,
+        out=args.out,
+        realtime=args.realtime,
+        resume=args.resume,
+        live=args.live,
+        rrd=args.rrd,
+        faults=list(args.fault),
+        seed=args.seed,
+        quiet=args.quiet or args.json,
+    )
+    outcome = run_tob(options)
+    if args.json:
+        print(json.dumps(outcome.summary_json(), indent=1))
+    elif not args.quiet:
+        _print_summary(outcome.summary_json())
+    return outcome.exit_code
+
+
+def _print_summary(doc: dict[str, Any]) -> None:
+    sys.stderr.write(
+        f"rig run tob: {doc['status']} ({doc['reason']}): {doc['steps']} steps, "
+        f"{doc['settled']} settled, {doc['tripped']} tripped; "
+        f"{doc['duration_sim_s']:.0f} s simulated in {doc['wall_s']:.1f} s wall\n"
+        f"  recording {doc['recording']}\n  results   {doc['results_csv']}\n"
+        f"  plot      {doc['plot']}\n"
+    )
+
+
+# ----------------------------------------------------------------------------- the run
+
+
+@dataclass
+class TobRunOptions:
+    """Everything ``rig run tob`` takes (also for calling it from Python and tests)."""
+
+    protocol: str | None = None
+    rig: str | None = None
+    bus: str | None = None
+    out: str = "recordings"
+    realtime: bool = False
+    resume: str | None = None
+    live: bool | None = None  # None: on, as the viewer with a display, else an .rrd file
+    rrd: str | None = None
+    faults: list[str] = field(default_factory=list)
+    seed: int = 0
+    quiet: bool = True
+    keyboard: bool = True  # pause/resume keys when stdin is a TTY
+    #: test hook: called with the runner's RigHandle and session before the plan starts
+    before_run: Callable[[Any, Any], None] | None = None
+
+
+@dataclass
+class TobRunOutcome:
+    session: str
+    status: str
+    reason: str
+    recording_dir: Path
+    recording: Path
+    results_csv: Path
+    results_json: Path
+    plot: Path
+    rrd: Path | None
+    summary: Any  # rig.runner.RunSummary
+
+    @property
+    def exit_code(self) -> int:
+        return {"finished": 0, "interrupted": 130}.get(self.status, 1)
+
+    def summary_json(self) -> dict[str, Any]:
+        s = self.summary
+        return {
+            "session": self.session,
+            "recording": str(self.recording),
+            "results_csv": str(self.results_csv),
+            "results_json": str(self.results_json),
+            "plot": str(self.plot),
+            "steps": s.steps,
+            "settled": s.settled,
+            "tripped": s.tripped,
+            "duration_sim_s": round(s.duration_sim_s, 6),
+            "wall_s": round(s.wall_s, 3),
+            "status": self.status,
+            "reason": self.reason,
+            "rrd": str(self.rrd) if self.rrd else None,
+        }
+
+
+@dataclass
+class _ResumeState:
+    session: str
+    protocol_raw: dict[str, Any]
+    protocol_path: str
+    results: list[Any]
+    previous_recording: str
+
+
+def load_resume_state(path: str | Path) -> _ResumeState:
+    """The checkpoint of an interrupted session (its folder, checkpoint.json or its .mcap)."""
+    from rig.errors import ConfigError
+    from rig.results import StepResult
+
+    p = Path(path)
+    candidates = [p] if p.is_file() and p.suffix == ".json" else []
+    folder = p if p.is_dir() else p.parent
+    candidates.append(folder / CHECKPOINT_NAME)
+    for c in candidates:
+        if c.is_file():
+            try:
+                doc = json.loads(c.read_text(encoding="utf-8"))
+                return _ResumeState(
+                    session=str(doc["session"]),
+                    protocol_raw=dict(doc["protocol"]),
+                    protocol_path=str(doc.get("protocol_path", c)),
+                    results=[StepResult.from_dict(r) for r in doc.get("results", [])],
+                    previous_recording=str(doc.get("recording", "")),
+                )
+            except (ValueError, KeyError, TypeError) as err:
+                raise ConfigError(c, "<checkpoint>", "a checkpoint written by rig run tob",
+                                  repr(err)) from err
+    raise ConfigError(path, "--resume", f"a session folder with {CHECKPOINT_NAME}",
+                      "no checkpoint there")
+
+
+CHECKPOINT_NAME = "checkpoint.json"
+
+
+def _resume_folder(out: Path, session: str) -> Path:
+    k = 1
+    while (out / f"{session}-resume{k}").exists():
+        k += 1
+    return out / f"{session}-resume{k}"
+
+
+def _has_display() -> bool:
+    import os
+
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def run_tob(options: TobRunOptions) -> TobRunOutcome:
+    """Validate, open the rig, record, run the TOB plan, write the results. Motor ends at 0."""
+    import yaml
+
+    from rig.config import load_rig_config
+    from rig.operator import AutomaticOperator, KeyboardControl, TerminalOperator
+    from rig.plans.config import (
+        DEFAULT_PROTOCOL,
+        load_tob_plan_config,
+        parse_tob_plan_config,
+        rig_context,
+    )
+    from rig.plans.tob import plan_steps, tob_plan
+    from rig.results import plot_tob_curves, write_results_csv, write_results_json
+    from rig.runner import TobRunner
+
+    # 1. everything is validated before any bus is opened (the motor cannot move before)
+    rig_config = load_rig_config(options.rig)
+    wob, limits = rig_context(rig_config.raw)
+    resume = load_resume_state(options.resume) if options.resume else None
+    if resume is not None:
+        cfg = parse_tob_plan_config(resume.protocol_raw, resume.protocol_path, wob=wob,
+                                    limits=limits)
+        protocol_bytes = yaml.safe_dump(resume.protocol_raw, sort_keys=False).encode()
+        session_id = resume.session
+        previous = resume.results
+    else:
+        protocol_path = Path(options.protocol) if options.protocol else DEFAULT_PROTOCOL
+        cfg = load_tob_plan_config(protocol_path, wob=wob, limits=limits)
+        protocol_bytes = protocol_path.read_bytes()
+        session_id = new_session_id()
+        previous = []
+    done = {r.step_id for r in previous}
+    remaining = [s for s in plan_steps(cfg) if s.step_id not in done]
+    bus_spec = options.bus or rig_config.bus_spec
+
+    out = Path(options.out)
+    rec_dir = _resume_folder(out, session_id) if resume else out / session_id
+    rec_dir.mkdir(parents=True, exist_ok=False)
+    recording = rec_dir / f"{rec_dir.name}.mcap"
+    results_csv = rec_dir / "results.csv"
+    results_json = rec_dir / "results.json"
+    plot = rec_dir / "tob_vs_speed.png"
+
+    stack = _RunStack()
+    summary = None
+    rrd_path: Path | None = None
+    try:
+        session = stack.push(_open_session(bus_spec, rig_config, options))
+        recorder = stack.push(_open_recorder(
+            recording, rig_config, cfg, protocol_bytes, session_id, bus_spec, options,
+            resume.previous_recording if resume else None, session,
+        ))
+        sinks: list[Any] = [recorder]
+        live, rrd_path = _open_liveview(options, rec_dir, session_id, session)
+        if live is not None:
+            stack.push(live)
+            sinks.append(live)
+        keyboard = None
+        if options.keyboard:
+            keyboard = stack.push(KeyboardControl().start())
+            if not keyboard.active:
+                keyboard = None
+        sim = getattr(session, "sim", None)
+        if sim is not None:
+            operator = AutomaticOperator(sim, on_wob_fail=cfg.wob_check.on_fail)
+        else:
+            operator = TerminalOperator(keyboard, keep_alive=lambda: session.sleep(0.05))
+        progress = None if options.quiet else stack.push(RichProgress(cfg, remaining, previous))
+        handle = _rig_handle(session)
+        runner = TobRunner(
+            cfg, handle, operator, session=session_id, sinks=sinks, progress=progress,
+            keyboard=keyboard, checkpoint_path=rec_dir / CHECKPOINT_NAME,
+            previous_results=previous, recording=str(recording),
+        )
+        if options.before_run is not None:
+            options.before_run(handle, session)
+        try:
+            summary = runner.run(tob_plan(cfg, done=done))
+        except KeyboardInterrupt:
+            summary = runner.summary
+    finally:
+        stack.close()  # progress, keyboard, live view, recorder (finishes the file), session
+        if summary is not None:
+            write_results_csv(results_csv, summary.results)
+            write_results_json(results_json, summary.results, {
+                "session": session_id, "status": summary.status, "reason": summary.reason,
+                "protocol": cfg.path, "recording": str(recording),
+                "wob_checks": [_plain(w) for w in summary.wob_checks],
+                "duration_sim_s": summary.duration_sim_s, "wall_s": summary.wall_s,
+            })
+            plot_tob_curves(plot, summary.results,
+                            title=f"TOB characteristic, session {session_id}")
+    assert summary is not None
+    return TobRunOutcome(session_id, summary.status, summary.reason, rec_dir, recording,
+                         results_csv, results_json, plot, rrd_path, summary)
+
+
+def _plain(obj: Any) -> Any:
+    import math
+    from dataclasses import asdict
+
+    d = asdict(obj)
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+            for k, v in d.items()}
+
+
+class _RunStack:
+    """Closes what was opened, last first; every close runs even if one fails."""
+
+    def __init__(self) -> None:
+        self._items: list[Any] = []
+
+    def push(self, item: Any) -> Any:
+        self._items.append(item)
+        return item
+
+    def close(self) -> None:
+        import logging
+
+        errors = []
+        while self._items:
+            item = self._items.pop()
+            try:
+                item.close()
+            except Exception as err:  # keep closing the rest
+                logging.getLogger("rig.run").error("closing %r failed: %s", item, err)
+                errors.append(err)
+        if errors:
+            raise errors[0]
+
+
+def _open_session(bus_spec: str, rig_config: Any, options: TobRunOptions) -> Any:
+    from rig.session import Session
+
+    if bus_spec == "sim" and options.realtime:
+        return _RealtimeSimSession(rig_config, options)
+    return Session(bus_spec, config=rig_config, seed=options.seed, faults=options.faults)
+
+
+class _RealtimeSimSession:
+    """The built-in simulated rig pacing itself to the wall clock on a private virtual bus,
+    and a real-time session on that bus (``--realtime``)."""
+
+    def __init__(self, rig_config: Any, options: TobRunOptions) -> None:
+        import os
+        import threading
+
+        import can
+
+        from rig.session import Session
+        from sim.rig import SimulatedRig
+
+        channel = f"rig-rt-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+        db = rig_config.load_dbc()
+        self._sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.sim = SimulatedRig(self._sim_bus, db, rig_config.raw, seed=options.seed,
+                                faults=tuple(options.faults))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run_sim, name="sim-realtime", daemon=True)
+        self._thread.start()
+        self.session = Session(f"virtual:{channel}", config=rig_config, db=db)
+
+    def _run_sim(self) -> None:
+        self.sim.run_realtime(stop=self._stop)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.session, name)
+
+    def close(self) -> None:
+        try:
+            self.session.close()
+        finally:
+            self._stop.set()
+            self._thread.join(timeout=5.0)
+            self.sim.close()
+            self._sim_bus.shutdown()
+
+
+def _open_recorder(
+    path: Path, rig_config: Any, cfg: Any, protocol_bytes: bytes, session_id: str,
+    bus_spec: str, options: TobRunOptions, resumed_from: str | None, session: Any,
+) -> Any:
+    from rig.recorder import Recorder, session_metadata
+
+    metadata = {
+        "rig": {"name": rig_config.rig, "config": str(rig_config.path), "bus": bus_spec},
+        "protocol": {"plan": "tob", "path": cfg.path, "description": cfg.description,
+                     "protocol": dict(cfg.raw)},
+        "session": session_metadata(
+            bus=bus_spec, session_id=session_id, resumed_from=resumed_from or "",
+            faults=options.faults, seed=options.seed,
+            mode="accelerated" if getattr(session, "mode", "") == "accelerated" else "realtime",
+        ),
+    }
+    attachments = {
+        Path(rig_config.path).name: Path(rig_config.path),
+        Path(rig_config.dbc_path).name: Path(rig_config.dbc_path),
+        "protocol.yaml": protocol_bytes,
+    }
+    recorder = Recorder(path, metadata=metadata, attachments=attachments)
+    try:
+        session.add_listener(recorder)
+        recorder.subscribe_drivers(dict(session.drivers.drivers))
+    except BaseException:
+        recorder.close()
+        raise
+    return recorder
+
+
+def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
+                   session: Any) -> tuple[Any, Path | None]:
+    """The rerun live view, or (None, None). A failure here only warns."""
+    import logging
+
+    if options.live is False:
+        return None, None
+    rrd = Path(options.rrd) if options.rrd else None
+    if rrd is None and not _has_display():
+        rrd = rec_dir / f"{rec_dir.name}.rrd"
+    try:
+        from rig.liveview import LiveView  # owned by the recorder/live-view work
+
+        view = LiveView(session_id, sink="rrd" if rrd is not None else "auto", rrd_path=rrd)
+        if not view.enabled:
+            logging.getLogger("rig.run").warning("live view off: %s", view.warning)
+            view.close()
+            return None, None
+        for device, driver in session.drivers.drivers.items():
+            driver.subscribe(view.sample_callback(device))
+    except Exception as err:
+        logging.getLogger("rig.run").warning("live view failed to start: %s", err)
+        return None, None
+    return view, rrd
+
+
+def _rig_handle(session: Any) -> Any:
+    from rig.runner import DriverMotorControl, RigHandle
+
+    drivers = session.drivers
+    return RigHandle(
+        clock=session.clock,
+        motor=DriverMotorControl(drivers.motor),
+        drivers=dict(drivers.drivers),
+        simulated_rig=getattr(session, "sim", None),
+        accelerated=getattr(session, "mode", "") == "accelerated",
+    )
+
+
+class RichProgress:
+    """A progress bar on stderr: current stack and step, ETA (from the steps' estimates)."""
+
+    def __init__(self, cfg: Any, remaining: list[Any], previous: list[Any]) -> None:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.cfg = cfg
+        self.total_steps = len(remaining) + len(previous)
+        self.n_stacks = len(cfg.stacks)
+        self.progress = Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=Console(stderr=True),
+            transient=False,
+        )
+        self.task = self.progress.add_task("starting", total=self.total_steps,
+                                           completed=len(previous))
+        self.progress.start()
+        self.stack_text = ""
+
+    def stack_changed(self, stack: Any) -> None:
+        self.stack_text = (f"stack {stack.index + 1}/{self.n_stacks} "
+                           f"({stack.wob_nominal_kN:.2f} kN)")
+        self.progress.update(self.task, description=f"{self.stack_text} disk change")
+
+    def step_started(self, step: Any) -> None:
+        self.progress.update(
+            self.task,
+            description=f"{self.stack_text} step {step.step_index + 1}/{self.total_steps} "
+            f"{step.speed_cmd_rpm:g} rpm",
+        )
+
+    def step_done(self, step: Any, result: Any) -> None:
+        self.progress.advance(self.task)
+
+    def close(self) -> None:
+        self.progress.stop()
