@@ -32,7 +32,7 @@ def frame(db: Any, name: str, values: dict[str, float], t: float, **kw: Any) -> 
                        data=message.encode(full, strict=True), timestamp=t, **kw)
 
 
-def dyn_pair(db, k, fz_pC=-3500.0, mz_pC=-1600.0, fx_pC=78.0, fy_pC=-39.0, t0=100.0, sat=0,
+def dyn_pair(db, k, fz_pC=-3500.0, mz_pC=-1600.0, fx_pC=77.5, fy_pC=-40.0, t0=100.0, sat=0,
              status=0):
     t = t0 + k * 0.001
     return (frame(db, "DYN_FXY", {"Dyn_FxCharge": fx_pC, "Dyn_FyCharge": fy_pC,
@@ -70,7 +70,7 @@ def test_dynamometer_calibration_and_pairing(dyno, db, rig_raw):
     assert dyno.health.lost == 0 and dyno.health.frames == 3
     for msg in dyn_pair(db, 2):  # the missing DYN_FXY 1 shows as a gap now
         dyno.on_message_received(msg)
-    assert dyno.health.lost == 1 and samples[-1].fx_N == pytest.approx(78.0 / cal["fx_pC_per_N"])
+    assert dyno.health.lost == 1 and samples[-1].fx_N == pytest.approx(77.5 / cal["fx_pC_per_N"])
 
 
 def test_counter_unwrap_gives_exact_sample_times(dyno, db):
