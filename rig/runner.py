@@ -461,6 +461,7 @@ class TobRunner:
         if self._pending_trip is not None or self._stopping:
             return
         self._pending_trip = trip
+        self._trip_stop_t_s = self.clock.now()
         try:
             self.motor.quick_stop()
         except Exception as err:  # the main loop will abort
@@ -501,12 +502,15 @@ class TobRunner:
 
     def _record_trip(self, trip: Trip, stop_t_s: float) -> None:
         self.trips.append(trip)
+        fields = trip.to_event()
+        fields.pop("t_s")
+        fields["trip"] = fields.pop("kind")
         self._event(
             "interlock_tripped",
             trip.t_s,
             stop_commanded_t_s=stop_t_s,
             step_id=getattr(self, "_step_id", None),
-            **{k: v for k, v in trip.to_event().items() if k != "t_s"},
+            **fields,
         )
 
     def _suspend_for_stale(self, names: list[str]) -> None:
@@ -630,6 +634,7 @@ class TobRunner:
         self._subscribe()
         gen = iter(plan)
         try:
+            self._wait_for_devices()
             self._execute(gen)
         except AbortRun as err:
             status, reason = "aborted", err.reason
@@ -673,6 +678,21 @@ class TobRunner:
             except Exception as err:
                 log.error("finishing the run record failed: %s", err)
         return summary
+
+    def _wait_for_devices(self, timeout_s: float = 3.0) -> None:
+        """Before anything moves: every required device must be talking."""
+        end = self.clock.now() + timeout_s
+        while True:
+            missing = [
+                name for name in self.stale.devices
+                if getattr(self.rig.drivers[name], "latest", None) is None
+            ]
+            if not missing:
+                return
+            if self.clock.now() >= end:
+                raise AbortRun(f"device(s) not present after {timeout_s:g} s: "
+                               f"{', '.join(missing)}")
+            self.clock.sleep(self.tick_s)
 
     def _execute(self, gen: Iterable[Msg]) -> None:
         it = iter(gen)
@@ -917,7 +937,7 @@ class TobRunner:
 
     def _handle_trip(self, step: StepSpec, trip: Trip) -> StepResult:
         """An interlock fired during the step (the quick stop is already sent)."""
-        self._record_trip(trip, stop_t_s=self.clock.now())
+        self._record_trip(trip, stop_t_s=getattr(self, "_trip_stop_t_s", self.clock.now()))
         self._pending_trip = None
         self._stopping = True
         try:

@@ -273,6 +273,9 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
             summary = runner.run(tob_plan(cfg, done=done))
         except KeyboardInterrupt:
             summary = runner.summary
+        except BaseException:
+            summary = getattr(runner, "summary", None)  # results so far are still written
+            raise
     finally:
         stack.close()  # progress, keyboard, live view, recorder (finishes the file), session
         if summary is not None:
