@@ -1,0 +1,120 @@
+# Simulated plant of the Aberdeen Drill-string Dynamics Experimental Rig (sim.rig.SimulatedRig).
+# SI units inside; keys carry their unit (rpm only where the key says so). Loaded and validated
+# by sim.rig.config.load_plant_config(). Calibration, limits and the WOB disk catalogue are NOT
+# here: they come from config/rig.yaml (the same numbers the drivers use).
+#
+# Sign conventions:
+#   - rotation: positive = forward (drilling) rotation, seen by both encoders;
+#   - axial position U of the bit: positive DOWN (into the rock), 0 at the rock surface at start;
+#   - LVDT: spindle position along its travel, measured DOWNWARD from the top of travel:
+#     position_m = spindle.initial_position_m + U, so drilling (ROP > 0) makes the LVDT
+#     position (and its voltage) INCREASE;
+#   - dynamometer: Fz > 0 compressive (WOB), Mz > 0 the torque on bit resisting forward rotation.
+plant: aberdeen-ddrig-sim
+
+time:
+  substep_s: 0.00025          # plant integration step (semi-implicit Euler); 4 substeps per 1 ms tick
+  tick_s: 0.001               # sample grid of every device (all DBC cycle times are multiples of it)
+
+motor:                        # speed-controlled drive (PI speed loop on the top speed)
+  inertia_kg_m2: 0.05
+  max_speed_rpm: 1370.0
+  max_torque_Nm: 150.0
+  max_accel_rpm_per_s: 2000.0 # the drive's own ramp limit; MotorCmd_Accel is capped by it (0 = use this)
+  quick_stop_decel_rpm_per_s: 2000.0
+  speed_kp_Nm_s_per_rad: 50.0
+  speed_ki_Nm_per_rad: 1000.0
+  watchdog_timeout_s: 0.2     # quick stop + fault HEARTBEAT_LOST when MotorCmd_Heartbeat does not change
+  viscous_loss_Nm_s_per_rad: 0.02
+
+shaft:
+  kind: rigid                 # rigid (the TOB-characteristic configuration) | flexible
+  pipe_inertia_kg_m2: 0.01
+  flexible:                   # used only with kind: flexible
+    stiffness_Nm_per_rad: 8.0
+    damping_Nm_s_per_rad: 0.05
+
+bha:
+  inertia_kg_m2: 0.25         # BHA + bit holder + bit
+  disk_inertia_kg_m2: 0.06    # each steel WOB disk
+  # BHA mass follows from the dead weight of the stack (rig.yaml wob) divided by g.
+
+bit:                          # commercial drag bit with 5 unevenly spaced blades (seed Fig. 6)
+  radius_m: 0.038
+  blade_spacing_deg: [66.0, 78.0, 70.0, 74.0, 72.0]   # angle each blade trails its predecessor; sum 360
+  profile_cells: 3600         # bottom-hole profile samples over one revolution (0.1 deg each)
+
+rock:                         # bit-rock interaction of Detournay & Defourny / Richard et al. (seed Eqs 1-3)
+  intrinsic_specific_energy_Pa: 1.5e+8    # eps; sets the depth of cut per revolution (ROP), not the cutting torque
+  cutter_inclination: 1.0                  # xi: Wc = xi eps a d
+  contact_strength_Pa: 6.0e+7              # sigma
+  wear_flat_length_m: 4.8245614e-4         # l: Wf_max = sigma a l = 1.10 kN (the seed's threshold, see below)
+  friction_coefficient: 0.4                # mu of the wear-flat contact
+  cutter_orientation_gamma: 1.0            # gamma
+  contact_damping_N_s_per_m: 1.5e+5        # rock holder/dynamometer damping of axial vibration (about the mean ROP)
+  mean_rop_filter_s: 0.5                   # time constant of the mean penetration rate the damping acts about
+
+# The torque-on-bit characteristic (seed Sec. 3.2 and Fig. 5).  ASSUMPTION, not from the seed
+# (its fitted formula was not available): with dead weight, the bit only cuts once the WOB
+# exceeds the load the wear flats can carry, Wf_max = sigma a l, chosen = 1.10 kN. Then
+#   W  = Wc + Wcontact,  Wcontact = min(W, Wf_max),  Wc = xi eps a d   (d: depth of cut per rev)
+#   T  = a^2 eps d / 2                                    cutting (seed Eq 2)
+#      + mu gamma a Wcontact / 2                          wear-flat friction (seed Eq 3, mu constant)
+#      + gamma a Wc / 2 * [dmu_s exp(-(|w|/w_s)^delta) + c_v |w|]
+#                                                          cutting-face interface term: Stribeck-type
+#                                                          velocity weakening plus a viscous rise, active
+#                                                          only while the bit cuts (Wc > 0)
+# so for WOB < 1.10 kN the TOB is flat (mu gamma a W / 2) over 0.5-54 rpm, and above it grows with
+# WOB, falls with speed (minimum where dmu_s/w_s exp(-|w|/w_s) = c_v, about 17 rpm) and then rises.
+# In steady state d = Wc/(xi eps a), so T(W, w) is the closed form above (tests compare with it).
+# Values at 0.5/17/54 rpm: 0.85 kN: 6.5/6.5/6.5 N m; 1.52 kN: 20.2/18.2/20.0; 2.19 kN: 39.0/33.8/38.5.
+torque_characteristic:
+  model: stribeck-viscous-above-wear-flat-capacity
+  stribeck_dmu: 0.5                 # dmu_s
+  stribeck_speed_rad_s: 1.0         # w_s
+  stribeck_exponent: 1.0            # delta
+  viscous_coefficient_s_per_rad: 0.08   # c_v
+  stick_speed_rad_s: 0.001          # Karnopp window: |w| below it and torque within the static value -> stuck
+
+spindle:
+  initial_position_m: 0.030         # LVDT position at start (0-220 mm travel, downward)
+
+lateral:                            # BHA lateral motion seen by the eddy probes: forward synchronous whirl
+  centre_x_m: 0.0002                # static offset of the BHA centre in the borehole
+  centre_y_m: -0.0001
+  imbalance_eccentricity_m: 0.0002  # e_u: whirl radius r = e_u q^2 / sqrt((1-q^2)^2 + (2 zeta q)^2), q = w/w_n
+  natural_frequency_rad_s: 19.0
+  damping_ratio: 0.1
+  clearance_m: 0.0008               # the orbit radius never exceeds it (BHA touches the borehole wall)
+  compliance_m_per_N: 2.0e-7        # extra displacement per N of lateral bit force
+
+load_cell:
+  filter_s: 0.05                    # the load cell sees the static (low-passed) axial load on the bit
+
+sensors:                            # white noise (1 sigma) added before quantisation, in physical units
+  dynamometer:
+    fx_noise_N: 2.0
+    fy_noise_N: 2.0
+    fz_noise_N: 3.0
+    mz_noise_Nm: 0.05
+    drift_pC_per_s: {fx: 0.2, fy: 0.2, fz: 0.3, mz: 0.05}   # charge-amplifier drift (leakage)
+    fz_resonance_Hz: 0.0            # 0 = none (the 9272 resonance is above the sample rate)
+  encoders:
+    speed_noise_rad_s: 0.002
+  eddy_probes:
+    noise_V: 0.002
+  lvdt:
+    noise_V: 0.0002
+  load_cell:
+    noise_mV: 0.005
+  motor:
+    speed_noise_rpm: 0.1
+    torque_noise_Nm: 0.05
+
+initial_stack: 0                     # disks on the BHA at start
+
+# Faults injected at given simulated times: name, at_s, optional duration_s, device and parameters.
+# Names: dropped_frames (fraction), stuck_sensor, noise_burst (factor), torque_spike (amplitude_Nm),
+# silent_node, late_frames (delay_s), bus_off. Devices as in rig.yaml (motor, dynamometer,
+# top_encoder, bottom_encoder, eddy_probes, lvdt, load_cell); bus_off without device = every node.
+faults: []

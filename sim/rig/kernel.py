@@ -1,0 +1,534 @@
+"""The compiled hot path of the simulated rig: plant, sensor models and frame packing.
+
+One call of :func:`run_chunk` advances the plant by a number of substeps (0.25 ms each),
+applying the motor commands received for that interval at their timestamps, and at every
+1 ms tick packs the frames due at that tick into a byte buffer, using the layout tables built
+from the DBC (:mod:`sim.rig.codec`). Python then only wraps the bytes into ``can.Message``
+objects and sends them. The state lives in plain arrays owned by :class:`sim.rig.SimulatedRig`
+(indices below), so the kernel is a pure function of its arguments and deterministic.
+
+Plant (one DOF rigid train or two DOF flexible shaft; one axial DOF; a kinematic lateral
+orbit), integrated with semi-implicit Euler and set-valued (Karnopp-type) stick:
+
+- motor drive: ramp setpoint following the target at the acceleration limit, PI speed loop,
+  torque limit with anti-windup, states DISABLED/READY/RUNNING/QUICK_STOP/FAULT, host
+  heartbeat watchdog;
+- bit-rock interaction: the bottom-hole profile stored over bit angle (``profile_cells`` per
+  revolution); each blade cuts what its predecessor left, ``d_i = max(0, U - profile)``, and
+  lowers the profile to the deepest cut; cutting force and torque ``Wc = xi eps a d``,
+  ``Tc = a^2 eps d / 2`` with ``d = sum d_i`` (only while rotating forward); wear-flat contact
+  force set-valued in ``[0, sigma a l]`` while rotating (unbounded when not: no penetration
+  without rotation); the torque characteristic of ``config/sim.yaml`` on top.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ---- message indices (kernel order) and their devices --------------------------------------
+M_MOTOR, M_DYN_FXY, M_DYN_FZMZ, M_ENC_TOP, M_ENC_BOT, M_EDDY, M_LVDT, M_LOAD = range(8)
+M_HB0 = 8  # HB_MOTOR .. HB_LOADCELL = 8 .. 14, in device order
+N_MESSAGES = 15
+D_MOTOR, D_DYNO, D_ENC_TOP, D_ENC_BOT, D_EDDY, D_LVDT, D_LOAD = range(7)
+N_DEVICES = 7
+
+# ---- motor states and fault codes (VAL_ tables of the DBC) ---------------------------------
+ST_DISABLED, ST_READY, ST_RUNNING, ST_QUICK_STOP, ST_FAULT = 0, 1, 2, 3, 4
+FAULT_NONE, FAULT_HEARTBEAT_LOST, FAULT_OVERCURRENT, FAULT_OVERSPEED, FAULT_BUS_OFF = 0, 1, 2, 3, 4
+STATUS_OK, STATUS_WARNING, STATUS_SENSOR_FAULT, STATUS_SATURATED = 0, 1, 2, 3
+NMT_BOOT, NMT_OPERATIONAL = 0, 5
+
+# ---- float state S --------------------------------------------------------------------------
+(
+    S_TH_M, S_W_M, S_TH_B, S_W_B, S_U, S_V, S_RAMP, S_INTEG, S_TAU, S_TOB, S_FZ, S_FX, S_FY,
+    S_VLP, S_HB_T, S_TARGET, S_ACCEL, S_WDEAD, S_MASS, S_JBHA, S_LOADF, S_DRIFT_FX, S_DRIFT_FY,
+    S_DRIFT_FZ, S_DRIFT_MZ, S_WC, S_WCONT, S_LAT_X, S_LAT_Y, S_D,
+) = range(30)
+N_S = 30
+
+# ---- integer state Q ------------------------------------------------------------------------
+Q_SUB, Q_STATE, Q_FAULT, Q_ENABLE, Q_QS, Q_RESET, Q_HB, Q_ARMED, Q_FAULT_REQ, Q_STUCK = range(10)
+N_Q = 10
+
+# ---- parameters P ---------------------------------------------------------------------------
+(
+    P_H, P_SPT, P_JM, P_WMAX, P_TMAX, P_AMAX, P_QSDEC, P_KP, P_KI, P_WDOG, P_CV_M, P_FLEX,
+    P_JPIPE, P_KSH, P_CSH, P_A, P_EPS, P_XI, P_WFCAP, P_MU, P_GAMMA, P_CDAMP, P_TLP, P_DMU,
+    P_WS, P_DELTA, P_CVISC, P_WSTICK, P_P0, P_CX, P_CY, P_ECC, P_WN, P_ZETA_L, P_CLEAR, P_COMPL,
+    P_TLOAD, P_N_FX, P_N_FY, P_N_FZ, P_N_MZ, P_DR_FX, P_DR_FY, P_DR_FZ, P_DR_MZ, P_N_ENC,
+    P_N_EDDY, P_N_LVDT, P_N_LOAD, P_N_MRPM, P_N_MNM, P_S_FX, P_S_FY, P_S_FZ, P_S_MZ, P_SAT,
+    P_CPR_TOP, P_CPR_BOT, P_LV_G, P_LV_O, P_EX_G, P_EX_O, P_EY_G, P_EY_O, P_LC_G, P_LC_O,
+) = range(66)
+N_P = 66
+
+# ---- command columns C, fault columns F (per device row) -------------------------------------
+C_T, C_TARGET_RPM, C_ENABLE, C_QS, C_RESET, C_ACCEL_RPM_S, C_HB = range(7)
+N_C = 7
+F_STUCK_FROM, F_STUCK_TO, F_NOISE_FROM, F_NOISE_TO, F_NOISE_GAIN, F_SPIKE_FROM, F_SPIKE_TO, F_SPIKE_NM = range(8)
+N_F = 8
+
+# ---- noise channels (one standard normal per tick and channel) -------------------------------
+(
+    N_FX, N_FY, N_FZ, N_MZ, N_ENC_TOP, N_ENC_BOT, N_EDDY_X, N_EDDY_Y, N_LVDT, N_LOAD,
+    N_MOTOR_RPM, N_MOTOR_NM,
+) = range(12)
+N_NOISE = 12
+
+RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
+TWO_PI = 2.0 * math.pi
+
+
+@njit(cache=True)
+def _ramp(value: float, target: float, rate: float, h: float) -> float:
+    step = rate * h
+    if target > value + step:
+        return value + step
+    if target < value - step:
+        return value - step
+    return target
+
+
+@njit(cache=True)
+def _rate_term(w: float, P: np.ndarray) -> float:
+    """Stribeck velocity weakening plus viscous rise of the cutting interface (per unit Wc)."""
+    aw = abs(w)
+    return P[P_DMU] * math.exp(-((aw / P[P_WS]) ** P[P_DELTA])) + P[P_CVISC] * aw
+
+
+@njit(cache=True)
+def _depth_of_cut(U: float, prof: np.ndarray, cells: np.ndarray) -> float:
+    n_cells = prof.shape[0]
+    d = 0.0
+    for i in range(cells.shape[0]):
+        ahead = cells[i] + 1
+        if ahead >= n_cells:
+            ahead -= n_cells
+        di = U - prof[ahead]
+        if di > 0.0:
+            d += di
+    return d
+
+
+@njit(cache=True)
+def _on_rock(U: float, prof: np.ndarray, cells: np.ndarray) -> bool:
+    top = -1e30
+    for i in range(cells.shape[0]):
+        if prof[cells[i]] > top:
+            top = prof[cells[i]]
+    return U >= top - 1e-12
+
+
+@njit(cache=True)
+def _sweep_profile(theta_b: float, U: float, prof: np.ndarray, cells: np.ndarray, blades: np.ndarray) -> None:
+    """Move every blade to its new cell; forward motion lowers the swept cells to U."""
+    n_cells = prof.shape[0]
+    cell_size = TWO_PI / n_cells
+    for i in range(blades.shape[0]):
+        ang = (theta_b + blades[i]) % TWO_PI
+        new = int(ang / cell_size)
+        if new >= n_cells:
+            new = n_cells - 1
+        old = cells[i]
+        steps = new - old
+        if steps < 0:
+            steps += n_cells
+        if steps > n_cells // 2:  # moved backwards: no cutting
+            cells[i] = new
+            continue
+        c = old
+        for _ in range(steps):
+            c += 1
+            if c >= n_cells:
+                c = 0
+            if prof[c] < U:
+                prof[c] = U
+        cells[i] = new
+
+
+@njit(cache=True)
+def _trip(S: np.ndarray, Q: np.ndarray, code: int) -> None:
+    if Q[Q_STATE] != ST_FAULT:
+        Q[Q_STATE] = ST_FAULT
+        Q[Q_FAULT] = code
+        S[S_RAMP] = S[S_W_M]
+
+
+@njit(cache=True)
+def _apply_command(S: np.ndarray, Q: np.ndarray, P: np.ndarray, cmd: np.ndarray, t: float) -> None:
+    hb = int(cmd[C_HB])
+    if Q[Q_ARMED] == 0 or hb != Q[Q_HB]:
+        Q[Q_HB] = hb
+        S[S_HB_T] = t
+        Q[Q_ARMED] = 1
+    reset = int(cmd[C_RESET])
+    if reset == 1 and Q[Q_RESET] == 0 and Q[Q_STATE] == ST_FAULT:
+        Q[Q_STATE] = ST_DISABLED
+        Q[Q_FAULT] = FAULT_NONE
+        S[S_RAMP] = S[S_W_M]
+        S[S_INTEG] = 0.0
+    Q[Q_RESET] = reset
+    Q[Q_ENABLE] = int(cmd[C_ENABLE])
+    Q[Q_QS] = int(cmd[C_QS])
+    target = cmd[C_TARGET_RPM] / RAD_S_TO_RPM
+    if target > P[P_WMAX]:
+        target = P[P_WMAX]
+    if target < -P[P_WMAX]:
+        target = -P[P_WMAX]
+    S[S_TARGET] = target
+    accel = cmd[C_ACCEL_RPM_S] / RAD_S_TO_RPM
+    if accel <= 0.0 or accel > P[P_AMAX]:
+        accel = P[P_AMAX]
+    S[S_ACCEL] = accel
+
+
+@njit(cache=True)
+def _motor_torque(S: np.ndarray, Q: np.ndarray, P: np.ndarray, h: float) -> float:
+    """Drive state machine, speed ramp and PI loop; returns the motor torque."""
+    state = Q[Q_STATE]
+    w_m = S[S_W_M]
+    if state == ST_FAULT:
+        S[S_RAMP] = _ramp(S[S_RAMP], 0.0, P[P_QSDEC], h)
+        if S[S_RAMP] == 0.0 and abs(w_m) < 1e-3:
+            S[S_INTEG] = 0.0
+            return 0.0  # power stage off once stopped
+    elif Q[Q_ENABLE] == 0:
+        Q[Q_STATE] = ST_DISABLED
+        S[S_RAMP] = w_m
+        S[S_INTEG] = 0.0
+        return 0.0
+    elif Q[Q_QS] == 1:
+        Q[Q_STATE] = ST_QUICK_STOP
+        S[S_RAMP] = _ramp(S[S_RAMP], 0.0, P[P_QSDEC], h)
+    else:
+        S[S_RAMP] = _ramp(S[S_RAMP], S[S_TARGET], S[S_ACCEL], h)
+        if S[S_TARGET] == 0.0 and S[S_RAMP] == 0.0 and abs(w_m) < 1e-3:
+            Q[Q_STATE] = ST_READY
+        else:
+            Q[Q_STATE] = ST_RUNNING
+    err = S[S_RAMP] - w_m
+    tau = P[P_KP] * err + S[S_INTEG]
+    if tau > P[P_TMAX]:
+        tau = P[P_TMAX]
+    elif tau < -P[P_TMAX]:
+        tau = -P[P_TMAX]
+    else:
+        S[S_INTEG] += P[P_KI] * err * h
+    return tau
+
+
+@njit(cache=True)
+def _bit_step(
+    S: np.ndarray, Q: np.ndarray, P: np.ndarray, prof: np.ndarray, cells: np.ndarray,
+    drive: float, J: float, spike: float, h: float,
+) -> float:
+    """Axial step and bit torque for a driving torque ``drive`` on a bit DOF of inertia ``J``.
+
+    Returns the new bit speed; sets the axial state, S_WC, S_WCONT, S_FZ, S_TOB, S_D.
+    """
+    a = P[P_A]
+    w = S[S_W_B]
+    U = S[S_U]
+    rotating = w > P[P_WSTICK]
+    d = _depth_of_cut(U, prof, cells)
+    S[S_D] = d
+    # ---- axial: dead weight against cutting, wear-flat contact (set-valued) and damping
+    wc = P[P_XI] * P[P_EPS] * a * d if rotating else 0.0
+    wdead = S[S_WDEAD]
+    mass = S[S_MASS]
+    damp = P[P_CDAMP] * (S[S_V] - S[S_VLP])
+    v_free = S[S_V] + h * (wdead - wc - damp) / mass
+    cap = P[P_WFCAP] if rotating else 1e30
+    if v_free <= 0.0 or not _on_rock(U, prof, cells):
+        wcont = 0.0
+        v_new = v_free
+    else:
+        need = mass * v_free / h
+        if need <= cap:
+            wcont = need
+            v_new = 0.0
+        else:
+            wcont = cap
+            v_new = v_free - h * cap / mass
+    S[S_V] = v_new
+    S[S_U] = U + v_new * h
+    S[S_VLP] += (v_new - S[S_VLP]) * h / P[P_TLP]
+    S[S_WC] = wc
+    S[S_WCONT] = wcont
+    S[S_FZ] = wc + wcont + damp
+    # ---- torque on bit (Karnopp stick around w = 0)
+    cut_t = a * a * P[P_EPS] * d / 2.0
+    fric_t = P[P_MU] * P[P_GAMMA] * a * wcont / 2.0
+    if abs(w) < P[P_WSTICK]:
+        wc_pot = P[P_XI] * P[P_EPS] * a * d
+        if wc_pot > wdead:
+            wc_pot = wdead
+        t_static = (
+            cut_t
+            + P[P_MU] * P[P_GAMMA] * a * (wdead - wc_pot) / 2.0
+            + P[P_GAMMA] * a * wc_pot / 2.0 * _rate_term(0.0, P)
+        )
+        if abs(drive) <= t_static:
+            S[S_TOB] = drive
+            return 0.0
+        tob = t_static if drive > 0.0 else -t_static
+        S[S_TOB] = tob
+        return w + h * (drive - tob) / J
+    mag = cut_t + fric_t + P[P_GAMMA] * a * wc / 2.0 * _rate_term(w, P) + spike
+    tob = mag if w > 0.0 else -mag
+    S[S_TOB] = tob
+    w_new = w + h * (drive - tob) / J
+    if w_new * w < 0.0:
+        w_new = 0.0
+    return w_new
+
+
+@njit(cache=True)
+def _plant_step(
+    S: np.ndarray, Q: np.ndarray, P: np.ndarray, prof: np.ndarray, cells: np.ndarray,
+    blades: np.ndarray, tau: float, spike: float, h: float,
+) -> None:
+    S[S_TAU] = tau
+    if P[P_FLEX] == 0.0:
+        J = P[P_JM] + P[P_JPIPE] + S[S_JBHA]
+        drive = tau - P[P_CV_M] * S[S_W_M]
+        w_new = _bit_step(S, Q, P, prof, cells, drive, J, spike, h)
+        S[S_W_M] = w_new
+        S[S_W_B] = w_new
+        S[S_TH_M] += w_new * h
+        S[S_TH_B] = S[S_TH_M]
+    else:
+        twist = S[S_TH_M] - S[S_TH_B]
+        spring = P[P_KSH] * twist + P[P_CSH] * (S[S_W_M] - S[S_W_B])
+        jm = P[P_JM] + P[P_JPIPE]
+        S[S_W_M] += h * (tau - P[P_CV_M] * S[S_W_M] - spring) / jm
+        S[S_TH_M] += S[S_W_M] * h
+        w_new = _bit_step(S, Q, P, prof, cells, spring, S[S_JBHA], spike, h)
+        S[S_W_B] = w_new
+        S[S_TH_B] += w_new * h
+    _sweep_profile(S[S_TH_B], S[S_U], prof, cells, blades)
+    # lateral bit forces: tangential blade forces (uneven blades do not cancel)
+    n = blades.shape[0]
+    fx = 0.0
+    fy = 0.0
+    if S[S_W_B] > P[P_WSTICK]:
+        n_cells = prof.shape[0]
+        for i in range(n):
+            ahead = cells[i] + 1
+            if ahead >= n_cells:
+                ahead -= n_cells
+            di = S[S_U] - prof[ahead]
+            if di < 0.0:
+                di = 0.0
+            f = P[P_A] * P[P_EPS] * di + P[P_MU] * S[S_WCONT] / n
+            ang = S[S_TH_B] + blades[i]
+            fx -= f * math.sin(ang)
+            fy += f * math.cos(ang)
+    S[S_FX] = fx
+    S[S_FY] = fy
+    S[S_LOADF] += (S[S_FZ] - S[S_LOADF]) * h / P[P_TLOAD]
+
+
+@njit(cache=True)
+def _pack(buf: np.ndarray, row: int, m: int, vals: np.ndarray, LF: np.ndarray, LI: np.ndarray) -> None:
+    word = np.uint64(0)
+    for k in range(LI.shape[1]):
+        if LI[m, k, 4] == 0:
+            break
+        raw = math.floor((vals[k] - LF[m, k, 1]) / LF[m, k, 0] + 0.5)
+        if raw < LI[m, k, 2]:
+            raw = LI[m, k, 2]
+        elif raw > LI[m, k, 3]:
+            raw = LI[m, k, 3]
+        r = np.int64(raw) & ((np.int64(1) << LI[m, k, 1]) - 1)
+        word |= np.uint64(r) << np.uint64(LI[m, k, 0])
+    for b in range(8):
+        buf[row, b] = np.uint8((word >> np.uint64(8 * b)) & np.uint64(0xFF))
+
+
+@njit(cache=True)
+def _saturate(charge: float, limit: float) -> tuple[float, int]:
+    if charge > limit:
+        return limit, 1
+    if charge < -limit:
+        return -limit, 1
+    return charge, 0
+
+
+@njit(cache=True)
+def _sample_values(
+    m: int, S: np.ndarray, Q: np.ndarray, P: np.ndarray, noise_row: np.ndarray, gain: np.ndarray,
+    counters: np.ndarray, boot: np.ndarray, vals: np.ndarray,
+) -> None:
+    """Physical (DBC-unit) values of message ``m`` at the current state, into ``vals``."""
+    c = counters[m]
+    if m == M_MOTOR:
+        g = gain[D_MOTOR]
+        vals[0] = S[S_W_M] * RAD_S_TO_RPM + P[P_N_MRPM] * g * noise_row[N_MOTOR_RPM]
+        vals[1] = S[S_TAU] + P[P_N_MNM] * g * noise_row[N_MOTOR_NM]
+        vals[2] = Q[Q_STATE]
+        vals[3] = STATUS_WARNING if Q[Q_STATE] == ST_FAULT else STATUS_OK
+        vals[4] = Q[Q_FAULT]
+        vals[5] = c
+    elif m == M_DYN_FXY or m == M_DYN_FZMZ:
+        g = gain[D_DYNO]
+        if m == M_DYN_FXY:
+            q1 = (S[S_FX] + P[P_N_FX] * g * noise_row[N_FX]) * P[P_S_FX] + S[S_DRIFT_FX]
+            q2 = (S[S_FY] + P[P_N_FY] * g * noise_row[N_FY]) * P[P_S_FY] + S[S_DRIFT_FY]
+        else:
+            q1 = (S[S_FZ] + P[P_N_FZ] * g * noise_row[N_FZ]) * P[P_S_FZ] + S[S_DRIFT_FZ]
+            q2 = (S[S_TOB] + P[P_N_MZ] * g * noise_row[N_MZ]) * P[P_S_MZ] + S[S_DRIFT_MZ]
+        q1, s1 = _saturate(q1, P[P_SAT])
+        q2, s2 = _saturate(q2, P[P_SAT])
+        vals[0] = q1
+        vals[1] = q2
+        vals[2] = s1 + 2 * s2
+        vals[3] = STATUS_SATURATED if (s1 + s2) > 0 else STATUS_OK
+        vals[4] = c
+    elif m == M_ENC_TOP or m == M_ENC_BOT:
+        if m == M_ENC_TOP:
+            theta, w, cpr, d, ch = S[S_TH_M], S[S_W_M], P[P_CPR_TOP], D_ENC_TOP, N_ENC_TOP
+        else:
+            theta, w, cpr, d, ch = S[S_TH_B], S[S_W_B], P[P_CPR_BOT], D_ENC_BOT, N_ENC_BOT
+        count = np.int64(math.floor(theta * cpr / TWO_PI)) % 65536
+        vals[0] = count
+        vals[1] = w + P[P_N_ENC] * gain[d] * noise_row[ch]
+        vals[2] = STATUS_OK
+        vals[3] = c
+    elif m == M_EDDY:
+        g = gain[D_EDDY]
+        vx = (S[S_LAT_X] - P[P_EX_O]) / P[P_EX_G] + P[P_N_EDDY] * g * noise_row[N_EDDY_X]
+        vy = (S[S_LAT_Y] - P[P_EY_O]) / P[P_EY_G] + P[P_N_EDDY] * g * noise_row[N_EDDY_Y]
+        vals[0] = vx
+        vals[1] = vy
+        out = vx < -16.384 or vx > 16.3835 or vy < -16.384 or vy > 16.3835
+        vals[2] = STATUS_SATURATED if out else STATUS_OK
+        vals[3] = c
+    elif m == M_LVDT:
+        pos = P[P_P0] + S[S_U]
+        v = (pos - P[P_LV_O]) / P[P_LV_G] + P[P_N_LVDT] * gain[D_LVDT] * noise_row[N_LVDT]
+        vals[0] = v
+        vals[1] = STATUS_SATURATED if (v < 0.0 or v > 16.777215) else STATUS_OK
+        vals[2] = c
+    elif m == M_LOAD:
+        mv = (S[S_LOADF] - P[P_LC_O]) / P[P_LC_G] + P[P_N_LOAD] * gain[D_LOAD] * noise_row[N_LOAD]
+        vals[0] = mv
+        vals[1] = STATUS_OK
+        vals[2] = c
+    else:
+        d = m - M_HB0
+        if boot[d] == 1:
+            vals[0] = NMT_BOOT
+            boot[d] = 0
+        else:
+            vals[0] = NMT_OPERATIONAL
+        vals[1] = c
+
+
+@njit(cache=True)
+def run_chunk(
+    n_sub: int,
+    S: np.ndarray,
+    Q: np.ndarray,
+    P: np.ndarray,
+    prof: np.ndarray,
+    cells: np.ndarray,
+    blades: np.ndarray,
+    cmds: np.ndarray,
+    n_cmds: int,
+    noise: np.ndarray,
+    F: np.ndarray,
+    periods: np.ndarray,
+    n_data: np.ndarray,
+    counters: np.ndarray,
+    boot: np.ndarray,
+    held: np.ndarray,
+    held_ok: np.ndarray,
+    LF: np.ndarray,
+    LI: np.ndarray,
+    buf: np.ndarray,
+    out_msg: np.ndarray,
+    out_sub: np.ndarray,
+) -> int:
+    """Advance ``n_sub`` substeps; return the number of frames packed into ``buf``."""
+    h = P[P_H]
+    spt = int(P[P_SPT])
+    tick_s = h * spt
+    n_out = 0
+    ci = 0
+    vals = np.zeros(8)
+    gain = np.ones(N_DEVICES)
+    tick_in_chunk = 0
+    for _ in range(n_sub):
+        sub = Q[Q_SUB]
+        t = sub * h
+        while ci < n_cmds and cmds[ci, C_T] <= t + 1e-12:
+            _apply_command(S, Q, P, cmds[ci], t)
+            ci += 1
+        if Q[Q_FAULT_REQ] != 0:
+            _trip(S, Q, Q[Q_FAULT_REQ])
+            Q[Q_FAULT_REQ] = 0
+        if Q[Q_ARMED] == 1 and Q[Q_STATE] != ST_FAULT and t - S[S_HB_T] > P[P_WDOG] + 1e-9:
+            _trip(S, Q, FAULT_HEARTBEAT_LOST)
+        if abs(S[S_W_M]) > 1.1 * P[P_WMAX]:
+            _trip(S, Q, FAULT_OVERSPEED)
+        tau = _motor_torque(S, Q, P, h)
+        spike = 0.0
+        if F[D_DYNO, F_SPIKE_FROM] <= t < F[D_DYNO, F_SPIKE_TO]:
+            span = F[D_DYNO, F_SPIKE_TO] - F[D_DYNO, F_SPIKE_FROM]
+            spike = F[D_DYNO, F_SPIKE_NM] * math.sin(math.pi * (t - F[D_DYNO, F_SPIKE_FROM]) / span)
+        _plant_step(S, Q, P, prof, cells, blades, tau, spike, h)
+        sub += 1
+        Q[Q_SUB] = sub
+        if sub % spt != 0:
+            continue
+        # ---- a 1 ms tick: lateral orbit, drifts, then every frame due now
+        tick = sub // spt
+        t_now = sub * h
+        wb = S[S_W_B]
+        q = wb / P[P_WN]
+        radius = P[P_ECC] * q * q / math.sqrt((1.0 - q * q) ** 2 + (2.0 * P[P_ZETA_L] * q) ** 2)
+        if radius > P[P_CLEAR]:
+            radius = P[P_CLEAR]
+        S[S_LAT_X] = P[P_CX] + radius * math.cos(S[S_TH_B]) + P[P_COMPL] * S[S_FX]
+        S[S_LAT_Y] = P[P_CY] + radius * math.sin(S[S_TH_B]) + P[P_COMPL] * S[S_FY]
+        S[S_DRIFT_FX] += P[P_DR_FX] * tick_s
+        S[S_DRIFT_FY] += P[P_DR_FY] * tick_s
+        S[S_DRIFT_FZ] += P[P_DR_FZ] * tick_s
+        S[S_DRIFT_MZ] += P[P_DR_MZ] * tick_s
+        for d in range(N_DEVICES):
+            if F[d, F_NOISE_FROM] <= t_now < F[d, F_NOISE_TO]:
+                gain[d] = F[d, F_NOISE_GAIN]
+            else:
+                gain[d] = 1.0
+        noise_row = noise[tick_in_chunk]
+        tick_in_chunk += 1
+        for m in range(N_MESSAGES):
+            if tick % periods[m] != 0:
+                continue
+            if m == M_MOTOR:
+                dev = D_MOTOR
+            elif m <= M_DYN_FZMZ:
+                dev = D_DYNO
+            elif m < M_HB0:
+                dev = m - 1
+            else:
+                dev = m - M_HB0
+            _sample_values(m, S, Q, P, noise_row, gain, counters, boot, vals)
+            nd = n_data[m]
+            if nd > 0:
+                if F[dev, F_STUCK_FROM] <= t_now < F[dev, F_STUCK_TO] and held_ok[m] == 1:
+                    for k in range(nd):
+                        vals[k] = held[m, k]
+                else:
+                    for k in range(nd):
+                        held[m, k] = vals[k]
+                    held_ok[m] = 1
+            _pack(buf, n_out, m, vals, LF, LI)
+            out_msg[n_out] = m
+            out_sub[n_out] = sub
+            n_out += 1
+            counters[m] = (counters[m] + 1) % 256
+    return n_out
