@@ -8,6 +8,8 @@ tob_fit:
   model: stribeck_viscous
   speed: bottom                  # bottom | top: which encoder's mean speed is the abscissa
   min_points: 4                  # fewer steps at one WOB than this: no fit for that WOB
+  wob_group_gap_N: 100.0         # without stack numbers, steps whose mean WOB differ by less
+                                 # than this (sorted neighbours) belong to one WOB
   models:
     # T(w) = Tc + (Ts - Tc) exp(-|w/ws|^delta) + b |w|     (Stribeck curve with a viscous term)
     stribeck_viscous:
@@ -61,6 +63,7 @@ stick_slip:
 whirl:
   min_radius_m: 2.0e-5           # mean orbit radius below this: no whirl
   min_coherence: 0.5             # |net orbit angle| / total |orbit angle| below this: no whirl
+  blocks_per_revolution: 32      # the orbit angle is followed on means of 1/32 revolution
   orbit_sign: 1                  # +1: the probes' x->y rotation is the bit's positive rotation
 
 figures:

@@ -6,7 +6,7 @@ expected and what was found.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -32,6 +32,7 @@ class TobFitSettings:
     min_points: int
     parameters: tuple[ParameterSpec, ...]
     constants: dict[str, float]
+    wob_group_gap_N: float = 100.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -63,6 +64,7 @@ class WhirlSettings:
     min_radius_m: float = 2.0e-5
     min_coherence: float = 0.5
     orbit_sign: float = 1.0
+    blocks_per_revolution: int = 32
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,7 +157,8 @@ def _tob_fit(doc: Mapping[str, Any], file: str) -> TobFitSettings:
         if name not in constants:
             raise ConfigError(file, f"tob_fit.models.{model}.constants.{name}", "a number",
                               "nothing")
-    return TobFitSettings(model, speed, min_points, params, constants)
+    gap = _number(section, "wob_group_gap_N", "tob_fit", file, 100.0, positive=True)
+    return TobFitSettings(model, speed, min_points, params, constants, gap)
 
 
 def parse_analysis_config(doc: Any, file: str = "<analysis config>") -> AnalysisConfig:
@@ -208,6 +211,10 @@ def parse_analysis_config(doc: Any, file: str = "<analysis config>") -> Analysis
         min_coherence=_number(wh, "min_coherence", "whirl", file, 0.5),
         orbit_sign=_number(wh, "orbit_sign", "whirl", file, 1.0),
     )
+    blocks = wh.get("blocks_per_revolution", 32)
+    if isinstance(blocks, bool) or not isinstance(blocks, int) or blocks < 4:
+        raise ConfigError(file, "whirl.blocks_per_revolution", "an integer >= 4", blocks)
+    whirl = replace(whirl, blocks_per_revolution=blocks)
     if whirl.orbit_sign not in (1.0, -1.0):
         raise ConfigError(file, "whirl.orbit_sign", "1 or -1", whirl.orbit_sign)
     fig = _section(doc, "figures", file)

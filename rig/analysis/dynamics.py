@@ -78,10 +78,24 @@ class Whirl:
                 "frequency_ratio": self.frequency_ratio, "direction": self.direction}
 
 
+def block_means(x: Array, m: int) -> Array:
+    """Means of consecutive blocks of ``m`` samples (the incomplete last block dropped)."""
+    if m <= 1:
+        return x
+    n = x.size // m
+    return x[: n * m].reshape(n, m).mean(axis=1)
+
+
 def whirl_indicators(x_m: ArrayLike, y_m: ArrayLike, fs_Hz: float, bit_speed_rad_s: float,
                      min_radius_m: float, min_coherence: float,
-                     orbit_sign: float = 1.0) -> Whirl:
-    """Orbit radius about the mean centre and the sense of the orbit relative to the bit."""
+                     orbit_sign: float = 1.0, blocks_per_revolution: int = 32) -> Whirl:
+    """Orbit radius about the mean centre and the sense of the orbit relative to the bit.
+
+    The orbit angle is followed on block means of 1/``blocks_per_revolution`` of a bit
+    revolution (orbits up to half that many times f_rot are followed), so that probe noise,
+    which moves the angle more than a slow orbit does between two samples, averages out.
+    Coherence = |net orbit angle| / total |orbit angle| on those blocks.
+    """
     x = np.asarray(x_m, dtype=float)
     y = np.asarray(y_m, dtype=float)
     keep = np.isfinite(x) & np.isfinite(y)
@@ -90,15 +104,17 @@ def whirl_indicators(x_m: ArrayLike, y_m: ArrayLike, fs_Hz: float, bit_speed_rad
     if x.size < 3:
         return Whirl(nan, nan, nan, nan, 0.0, nan, None, "none")
     cx, cy = float(np.mean(x)), float(np.mean(y))
-    dx, dy = x - cx, y - cy
-    radius = np.hypot(dx, dy)
-    dtheta = np.angle(np.exp(1j * np.diff(np.arctan2(dy, dx))))
+    radius = np.hypot(x - cx, y - cy)
+    f_rot = bit_speed_rad_s / (2 * np.pi)
+    m = int(fs_Hz / (blocks_per_revolution * abs(f_rot))) if abs(f_rot) > 0 else 1
+    m = max(1, min(m, x.size // 8))
+    bx, by = block_means(x, m) - cx, block_means(y, m) - cy
+    dtheta = np.angle(np.exp(1j * np.diff(np.arctan2(by, bx))))
     net = float(np.sum(dtheta))
     total = float(np.sum(np.abs(dtheta)))
     coherence = abs(net) / total if total > 0 else 0.0
-    duration = (x.size - 1) / fs_Hz
-    orbit_f = orbit_sign * net / (2 * np.pi * duration)
-    f_rot = bit_speed_rad_s / (2 * np.pi)
+    duration = (bx.size - 1) * m / fs_Hz
+    orbit_f = orbit_sign * net / (2 * np.pi * duration) if duration > 0 else 0.0
     ratio = float(orbit_f / f_rot) if abs(f_rot) > 0 else None
     r_mean = float(np.mean(radius))
     direction = "none"

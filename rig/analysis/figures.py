@@ -64,6 +64,19 @@ def _mark_lines(ax: Any, f_rot: float, n_blades: int, f_max: float) -> None:
                    label=f"{n_blades} f_rot")
 
 
+def envelope(t: np.ndarray, y: np.ndarray, max_points: int = 2000
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Min/max envelope of a long trace for drawing (keeps the peaks, ~max_points points)."""
+    n = y.size
+    if n <= max_points:
+        return t, y
+    m = int(np.ceil(2 * n / max_points))
+    k = n // m
+    tb = t[: k * m].reshape(k, m)[:, 0]
+    yb = y[: k * m].reshape(k, m)
+    return np.repeat(tb, 2), np.column_stack([yb.min(axis=1), yb.max(axis=1)]).ravel()
+
+
 def step_figure(step: StepAnalysis, n_blades: int, path: Path, dpi: int = 90) -> Path:
     """Fz and Mz time histories and Welch spectra of one step, f_rot and n f_rot marked."""
     plt = _plt()
@@ -71,11 +84,12 @@ def step_figure(step: StepAnalysis, n_blades: int, path: Path, dpi: int = 90) ->
     stats = step.stats
     f_rot = float(stats.get("f_rot_Hz") or 0.0)
     fig, axes = plt.subplots(2, 2, figsize=(9, 5))
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.1, top=0.9, wspace=0.25, hspace=0.25)
     t0 = s["t_dyn"][0] if s["t_dyn"].size else 0.0
     for row, (key, spec, label) in enumerate(
             (("fz", step.fz_spectrum, "Fz (N)"), ("mz", step.mz_spectrum, "Mz (N m)"))):
         ax = axes[row, 0]
-        ax.plot(s["t_dyn"] - t0, s[key], lw=0.4)
+        ax.plot(*envelope(s["t_dyn"] - t0, s[key]), lw=0.4)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
         ax = axes[row, 1]
@@ -95,7 +109,6 @@ def step_figure(step: StepAnalysis, n_blades: int, path: Path, dpi: int = 90) ->
     fig.suptitle(f"step {stats['step']}: WOB {(stats.get('wob_mean_N') or 0) / 1000:.2f} kN, "
                  f"{stats.get('bottom_speed_mean_rpm') or 0:.2f} rpm, "
                  f"{n_blades} f_rot index {idx}", fontsize=9)
-    fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path

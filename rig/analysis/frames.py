@@ -39,6 +39,23 @@ class FrameCollector:
         self._data: dict[int, bytearray] = {}
         self.count = 0
 
+    def add_batch(self, batch: Any) -> None:
+        """Add a structured array of frames (``rig.recording.frame_dtype``: timestamp,
+        arbitration_id, flags, dlc, data), the recording reader's fast path."""
+        from rig.recording import FRAME_FLAGS
+
+        bad = FRAME_FLAGS["is_error_frame"] | FRAME_FLAGS["is_remote_frame"]
+        batch = batch[(batch["flags"] & bad) == 0]
+        ids = batch["arbitration_id"]
+        for arb in np.unique(ids):
+            arb = int(arb)
+            if self._wanted is not None and arb not in self._wanted:
+                continue
+            sel = batch[ids == arb]
+            self._times.setdefault(arb, []).extend(sel["timestamp"].tolist())
+            self._data.setdefault(arb, bytearray()).extend(sel["data"].tobytes())
+            self.count += len(sel)
+
     def add(self, msg: Any) -> None:
         arb = msg.arbitration_id
         if self._wanted is not None and arb not in self._wanted:
@@ -230,9 +247,10 @@ def frames_to_channels(frames: Mapping[int, FrameArrays], db: Any,
 
 
 def window(t: Array, *values: Array, start_s: float, end_s: float) -> tuple[Array, ...]:
-    """The samples with ``start_s <= t <= end_s`` of ``t`` and each of ``values``."""
+    """The samples with ``start_s <= t < end_s`` of ``t`` and each of ``values`` (the TOB
+    runner's half-open averaging window)."""
     if t.size == 0:
         return (t,) + tuple(values)
     i0 = int(np.searchsorted(t, start_s, side="left"))
-    i1 = int(np.searchsorted(t, end_s, side="right"))
+    i1 = int(np.searchsorted(t, end_s, side="left"))
     return (t[i0:i1],) + tuple(v[i0:i1] for v in values)

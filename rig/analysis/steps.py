@@ -130,7 +130,7 @@ def windows_from_command(channels: Channels, settle_fraction: float = 0.5,
 def _mean_std(x: Array) -> tuple[float | None, float | None]:
     if x.size == 0:
         return None, None
-    return float(np.mean(x)), float(np.std(x, ddof=1)) if x.size > 1 else 0.0
+    return float(np.mean(x)), float(np.std(x))       # ddof=0 like the TOB runner
 
 
 def _rate(t: Array) -> float:
@@ -166,7 +166,8 @@ def analyze_step(win: StepWindow, ch: Channels, n_blades: int,
     stick = stick_slip_severity(w_bot, _rate(t_bot), config.stick_slip.smoothing_s,
                                 config.stick_slip.threshold)
     whirl = whirl_indicators(ex, ey, _rate(t_ed), bot_mean or 0.0, config.whirl.min_radius_m,
-                             config.whirl.min_coherence, config.whirl.orbit_sign)
+                             config.whirl.min_coherence, config.whirl.orbit_sign,
+                             config.whirl.blocks_per_revolution)
     stats: dict[str, Any] = {
         "step": win.index,
         "window_source": win.source,
@@ -176,6 +177,7 @@ def analyze_step(win: StepWindow, ch: Channels, n_blades: int,
         "n_disks": win.n_disks,
         "wob_nominal_N": win.wob_nominal_N,
         "speed_cmd_rpm": win.speed_cmd_rpm,
+        "tripped": bool(win.live.get("tripped")) if win.live is not None else None,
         "n_samples_dyn": int(fz.size),
         "wob_mean_N": wob_mean,
         "wob_std_N": wob_std,

@@ -1,0 +1,62 @@
+"""``rig analyze PATH [--out DIR] [--json]``: TOB curves and fits, spectra, the
+regenerative-effect check, stick-slip and whirl indicators from a recording."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("path", help="a recording (.mcap) from rig run tob, rig record, ...")
+    parser.add_argument("--out", metavar="DIR", default=None,
+                        help="folder for the figures (default: <recording>.analysis/ beside it)")
+    parser.add_argument("--json", action="store_true",
+                        help="print the report as JSON on stdout (no progress bar)")
+    parser.add_argument("--config", metavar="FILE", default=None,
+                        help="analysis settings (default: config/analysis.yaml)")
+    parser.add_argument("--blades", type=int, default=None, metavar="N",
+                        help="number of bit blades (default: from the recording's config, "
+                             "else 5)")
+    parser.add_argument("--no-figures", action="store_true", help="skip all figures")
+    parser.add_argument("--no-step-figures", action="store_true",
+                        help="skip the per-step time-history and spectrum figures")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from rig.analysis.config import load_analysis_config
+    from rig.analysis.report import analyze_recording, summary_lines
+    from rig.errors import ConfigError
+
+    config = load_analysis_config(args.config)
+    if args.no_step_figures:
+        config = replace(config, figures=replace(config.figures, steps=False))
+    if args.blades is not None and args.blades < 1:
+        raise ConfigError("--blades", "blades", "an integer >= 1", args.blades)
+    if args.json:
+        report = analyze_recording(args.path, args.out, config, args.blades,
+                                   figures=not args.no_figures)
+        json.dump(report.to_dict(), sys.stdout, indent=1, allow_nan=False)
+        sys.stdout.write("\n")
+        return 0
+    from rich.console import Console
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}"
+                  "/{task.total}"), TimeRemainingColumn(), console=Console(stderr=True),
+                  transient=True) as bar:
+        tasks: dict[str, int] = {}
+
+        def progress(phase: str, done: int, total: int) -> None:
+            if phase not in tasks:
+                tasks[phase] = bar.add_task(phase, total=total)
+            bar.update(tasks[phase], completed=done, total=total)
+
+        report = analyze_recording(args.path, args.out, config, args.blades,
+                                   figures=not args.no_figures, progress=progress)
+    for line in summary_lines(report):
+        print(line)
+    return 0
