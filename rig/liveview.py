@@ -78,6 +78,7 @@ _STYLE: dict[str, tuple[str, tuple[int, int, int]]] = {
     "load/motor_torque": ("motor torque (N m)", (140, 86, 75)),
     "spindle/position": ("spindle position (mm)", (23, 190, 207)),
     "spindle/rop": ("ROP (m/h)", (255, 127, 14)),
+    "speed/command": ("commanded speed (rpm)", (0, 0, 0)),
 }
 _STACK_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
                   (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
@@ -319,6 +320,8 @@ class LiveView:
                 self._orbit.times, self._orbit.values, self._orbit_y = [], [], []
         except Exception as err:  # noqa: BLE001
             self._fail(err)
+
+    flush = send  # the runner's sink API: flush() at step boundaries
 
     # -- columns (live and replay) -----------------------------------------------------------
     def columns(self, entity: str, times_s: Sequence[float] | np.ndarray, values: Sequence[float] | np.ndarray) -> None:

@@ -690,3 +690,52 @@ def _ns(t_s: float) -> int:
         return max(0, int(round(t_s * 1e9)))
     except (OverflowError, ValueError):
         return 0
+
+
+def record_session(
+    session: Any,
+    path: str | os.PathLike[str],
+    *,
+    protocol: Mapping[str, Any] | None = None,
+    operator_name: str | None = None,
+    bit: str = "",
+    rock: str = "",
+    notes: str = "",
+    attachments: Iterable[str | os.PathLike[str]] = (),
+    **recorder_kwargs: Any,
+) -> Recorder:
+    """A :class:`Recorder` wired to a :class:`rig.session.Session`.
+
+    Writes the ``rig``, ``session``, ``software`` (and ``protocol`` if given) metadata,
+    attaches the rig config, its DBC and ``attachments`` (e.g. the protocol file), adds the
+    recorder as a listener of every frame (received and sent) and subscribes it to every
+    driver's samples. The session stops (closes) the recorder when it closes.
+    """
+    config = session.config
+    metadata: dict[str, Mapping[str, Any]] = {
+        "rig": {
+            "rig": config.rig,
+            "config": str(config.path),
+            "dbc": str(config.dbc_path),
+            "bus": session.spec,
+            "mode": getattr(session, "mode", ""),
+            "devices": list(config.devices),
+        },
+        "session": session_metadata(bus=session.spec, operator_name=operator_name, bit=bit,
+                                    rock=rock, notes=notes),
+        "software": software_metadata(),
+    }
+    if protocol is not None:
+        metadata["protocol"] = protocol
+    files: dict[str, str | os.PathLike[str]] = {Path(config.path).name: config.path,
+                                               Path(config.dbc_path).name: config.dbc_path}
+    for extra in attachments:
+        files.setdefault(Path(extra).name, extra)
+    recorder = Recorder(path, metadata=metadata, attachments=files, **recorder_kwargs)
+    try:
+        session.add_listener(recorder)
+        recorder.subscribe_drivers(dict(session.drivers.drivers))
+    except BaseException:
+        recorder.close()
+        raise
+    return recorder

@@ -1,0 +1,354 @@
+"""Replaying a recording: to the rerun viewer / an .rrd file, or back onto a CAN bus.
+
+To rerun: the raw frames are read in batches (``RecordingReader.frame_batches``), decoded for
+all frames of a time window at once with the analysis layer's vectorised DBC decoder
+(``rig.analysis.frames``, calibration from the rig config attached to the recording, else
+``config/rig.yaml``), and sent with ``rr.send_columns`` to the same entities as the live view
+(:mod:`rig.liveview`); run events and step results come from ``/events`` and
+``/results/steps``. A recording without raw frames is shown from its ``/devices/*`` channels.
+A recording without our metadata or attachments still replays (default config and DBC).
+
+To a bus (``replay_to_bus``): the raw frames with their original relative timing, like
+``canplayer``. Actuator frames (the DBC messages the host sends, i.e. ``MOTOR_CMD``) are
+refused (not sent, counted) unless ``allow_actuation=True``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from rig.errors import RecordingError
+from rig.recording import (
+    DEVICE_TOPIC_PREFIX,
+    EVENTS_TOPIC,
+    STEPS_TOPIC,
+    RecordingReader,
+    array_to_messages,
+    open_recording,
+)
+
+log = logging.getLogger(__name__)
+
+#: seconds of recording decoded at once (bounds memory for long sessions)
+WINDOW_S = 30.0
+HOST_NODE = "HOST"
+
+
+@dataclass
+class ReplayReport:
+    """What a replay did."""
+
+    frames: int = 0
+    refused_actuator_frames: int = 0
+    points: dict[str, int] = field(default_factory=dict)
+    events: int = 0
+    steps: int = 0
+    recording_s: float = 0.0
+    wall_s: float = 0.0
+
+    @property
+    def speedup(self) -> float:
+        """Recording seconds replayed per wall second."""
+        return self.recording_s / self.wall_s if self.wall_s > 0 else math.inf
+
+
+def recording_config(rec: RecordingReader) -> tuple[Any, Any]:
+    """``(rig_config_raw, cantools_db)`` as used for the recording.
+
+    From the recording's attachments (the rig YAML and the DBC) when present, else the
+    project's ``config/rig.yaml`` and the DBC it names.
+    """
+    from rig.config import load_dbc, load_rig_config, parse_rig_config
+
+    attachments = rec.attachments()
+    yaml_name = next((n for n in attachments if n.endswith((".yaml", ".yml")) and "rig" in n), None)
+    dbc_name = next((n for n in attachments if n.lower().endswith(".dbc")), None)
+    if yaml_name is None or dbc_name is None:
+        default = load_rig_config()
+    with tempfile.TemporaryDirectory() as tmp:
+        if dbc_name is not None:
+            dbc_path = Path(tmp) / dbc_name
+            dbc_path.write_bytes(attachments[dbc_name])
+            db = load_dbc(dbc_path)
+        else:
+            db = default.load_dbc()
+        if yaml_name is not None:
+            import yaml
+
+            try:
+                raw = yaml.safe_load(attachments[yaml_name].decode())
+                if dbc_name is not None:
+                    raw = dict(raw)
+                    raw["dbc"] = str(dbc_path)
+                    raw = parse_rig_config(raw, f"{rec.path}:{yaml_name}", check_dbc=False).raw
+            except Exception as err:  # noqa: BLE001 - fall back to the project's config
+                log.warning("%s: attached %s unusable (%s); using config/rig.yaml", rec.path, yaml_name, err)
+                raw = load_rig_config().raw
+        else:
+            raw = default.raw
+    return raw, db
+
+
+def actuator_ids(db: Any) -> set[int]:
+    """Frame ids the host sends to actuators (DBC messages whose sender is HOST)."""
+    return {m.frame_id for m in db.messages if HOST_NODE in (m.senders or [])}
+
+
+def _decimate(n: int, rate_hz: float, display_hz: float | None) -> slice:
+    if not display_hz or not math.isfinite(rate_hz) or rate_hz <= display_hz:
+        return slice(None)
+    return slice(None, None, max(1, int(round(rate_hz / display_hz))))
+
+
+def _rate(t: np.ndarray) -> float:
+    return 1.0 / float(np.median(np.diff(t))) if t.size > 2 else math.inf
+
+
+def _rop_m_per_h(t: np.ndarray, position_m: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+    if t.size < 3:
+        return t[:0], t[:0]
+    n = max(1, int(round(window_s * _rate(t))))
+    if t.size <= n:
+        return t[:0], t[:0]
+    dt = t[n:] - t[:-n]
+    ok = dt > 0
+    return t[n:][ok], ((position_m[n:] - position_m[:-n])[ok] / dt[ok]) * 3600.0
+
+
+def _send_channels(view: Any, ch: Any, display_hz: float | None, report: ReplayReport) -> None:
+    from rig.liveview import ORBIT_ENTITY, ROP_ENTITY, ROP_WINDOW_S, RPM_PER_RAD_S
+
+    series = (
+        ("speed/top", ch.top_t_s, ch.top_speed_rad_s, RPM_PER_RAD_S),
+        ("speed/bottom", ch.bottom_t_s, ch.bottom_speed_rad_s, RPM_PER_RAD_S),
+        ("speed/command", ch.cmd_t_s, ch.cmd_speed_rpm, 1.0),
+        ("load/tob", ch.dyn_t_s, ch.mz_Nm, 1.0),
+        ("load/wob", ch.dyn_t_s, ch.fz_N, 1e-3),
+        ("spindle/position", ch.lvdt_t_s, ch.lvdt_position_m, 1e3),
+    )
+    for entity, t, values, scale in series:
+        if t.size:
+            sel = _decimate(t.size, _rate(t), display_hz)
+            view.columns(entity, t[sel], values[sel] * scale)
+            report.points[entity] = report.points.get(entity, 0) + len(t[sel])
+    t_rop, rop = _rop_m_per_h(ch.lvdt_t_s, ch.lvdt_position_m, ROP_WINDOW_S)
+    if t_rop.size:
+        view.columns(ROP_ENTITY, t_rop, rop)
+        report.points[ROP_ENTITY] = report.points.get(ROP_ENTITY, 0) + t_rop.size
+    if ch.eddy_t_s.size:
+        sel = _decimate(ch.eddy_t_s.size, _rate(ch.eddy_t_s), display_hz)
+        view.orbit(ch.eddy_t_s[sel], ch.eddy_x_m[sel] * 1e3, ch.eddy_y_m[sel] * 1e3)
+        report.points[ORBIT_ENTITY] = report.points.get(ORBIT_ENTITY, 0) + len(ch.eddy_t_s[sel])
+
+
+def _windows(rec: RecordingReader, lo: float | None, hi: float | None) -> Iterator[list[np.ndarray]]:
+    """Frame batches grouped into windows of about WINDOW_S seconds of recording."""
+    group: list[np.ndarray] = []
+    window_end: float | None = None
+    for batch in rec.frame_batches(lo, hi):
+        if window_end is None:
+            window_end = float(batch["timestamp"][0]) + WINDOW_S
+        group.append(batch)
+        if float(batch["timestamp"][-1]) >= window_end:
+            yield group
+            group, window_end = [], None
+    if group:
+        yield group
+
+
+def _time_bounds(rec: RecordingReader, start_s: float | None, end_s: float | None) -> tuple[float, float | None, float | None]:
+    t0 = rec.time_range_ns()[0] / 1e9
+    lo = None if start_s is None else t0 + start_s
+    hi = None if end_s is None else t0 + end_s
+    return t0, lo, hi
+
+
+def replay_to_view(
+    path: str | os.PathLike[str],
+    view: Any,
+    *,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    speed: float | None = None,
+    display_rate_hz: float | None = 500.0,
+) -> ReplayReport:
+    """Send a recording to a :class:`rig.liveview.LiveView` (any sink).
+
+    ``start_s``/``end_s``: seconds from the start of the recording. ``speed``: None = as fast
+    as possible (for ``--rrd``); else the recording's seconds per wall second, paced in slices
+    of 0.1 s of recording.
+    """
+    from rig.analysis.frames import FrameCollector, frames_to_channels
+
+    wall0 = time.monotonic()
+    report = ReplayReport()
+    with open_recording(path) as rec:
+        t0, lo, hi = _time_bounds(rec, start_s, end_s)
+        first_t: float | None = None
+        last_t: float | None = None
+        if rec.has_frames():
+            raw, db = recording_config(rec)
+            for group in _windows(rec, lo, hi):
+                g0 = float(group[0]["timestamp"][0])
+                first_t = g0 if first_t is None else first_t
+                last_t = float(group[-1]["timestamp"][-1])
+                slices = [group] if speed is None else _slices(group, 0.1)
+                for piece in slices:
+                    collector = FrameCollector()
+                    for batch in piece:
+                        collector.add_batch(batch)
+                    report.frames += sum(len(b) for b in piece)
+                    if speed is not None:
+                        _pace(wall0, float(piece[0]["timestamp"][0]) - first_t, speed)
+                    channels = frames_to_channels(collector.arrays(), db, raw, file=f"{path}: rig config")
+                    _send_channels(view, channels, display_rate_hz, report)
+        else:
+            first_t, last_t = _replay_device_channels(rec, view, lo, hi, display_rate_hz, report)
+        _replay_events(rec, view, lo, hi, report)
+    view.send()
+    report.wall_s = time.monotonic() - wall0
+    if first_t is not None and last_t is not None:
+        report.recording_s = last_t - first_t
+    return report
+
+
+def _slices(group: list[np.ndarray], dt_s: float) -> list[list[np.ndarray]]:
+    frames = np.concatenate(group)
+    t = frames["timestamp"]
+    edges = np.arange(t[0], t[-1] + dt_s, dt_s)
+    idx = np.searchsorted(t, edges[1:], side="left")
+    return [[part] for part in np.split(frames, idx) if len(part)]
+
+
+def _pace(wall0: float, recording_elapsed_s: float, speed: float) -> None:
+    if not speed or not math.isfinite(speed):
+        return
+    due = wall0 + recording_elapsed_s / speed
+    delay = due - time.monotonic()
+    if delay > 0:
+        time.sleep(delay)
+
+
+def _replay_device_channels(rec: RecordingReader, view: Any, lo: float | None, hi: float | None,
+                            display_hz: float | None, report: ReplayReport) -> tuple[float | None, float | None]:
+    """No raw frames: show the decoded ``/devices/*`` channels (slower, JSON)."""
+    from rig.liveview import ORBIT_DEVICE, ORBIT_ENTITY, SERIES
+
+    first: float | None = None
+    last: float | None = None
+    for topic in rec.device_topics():
+        device = topic[len(DEVICE_TOPIC_PREFIX):]
+        wanted = SERIES.get(device, ())
+        if not wanted and device != ORBIT_DEVICE:
+            continue
+        rows = [m for _, batch in rec.message_batches(topic) for m in batch]
+        t = np.array([r.get("t_s", math.nan) for r in rows], dtype=float)
+        keep = np.isfinite(t)
+        if lo is not None:
+            keep &= t >= lo
+        if hi is not None:
+            keep &= t <= hi
+        t = t[keep]
+        if not t.size:
+            continue
+        first = float(t[0]) if first is None else min(first, float(t[0]))
+        last = float(t[-1]) if last is None else max(last, float(t[-1]))
+        sel = _decimate(t.size, _rate(t), display_hz)
+        kept_rows = [r for r, k in zip(rows, keep) if k]
+
+        def column(name: str) -> np.ndarray:
+            return np.array([math.nan if r.get(name) is None else r[name] for r in kept_rows], dtype=float)
+
+        for entity, name, scale in wanted:
+            view.columns(entity, t[sel], column(name)[sel] * scale)
+            report.points[entity] = report.points.get(entity, 0) + len(t[sel])
+        if device == ORBIT_DEVICE:
+            view.orbit(t[sel], column("x_m")[sel] * 1e3, column("y_m")[sel] * 1e3)
+            report.points[ORBIT_ENTITY] = report.points.get(ORBIT_ENTITY, 0) + len(t[sel])
+    return first, last
+
+
+def _replay_events(rec: RecordingReader, view: Any, lo: float | None, hi: float | None,
+                   report: ReplayReport) -> None:
+    def inside(t: Any) -> bool:
+        if not isinstance(t, (int, float)):
+            return True
+        return (lo is None or t >= lo) and (hi is None or t <= hi)
+
+    if EVENTS_TOPIC in rec.channels:
+        for _, event in rec.messages(EVENTS_TOPIC):
+            if not inside(event.get("t_s")):
+                continue
+            fields = {k: v for k, v in event.items() if k not in ("kind", "t_s")}
+            view.event(str(event.get("kind", "?")), event.get("t_s"), **fields)
+            report.events += 1
+    if STEPS_TOPIC in rec.channels:
+        for _, result in rec.messages(STEPS_TOPIC):
+            if not inside(result.get("window_end_s")):
+                continue
+            view.step_result(result)
+            report.steps += 1
+
+
+def replay_to_bus(
+    path: str | os.PathLike[str],
+    bus: Any,
+    *,
+    start_s: float | None = None,
+    end_s: float | None = None,
+    speed: float = 1.0,
+    allow_actuation: bool = False,
+    db: Any = None,
+) -> ReplayReport:
+    """Send the raw frames of a recording onto ``bus`` with their original relative timing.
+
+    ``speed`` > 1 replays faster (``inf``: no waiting). Actuator frames (see
+    :func:`actuator_ids`) are not sent unless ``allow_actuation``; they are counted in
+    ``refused_actuator_frames``.
+    """
+    import can
+
+    if not (speed > 0):
+        raise RecordingError(f"replay: --speed must be > 0, found {speed}")
+    report = ReplayReport()
+    wall0 = time.monotonic()
+    with open_recording(path) as rec:
+        if not rec.has_frames():
+            raise RecordingError(f"{rec.path}: no raw frames to replay (channel /can/raw is missing)")
+        if db is None:
+            _, db = recording_config(rec)
+        refused = set() if allow_actuation else actuator_ids(db)
+        _, lo, hi = _time_bounds(rec, start_s, end_s)
+        first: float | None = None
+        last = 0.0
+        for batch in rec.frame_batches(lo, hi):
+            if refused:
+                mask = np.isin(batch["arbitration_id"], list(refused)) & ((batch["flags"] & 0x01) == 0)
+                report.refused_actuator_frames += int(mask.sum())
+                batch = batch[~mask]
+                if not len(batch):
+                    continue
+            for msg in array_to_messages(batch):
+                if first is None:
+                    first = msg.timestamp
+                last = msg.timestamp
+                _pace(wall0, msg.timestamp - first, speed)
+                try:
+                    bus.send(msg)
+                except can.CanError as err:
+                    raise RecordingError(f"replay: sending frame {report.frames + 1} "
+                                         f"(0x{msg.arbitration_id:X}) failed: {err}") from err
+                report.frames += 1
+        report.recording_s = 0.0 if first is None else last - first
+    report.wall_s = time.monotonic() - wall0
+    return report
+
