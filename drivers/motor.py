@@ -106,7 +106,8 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         self.command_period_s: float = self._cmd_codec.period_s or 0.02
         self.command = MotorCommand(accel_rpm_per_s=self.accel_limit_rpm_per_s)
         self.heartbeat_counter = 0
-        self.mode: str | None = None  # None (nothing sent yet), "realtime", "accelerated"
+        #: None (nothing sent yet), "realtime", "accelerated" or "suspended"
+        self.mode: str | None = None
         self._lock = threading.RLock()
         self._task: Any = None
         self._next_due_index = 0
@@ -114,6 +115,8 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         self._dirty = False
         self._sent_listeners: list[Callable[[can.Message], None]] = []
         self.frames_sent = 0
+        self._suspended = False
+        self._last_poll_s: float | None = None
 
     def _find_cmd_signals(self) -> list[str]:
         from drivers.base import find_signals
@@ -192,8 +195,10 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
             raise DriverError(f"{self.name}: driver is closed")
         with self._lock:
             self.command = replace(self.command, **fields)
-            if self.mode == "realtime" or (urgent and self.mode is None):
+            if self.mode == "realtime" or (urgent and self.mode in (None, "suspended")):
                 self._send_command(None)
+            elif urgent:  # accelerated: stamped with the last poll's sim time
+                self._send_command(self._last_poll_s)
             else:
                 self._dirty = True  # accelerated: goes out at the next poll()
 
@@ -284,6 +289,20 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
             task.on_error = self._periodic_error
             self._task = task
 
+    def suspend_heartbeat(self) -> None:
+        """Stop sending MOTOR_CMD (the drive's watchdog then stops it): for watchdog tests.
+
+        Afterwards only a quick stop and the final zero command of close() are sent. Not
+        undone (make a new driver).
+        """
+        with self._lock:
+            self._suspended = True
+            if self._task is not None:
+                self._task.stop()
+                self._task = None
+            if self.mode == "realtime":
+                self.mode = "suspended"
+
     def _roll_heartbeat(self, msg: can.Message) -> None:
         with self._lock:
             self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFF
@@ -308,11 +327,12 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         sent at once. After a long pause one frame is sent, not the backlog.
         """
         with self._lock:
-            if self._closed:
+            if self._closed or self._suspended:
                 return 0
             if self.mode == "realtime":
                 raise DriverError(f"{self.name}: heartbeat runs in real time (send_periodic)")
             self.mode = "accelerated"
+            self._last_poll_s = now_s
             if self._t0_s is None:
                 self._t0_s = now_s
                 self._next_due_index = 0
