@@ -1,0 +1,502 @@
+"""Time-domain simulation of the drill-string model through stick-slip and bit-bounce.
+
+The model is the general one of ``sim.model.params`` (all terms of the seed's Eqs 6-9) with
+the blade angles as a parameter: n equal angles is the uniform model, unequal angles the
+seed's non-uniform model (Eq 22 with the axial spring and both dampings kept).
+
+Scheme (what MODEL.md calls "what is hard")
+-------------------------------------------
+* Bottom-hole profile in angle. The rock surface is kept on a uniform grid of rock angle
+  (``profile_points`` per revolution): at each grid angle the deepest axial position any blade
+  has cut there, with its slope in angle; it is read with cubic Hermite interpolation. A blade
+  at bit angle phi + theta_j cuts d_j = x - surface ahead of it, so the state-dependent delay
+  of Eq 9 becomes a constant angle per blade (the blade spacing) and needs no root finding.
+  When a blade passes a grid angle it writes the bit's position there, located inside the
+  time step by cubic Hermite interpolation of (phi, x) in time, but only if that is deeper
+  than what is there: the profile remembers the deepest cut, and a blade that has lifted off
+  (d_j < 0) cuts nothing. Backward rotation writes nothing. While the bit sticks the profile
+  is frozen.
+* Cutting off when the depth of cut is negative: the forces use sum_j max(d_j, 0); a bit with
+  no blade below the surface is off bottom (bit-bounce) and feels no rock force at all.
+* Set-valued (Karnopp-type) stick. At exactly phi' = 0 the torque on bit is whatever holds the
+  bit, within [-tf*f, d + tf*f] (cutting plus wear-flat friction, f the wear-flat load
+  fraction); outside that range the bit breaks away. When phi' changes sign during a step it
+  is set to exactly 0 if the torque at rest lies inside the static range (capture). The same
+  holds axially for the wear-flat friction H(x') of Eq 6 while cutting: at x' = 0 the friction
+  force is set-valued in [0, wf].
+* No penetration without rotation: while the bit does not rotate forward it cuts nothing, and
+  in contact with the rock it cannot move down (the rock takes any downward load; a downward
+  velocity is stopped, inelastically, when rotation stops). It can lift off.
+* Integration: classical RK4 with a fixed step ``dt`` (dimensionless time, time kept as an
+  integer number of steps). The right-hand side is evaluated with the switch states it sees;
+  switches (stick/slip, contact/lift-off, friction on/off) are resolved to within one step by
+  the capture rule above, so the method is 4th order in smooth drilling and first order in
+  dt at each switch. ``DEFAULT_DT`` = 0.005 resolves stick-slip and bit-bounce at Table 1's
+  parameters (the torsional period is 2 pi, a blade passage 2 pi/(n omega0) ~ 0.2 at the
+  seed's points); the convergence test halves it.
+
+Two drivers: :func:`simulate` (batch, run to a time, returns a :class:`SimulationResult`) and
+:class:`DrillStringSimulator` (explicit state, ``advance(dt, top_speed=..., hook_load=...)``
+with inputs changing between calls: the rig loop).
+
+Initial condition: steady drilling at (omega0, v) (x = v0 tau + offset, phi = omega0 tau +
+offset, the profile left by steady drilling) plus a perturbation: a number P sets
+phi'(0) = omega0 (1 + P); a 4-sequence adds (dx, dx', dphi, dphi') to (x, x', phi, phi').
+
+Bit-rock interaction in physical units
+--------------------------------------
+:class:`BitRockInteraction` gives the same profile and cutting/friction law in SI units for a
+rig-scale plant (``sim.rig``)::
+
+    bri = BitRockInteraction(radius_m, blade_angles_rad, eps_Pa, xi, sigma_Pa, wear_flat_m,
+                             mu, gamma=1.0, profile_points=512)
+    bri.reset(phi_rad=0.0, u_m=0.0, depth_per_rev_m=0.0)   # flat or steady helical bottom
+    f = bri.step(phi_rad, phid_rad_s, u_m, ud_m_s, dt_s=None)  # once per plant step
+    f.wob_N, f.tob_Nm, f.tob_static_max_Nm, f.depth_of_cut_m (per blade), f.in_contact
+
+``u_m`` is the bit's axial position, positive downward (into the rock); ``phi_rad`` the
+unwrapped bit angle, positive forward. ``step`` first lets the blades cut what they passed
+since the previous call (Hermite in time when ``dt_s`` is given, else linear), then returns
+the rock's reaction at the given state: ``wob_N`` > 0 pushes the bit up, ``tob_Nm`` > 0
+resists forward rotation. Rotating forward: W = xi a eps d + Wf, T = a^2 eps d / 2 +
+mu gamma a Wf / 2, with d = sum of positive blade depths and Wf = sigma a l while in contact
+and not moving up (H(U') of Eq 6). Not rotating forward there is no cutting: at phid == 0
+``tob_Nm`` is 0 and the plant decides stick with ``tob_static_max_Nm`` (the breakaway
+torque); rotating backward ``tob_Nm`` = -mu gamma a Wf / 2. No penetration without rotation
+is the plant's constraint (``in_contact`` tells it when it applies).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from sim.model.params import ModelParams
+
+DEFAULT_DT = 0.005
+DEFAULT_PROFILE_POINTS = 512
+DEFAULT_MAX_SAMPLES = 200_000
+
+SAMPLE_COLUMNS = ("x", "xd", "phi", "phid", "depth_of_cut", "stick", "bounce", "wob", "tob")
+
+
+def _kernel() -> Any:
+    from sim.model import _kernel
+
+    return _kernel
+
+
+def _check_profile_points(points: int) -> None:
+    if not (isinstance(points, int) and points >= 8 and points & (points - 1) == 0):
+        raise ValueError(f"profile_points: expected a power of two >= 8, found {points!r}")
+
+
+def _perturbation(perturb: float | Sequence[float]) -> tuple[float, float, float, float, float]:
+    """(relative phi' factor, dx, dx', dphi, dphi')."""
+    if isinstance(perturb, (int, float)):
+        if not math.isfinite(perturb):
+            raise ValueError(f"perturb: expected a finite number, found {perturb!r}")
+        return (float(perturb), 0.0, 0.0, 0.0, 0.0)
+    values = [float(p) for p in perturb]
+    if len(values) != 4 or not all(math.isfinite(p) for p in values):
+        raise ValueError(f"perturb: expected a number or 4 offsets (dx, dx', dphi, dphi'), found {perturb!r}")
+    return (0.0, values[0], values[1], values[2], values[3])
+
+
+class DrillStringSimulator:
+    """The model with explicit state, advanced by fixed RK4 steps (see the module docstring).
+
+    Inputs (dimensionless, changeable between calls to :meth:`advance`): ``top_speed`` (the
+    top's angular speed, omega0 at the start), ``hook_load`` (the static downward load w0 on
+    the string: weight less hook load; steady drilling at v needs ``model.steady_load(v)``)
+    and ``top_axial_speed`` (the top's descent rate, v0 = v omega0 at the start).
+    """
+
+    def __init__(
+        self,
+        model: ModelParams,
+        omega0: float,
+        v: float,
+        dt: float = DEFAULT_DT,
+        perturb: float | Sequence[float] = 0.0,
+        profile_points: int = DEFAULT_PROFILE_POINTS,
+    ) -> None:
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt: expected a step > 0, found {dt!r}")
+        if not (omega0 > 0 and math.isfinite(omega0)):
+            raise ValueError(f"omega0: expected a speed > 0, found {omega0!r}")
+        if not (v >= 0 and math.isfinite(v)):
+            raise ValueError(f"v: expected v >= 0, found {v!r}")
+        _check_profile_points(profile_points)
+        k = _kernel()
+        self._k = k
+        self.model = model
+        self.omega0 = float(omega0)
+        self.v = float(v)
+        self.dt = float(dt)
+        n = model.n
+        # blade j trails blade j-1 by alpha_j; blade 0 trails the last one by alpha_0
+        theta = np.zeros(n)
+        for j in range(1, n):
+            theta[j] = theta[j - 1] - model.blade_angles_rad[j]
+        self._theta = theta
+        self._h = 2.0 * math.pi / profile_points
+        self._prof_v = np.zeros(profile_points)
+        self._prof_s = np.zeros(profile_points)
+        self._kidx = np.zeros(n, dtype=np.int64)
+        self._old_v = np.zeros(n)
+        self._old_s = np.zeros(n)
+        par = np.zeros(k.NPAR)
+        par[k.P_BETA] = model.beta
+        par[k.P_PSI] = model.psi
+        par[k.P_ZETA] = model.zeta
+        par[k.P_KAPPA] = model.kappa
+        par[k.P_WF] = model.wear_flat_force
+        par[k.P_TF] = model.wear_flat_torque
+        par[k.P_H] = self._h
+        v0 = self.v * self.omega0
+        par[k.P_TOP_SPEED] = self.omega0
+        par[k.P_LOAD] = model.steady_load(self.v)
+        par[k.P_TOP_V] = v0
+        self._par = par
+        # steady drilling: spring offsets balance damping and the steady bit forces
+        x_s = -2.0 * model.zeta * v0 / model.beta
+        phi_s = -(2.0 * model.kappa * self.omega0 + model.steady_torque(self.v))
+        k.steady_profile(x_s, phi_s, self.v, theta, self._kidx, self._old_v, self._old_s,
+                         self._prof_v, self._prof_s, self._h)
+        rel, dx, dxd, dphi, dphid = _perturbation(perturb)
+        self._y = np.array([x_s + dx, v0 + dxd, phi_s + dphi, self.omega0 * (1.0 + rel) + dphid,
+                            0.0, 0.0])
+        self._reseat_blades()
+        self._steps = 0
+        self._odd_time = 0.0
+        self._stats = self._fresh_stats()
+        self._no_samples = np.zeros((0, len(SAMPLE_COLUMNS)))
+
+    def _reseat_blades(self) -> None:
+        """Put the blades where the bit angle now is, without cutting (an angle jump).
+
+        A blade moved forward sees the surface its predecessor left; moved back, the deeper
+        surface it cut itself.
+        """
+        mask = self._prof_v.shape[0] - 1
+        for j in range(self.model.n):
+            k_new = math.floor((self._y[2] + self._theta[j]) / self._h)
+            if k_new != self._kidx[j]:
+                self._kidx[j] = k_new
+                self._old_v[j] = self._prof_v[k_new & mask]
+                self._old_s[j] = self._prof_s[k_new & mask]
+
+    def _fresh_stats(self) -> np.ndarray:
+        st = np.zeros(self._k.NSTATS)
+        st[self._k.S_FIRST_MIN] = st[self._k.S_LAST_MIN] = np.inf
+        st[self._k.S_FIRST_MAX] = st[self._k.S_LAST_MAX] = -np.inf
+        return st
+
+    # ----------------------------------------------------------------- state
+    @property
+    def time(self) -> float:
+        """Dimensionless time since the start."""
+        return self._steps * self.dt + self._odd_time
+
+    @property
+    def state(self) -> np.ndarray:
+        """Copy of (x, x', phi, phi')."""
+        return self._y[:4].copy()
+
+    @property
+    def stuck(self) -> bool:
+        """True while the bit sticks (phi' exactly 0)."""
+        return bool(self._y[3] == 0.0)
+
+    def blade_depths(self) -> np.ndarray:
+        """Depth of cut of each blade now (negative: above the surface)."""
+        out = np.empty(self.model.n)
+        self._k.blade_depths(self._y[0], self._y[2], self._theta, self._kidx, self._old_v,
+                             self._old_s, self._prof_v, self._prof_s, self._h, out)
+        return out
+
+    @property
+    def depth_of_cut(self) -> float:
+        """Total depth of cut now, sum of the positive blade depths."""
+        d = self.blade_depths()
+        return float(d[d > 0].sum())
+
+    @property
+    def in_contact(self) -> bool:
+        """True when at least one blade is below the rock surface."""
+        return bool((self.blade_depths() > 0).any())
+
+    @property
+    def profile(self) -> np.ndarray:
+        """Copy of the bottom-hole profile (deepest cut per grid angle)."""
+        return self._prof_v.copy()
+
+    # --------------------------------------------------------------- driving
+    def set_inputs(self, top_speed: float | None = None, hook_load: float | None = None,
+                   top_axial_speed: float | None = None) -> None:
+        """Change the inputs (they hold until changed again)."""
+        k = self._k
+        if top_speed is not None:
+            self._par[k.P_TOP_SPEED] = top_speed
+        if hook_load is not None:
+            self._par[k.P_LOAD] = hook_load
+        if top_axial_speed is not None:
+            self._par[k.P_TOP_V] = top_axial_speed
+
+    def advance(self, dt: float, top_speed: float | None = None, hook_load: float | None = None,
+                top_axial_speed: float | None = None) -> np.ndarray:
+        """Advance by ``dt`` (dimensionless) with the given inputs; returns (x, x', phi, phi').
+
+        ``dt`` is covered by whole steps of the simulator's ``dt`` when it is a multiple of it,
+        else by ``ceil(dt / self.dt)`` equal shorter steps.
+        """
+        if top_speed is not None or hook_load is not None or top_axial_speed is not None:
+            self.set_inputs(top_speed, hook_load, top_axial_speed)
+        ratio = dt / self.dt
+        nsteps = round(ratio)
+        if nsteps >= 1 and abs(ratio - nsteps) <= 1e-9 * ratio:
+            step = self.dt
+            self._steps += nsteps
+        else:
+            nsteps = max(1, math.ceil(ratio))
+            step = dt / nsteps
+            self._odd_time += dt
+        self._run(step, nsteps, 0, self._no_samples, 0, 0)
+        return self._y[:4]
+
+    def _run(self, step: float, nsteps: int, sample_every: int, samples: np.ndarray,
+             first_end: int, last_start: int) -> int:
+        return int(self._k.run_steps(self._y, self._par, self._theta, self._kidx, self._old_v,
+                                     self._old_s, self._prof_v, self._prof_s, step, nsteps,
+                                     sample_every, samples, self._stats, first_end, last_start))
+
+
+@dataclass
+class SimulationResult:
+    """Time histories of a batch simulation (dimensionless), sampled every ``sample_dt``.
+
+    ``stick_fraction`` and ``bounce_fraction`` count every step; the amplitudes are half the
+    peak-to-peak of phi'/omega0 over every step of the first and the last 10 % of the run.
+    """
+
+    omega0: float
+    v: float
+    duration: float
+    dt: float
+    tau: np.ndarray
+    x: np.ndarray
+    xd: np.ndarray
+    phi: np.ndarray
+    phid: np.ndarray
+    depth_of_cut: np.ndarray
+    stick: np.ndarray
+    bounce: np.ndarray
+    wob: np.ndarray
+    tob: np.ndarray
+    stick_fraction: float
+    bounce_fraction: float
+    amplitude_first: float
+    amplitude_last: float
+    steps: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def samples(self) -> int:
+        return int(self.tau.shape[0])
+
+    def summary(self) -> dict[str, float | int]:
+        """The JSON summary of ``rig simulate``."""
+        return {
+            "duration": self.duration,
+            "samples": self.samples,
+            "stick_fraction": self.stick_fraction,
+            "bounce_fraction": self.bounce_fraction,
+            "amplitude_first": self.amplitude_first,
+            "amplitude_last": self.amplitude_last,
+        }
+
+    def write_csv(self, path: str | Path) -> None:
+        """Write the time histories with a header line."""
+        cols = ["tau", "x", "xd", "phi", "phid", "depth_of_cut", "stick", "bounce", "wob", "tob"]
+        data = np.column_stack([self.tau, self.x, self.xd, self.phi, self.phid,
+                                self.depth_of_cut, self.stick, self.bounce, self.wob, self.tob])
+        fmt = ["%.10g"] * 6 + ["%d", "%d"] + ["%.10g"] * 2
+        np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt=fmt)
+
+
+def simulate(
+    model: ModelParams,
+    omega0: float,
+    v: float,
+    duration: float,
+    dt: float = DEFAULT_DT,
+    perturb: float | Sequence[float] = 0.01,
+    sample_dt: float | None = None,
+    max_samples: int = DEFAULT_MAX_SAMPLES,
+    profile_points: int = DEFAULT_PROFILE_POINTS,
+    progress: Callable[[float], None] | None = None,
+) -> SimulationResult:
+    """Simulate from steady drilling plus ``perturb`` for ``duration`` (dimensionless time).
+
+    Samples are taken every ``sample_dt`` (rounded to whole steps; default: every step, or
+    fewer so that at most ``max_samples`` are kept). ``progress(fraction)`` is called between
+    chunks of the run.
+    """
+    if not (duration > 0 and math.isfinite(duration)):
+        raise ValueError(f"duration: expected a time > 0, found {duration!r}")
+    sim = DrillStringSimulator(model, omega0, v, dt=dt, perturb=perturb,
+                               profile_points=profile_points)
+    nsteps = max(1, round(duration / dt))
+    if sample_dt is None:
+        every = max(1, math.ceil(nsteps / max(1, max_samples)))
+    else:
+        every = max(1, round(sample_dt / dt))
+    nsamples = math.ceil(nsteps / every)
+    samples = np.empty((nsamples, len(SAMPLE_COLUMNS)))
+    window = max(1, nsteps // 10)
+    first_end, last_start = window, nsteps - window
+    chunks = 1 if progress is None else max(1, min(50, nsteps // 200_000))
+    per_chunk = math.ceil(math.ceil(nsteps / chunks) / every) * every
+    done = written = 0
+    while done < nsteps:
+        todo = min(per_chunk, nsteps - done)
+        written += sim._run(dt, todo, every, samples[written:], first_end - done,
+                            last_start - done)
+        done += todo
+        if progress is not None:
+            progress(done / nsteps)
+    sim._steps += nsteps
+    st = sim._stats
+    k = sim._k
+    tau = np.arange(written) * (every * dt)
+    s = samples[:written]
+    return SimulationResult(
+        omega0=float(omega0), v=float(v), duration=nsteps * dt, dt=dt, tau=tau,
+        x=s[:, 0], xd=s[:, 1], phi=s[:, 2], phid=s[:, 3], depth_of_cut=s[:, 4],
+        stick=s[:, 5].astype(bool), bounce=s[:, 6].astype(bool), wob=s[:, 7], tob=s[:, 8],
+        stick_fraction=float(st[k.S_STICK] / nsteps),
+        bounce_fraction=float(st[k.S_BOUNCE] / nsteps),
+        amplitude_first=float((st[k.S_FIRST_MAX] - st[k.S_FIRST_MIN]) / (2.0 * omega0)),
+        amplitude_last=float((st[k.S_LAST_MAX] - st[k.S_LAST_MIN]) / (2.0 * omega0)),
+        steps=nsteps,
+        extra={"final_state": sim.state.tolist(), "sample_every": every},
+    )
+
+
+@dataclass(frozen=True)
+class BitRockForces:
+    """Reaction of the rock on the bit at one instant (SI units, see the module docstring)."""
+
+    wob_N: float
+    tob_Nm: float
+    tob_static_max_Nm: float
+    total_depth_m: float
+    depth_of_cut_m: np.ndarray
+    in_contact: bool
+
+
+class BitRockInteraction:
+    """Bottom-hole profile and the cutting / wear-flat friction law in physical units."""
+
+    def __init__(
+        self,
+        radius_m: float,
+        blade_angles_rad: Sequence[float],
+        eps_Pa: float,
+        xi: float,
+        sigma_Pa: float,
+        wear_flat_m: float,
+        mu: float,
+        gamma: float = 1.0,
+        profile_points: int = DEFAULT_PROFILE_POINTS,
+    ) -> None:
+        angles = [float(a) for a in blade_angles_rad]
+        if not angles or any(a <= 0 for a in angles) or abs(math.fsum(angles) - 2 * math.pi) > 1e-6:
+            raise ValueError(f"blade_angles_rad: expected angles > 0 summing to 2 pi, found {angles}")
+        for name, val in (("radius_m", radius_m), ("eps_Pa", eps_Pa), ("xi", xi)):
+            if not val > 0:
+                raise ValueError(f"{name}: expected > 0, found {val!r}")
+        for name, val in (("sigma_Pa", sigma_Pa), ("wear_flat_m", wear_flat_m), ("mu", mu),
+                          ("gamma", gamma)):
+            if not val >= 0:
+                raise ValueError(f"{name}: expected >= 0, found {val!r}")
+        _check_profile_points(profile_points)
+        self._k = _kernel()
+        self.radius_m = float(radius_m)
+        self.blade_angles_rad = tuple(angles)
+        self.eps_Pa = float(eps_Pa)
+        self.xi = float(xi)
+        self.sigma_Pa = float(sigma_Pa)
+        self.wear_flat_m = float(wear_flat_m)
+        self.mu = float(mu)
+        self.gamma = float(gamma)
+        n = len(angles)
+        theta = np.zeros(n)
+        for j in range(1, n):
+            theta[j] = theta[j - 1] - angles[j]
+        self._theta = theta
+        self._h = 2.0 * math.pi / profile_points
+        self._prof_v = np.zeros(profile_points)
+        self._prof_s = np.zeros(profile_points)
+        self._kidx = np.zeros(n, dtype=np.int64)
+        self._old_v = np.zeros(n)
+        self._old_s = np.zeros(n)
+        self._depths = np.zeros(n)
+        self._prev: tuple[float, float, float, float] | None = None
+        self.reset()
+
+    @property
+    def wear_flat_force_N(self) -> float:
+        return self.sigma_Pa * self.radius_m * self.wear_flat_m
+
+    def reset(self, phi_rad: float = 0.0, u_m: float = 0.0, depth_per_rev_m: float = 0.0) -> None:
+        """Bottom as left by steady drilling of ``depth_per_rev_m`` up to (phi_rad, u_m).
+
+        With depth 0 the bottom is flat at ``u_m``: the bit just touches it.
+        """
+        slope = depth_per_rev_m / (2.0 * math.pi)
+        self._k.steady_profile(float(u_m), float(phi_rad), slope, self._theta, self._kidx,
+                               self._old_v, self._old_s, self._prof_v, self._prof_s, self._h)
+        self._prev = (float(phi_rad), 0.0, float(u_m), 0.0)
+
+    def step(self, phi_rad: float, phid_rad_s: float, u_m: float, ud_m_s: float,
+             dt_s: float | None = None) -> BitRockForces:
+        """Cut what the blades passed since the last call; return the rock's reaction now."""
+        k = self._k
+        assert self._prev is not None
+        pa, pda, ua, uda = self._prev
+        if dt_s is None or dt_s <= 0:
+            dphi_a = dphi_b = phi_rad - pa
+            du_a = du_b = u_m - ua
+        else:
+            dphi_a, dphi_b = pda * dt_s, phid_rad_s * dt_s
+            du_a, du_b = uda * dt_s, ud_m_s * dt_s
+        k.update_profile(pa, phi_rad, dphi_a, dphi_b, ua, u_m, du_a, du_b, self._theta,
+                         self._kidx, self._old_v, self._old_s, self._prof_v, self._prof_s, self._h)
+        self._prev = (float(phi_rad), float(phid_rad_s), float(u_m), float(ud_m_s))
+        k.blade_depths(float(u_m), float(phi_rad), self._theta, self._kidx, self._old_v,
+                       self._old_s, self._prof_v, self._prof_s, self._h, self._depths)
+        positive = self._depths[self._depths > 0.0]
+        d = float(positive.sum())
+        contact = positive.size > 0
+        a, eps = self.radius_m, self.eps_Pa
+        wf = self.wear_flat_force_N if (contact and ud_m_s >= 0.0) else 0.0
+        t_fr = self.mu * self.gamma * a * wf / 2.0
+        t_static = a * a * eps * d / 2.0 + t_fr
+        if phid_rad_s > 0.0:
+            wob = self.xi * a * eps * d + wf
+            tob = t_static
+        elif phid_rad_s < 0.0:
+            wob = wf
+            tob = -t_fr
+        else:
+            wob = wf
+            tob = 0.0
+        return BitRockForces(wob_N=wob, tob_Nm=tob, tob_static_max_Nm=t_static,
+                             total_depth_m=d, depth_of_cut_m=self._depths.copy(),
+                             in_contact=contact)
