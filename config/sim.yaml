@@ -42,7 +42,7 @@ bha:
 bit:                          # commercial drag bit with 5 unevenly spaced blades (seed Fig. 6)
   radius_m: 0.038
   blade_spacing_deg: [66.0, 78.0, 70.0, 74.0, 72.0]   # angle each blade trails its predecessor; sum 360
-  profile_cells: 3600         # bottom-hole profile samples over one revolution (0.1 deg each)
+  profile_cells: 4096         # bottom-hole profile grid over one revolution (power of two; sim.model's profile)
 
 rock:                         # bit-rock interaction of Detournay & Defourny / Richard et al. (seed Eqs 1-3)
   intrinsic_specific_energy_Pa: 1.5e+8    # eps; sets the depth of cut per revolution (ROP), not the cutting torque

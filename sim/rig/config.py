@@ -89,6 +89,13 @@ class _Reader:
         return str(value)
 
 
+def _power_of_two(r: _Reader, path: str) -> int:
+    value = r.integer(path, minimum=8)
+    if value & (value - 1):
+        raise ConfigError(r.file, path, "a power of two >= 8 (the model's profile grid)", value)
+    return value
+
+
 @dataclass(frozen=True, slots=True)
 class RigCalibration:
     """The parts of ``rig.yaml`` the simulated devices need (raw device units <-> SI)."""
@@ -276,7 +283,7 @@ class PlantParams:
             disk_inertia=r.number("bha.disk_inertia_kg_m2", minimum=0.0),
             bit_radius_m=r.number("bit.radius_m", positive=True),
             blade_spacing_rad=tuple(math.radians(a) for a in spacing),
-            profile_cells=r.integer("bit.profile_cells", minimum=36),
+            profile_cells=_power_of_two(r, "bit.profile_cells"),
             eps_Pa=r.number("rock.intrinsic_specific_energy_Pa", positive=True),
             xi=r.number("rock.cutter_inclination", positive=True),
             sigma_Pa=r.number("rock.contact_strength_Pa", minimum=0.0),

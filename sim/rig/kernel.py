@@ -13,9 +13,11 @@ orbit), integrated with semi-implicit Euler and set-valued (Karnopp-type) stick:
 - motor drive: ramp setpoint following the target at the acceleration limit, PI speed loop,
   torque limit with anti-windup, states DISABLED/READY/RUNNING/QUICK_STOP/FAULT, host
   heartbeat watchdog;
-- bit-rock interaction: the bottom-hole profile stored over bit angle (``profile_cells`` per
-  revolution); each blade cuts what its predecessor left, ``d_i = max(0, U - profile)``, and
-  lowers the profile to the deepest cut; cutting force and torque ``Wc = xi eps a d``,
+- bit-rock interaction: the model's bottom-hole profile in angle (``sim.model._kernel``:
+  ``update_profile`` lets each blade cut the grid points it passed, keeping the deepest cut;
+  ``blade_depths`` gives each blade's depth below the surface its predecessor left), held in
+  the tuple ``geo = (theta, kidx, old_v, old_s, prof_v, prof_s, depths)`` (layout documented
+  there); ``d = sum max(d_j, 0)``; cutting force and torque ``Wc = xi eps a d``,
   ``Tc = a^2 eps d / 2`` with ``d = sum d_i`` (only while rotating forward); wear-flat contact
   force set-valued in ``[0, sigma a l]`` while rotating (unbounded when not: no penetration
   without rotation); the torque characteristic of ``config/sim.yaml`` on top.
@@ -27,6 +29,8 @@ import math
 
 import numpy as np
 from numba import njit
+
+from sim.model import _kernel as model_kernel
 
 # ---- message indices (kernel order) and their devices --------------------------------------
 M_MOTOR, M_DYN_FXY, M_DYN_FZMZ, M_ENC_TOP, M_ENC_BOT, M_EDDY, M_LVDT, M_LOAD = range(8)
@@ -60,9 +64,9 @@ N_Q = 10
     P_WS, P_DELTA, P_CVISC, P_WSTICK, P_P0, P_CX, P_CY, P_ECC, P_WN, P_ZETA_L, P_CLEAR, P_COMPL,
     P_TLOAD, P_N_FX, P_N_FY, P_N_FZ, P_N_MZ, P_DR_FX, P_DR_FY, P_DR_FZ, P_DR_MZ, P_N_ENC,
     P_N_EDDY, P_N_LVDT, P_N_LOAD, P_N_MRPM, P_N_MNM, P_S_FX, P_S_FY, P_S_FZ, P_S_MZ, P_SAT,
-    P_CPR_TOP, P_CPR_BOT, P_LV_G, P_LV_O, P_EX_G, P_EX_O, P_EY_G, P_EY_O, P_LC_G, P_LC_O,
-) = range(66)
-N_P = 66
+    P_CPR_TOP, P_CPR_BOT, P_LV_G, P_LV_O, P_EX_G, P_EX_O, P_EY_G, P_EY_O, P_LC_G, P_LC_O, P_HGRID,
+) = range(67)
+N_P = 67
 
 # ---- command columns C, fault columns F (per device row) -------------------------------------
 C_T, C_TARGET_RPM, C_ENABLE, C_QS, C_RESET, C_ACCEL_RPM_S, C_HB = range(7)
@@ -95,57 +99,25 @@ def _ramp(value: float, target: float, rate: float, h: float) -> float:
 def _rate_term(w: float, P: np.ndarray) -> float:
     """Stribeck velocity weakening plus viscous rise of the cutting interface (per unit Wc)."""
     aw = abs(w)
-    return P[P_DMU] * math.exp(-((aw / P[P_WS]) ** P[P_DELTA])) + P[P_CVISC] * aw
+    x = aw / P[P_WS]
+    if P[P_DELTA] != 1.0:
+        x = x ** P[P_DELTA]
+    return P[P_DMU] * math.exp(-x) + P[P_CVISC] * aw
 
 
 @njit(cache=True)
-def _depth_of_cut(U: float, prof: np.ndarray, cells: np.ndarray) -> float:
-    n_cells = prof.shape[0]
+def _blade_cut(U: float, theta_b: float, geo: tuple, hg: float) -> tuple[float, bool]:  # type: ignore[type-arg]
+    """Depth of cut (sum of the positive blade depths) and whether the bit touches the rock."""
+    theta, kidx, old_v, old_s, prof_v, prof_s, depths = geo
+    model_kernel.blade_depths(U, theta_b, theta, kidx, old_v, old_s, prof_v, prof_s, hg, depths)
     d = 0.0
-    for i in range(cells.shape[0]):
-        ahead = cells[i] + 1
-        if ahead >= n_cells:
-            ahead -= n_cells
-        di = U - prof[ahead]
-        if di > 0.0:
-            d += di
-    return d
-
-
-@njit(cache=True)
-def _on_rock(U: float, prof: np.ndarray, cells: np.ndarray) -> bool:
-    top = -1e30
-    for i in range(cells.shape[0]):
-        if prof[cells[i]] > top:
-            top = prof[cells[i]]
-    return U >= top - 1e-12
-
-
-@njit(cache=True)
-def _sweep_profile(theta_b: float, U: float, prof: np.ndarray, cells: np.ndarray, blades: np.ndarray) -> None:
-    """Move every blade to its new cell; forward motion lowers the swept cells to U."""
-    n_cells = prof.shape[0]
-    cell_size = TWO_PI / n_cells
-    for i in range(blades.shape[0]):
-        ang = (theta_b + blades[i]) % TWO_PI
-        new = int(ang / cell_size)
-        if new >= n_cells:
-            new = n_cells - 1
-        old = cells[i]
-        steps = new - old
-        if steps < 0:
-            steps += n_cells
-        if steps > n_cells // 2:  # moved backwards: no cutting
-            cells[i] = new
-            continue
-        c = old
-        for _ in range(steps):
-            c += 1
-            if c >= n_cells:
-                c = 0
-            if prof[c] < U:
-                prof[c] = U
-        cells[i] = new
+    touching = False
+    for j in range(depths.shape[0]):
+        if depths[j] > 0.0:
+            d += depths[j]
+        if depths[j] >= -1e-12:
+            touching = True
+    return d, touching
 
 
 @njit(cache=True)
@@ -221,7 +193,7 @@ def _motor_torque(S: np.ndarray, Q: np.ndarray, P: np.ndarray, h: float) -> floa
 
 @njit(cache=True)
 def _bit_step(
-    S: np.ndarray, Q: np.ndarray, P: np.ndarray, prof: np.ndarray, cells: np.ndarray,
+    S: np.ndarray, Q: np.ndarray, P: np.ndarray, geo: tuple,  # type: ignore[type-arg]
     drive: float, J: float, spike: float, h: float,
 ) -> float:
     """Axial step and bit torque for a driving torque ``drive`` on a bit DOF of inertia ``J``.
@@ -232,7 +204,7 @@ def _bit_step(
     w = S[S_W_B]
     U = S[S_U]
     rotating = w > P[P_WSTICK]
-    d = _depth_of_cut(U, prof, cells)
+    d, touching = _blade_cut(U, S[S_TH_B], geo, P[P_HGRID])
     S[S_D] = d
     # ---- axial: dead weight against cutting, wear-flat contact (set-valued) and damping
     wc = P[P_XI] * P[P_EPS] * a * d if rotating else 0.0
@@ -241,7 +213,7 @@ def _bit_step(
     damp = P[P_CDAMP] * (S[S_V] - S[S_VLP])
     v_free = S[S_V] + h * (wdead - wc - damp) / mass
     cap = P[P_WFCAP] if rotating else 1e30
-    if v_free <= 0.0 or not _on_rock(U, prof, cells):
+    if v_free <= 0.0 or not touching:
         wcont = 0.0
         v_new = v_free
     else:
@@ -287,14 +259,15 @@ def _bit_step(
 
 @njit(cache=True)
 def _plant_step(
-    S: np.ndarray, Q: np.ndarray, P: np.ndarray, prof: np.ndarray, cells: np.ndarray,
-    blades: np.ndarray, tau: float, spike: float, h: float,
+    S: np.ndarray, Q: np.ndarray, P: np.ndarray, geo: tuple,  # type: ignore[type-arg]
+    tau: float, spike: float, h: float,
 ) -> None:
     S[S_TAU] = tau
+    th_a, u_a = S[S_TH_B], S[S_U]
     if P[P_FLEX] == 0.0:
         J = P[P_JM] + P[P_JPIPE] + S[S_JBHA]
         drive = tau - P[P_CV_M] * S[S_W_M]
-        w_new = _bit_step(S, Q, P, prof, cells, drive, J, spike, h)
+        w_new = _bit_step(S, Q, P, geo, drive, J, spike, h)
         S[S_W_M] = w_new
         S[S_W_B] = w_new
         S[S_TH_M] += w_new * h
@@ -305,30 +278,33 @@ def _plant_step(
         jm = P[P_JM] + P[P_JPIPE]
         S[S_W_M] += h * (tau - P[P_CV_M] * S[S_W_M] - spring) / jm
         S[S_TH_M] += S[S_W_M] * h
-        w_new = _bit_step(S, Q, P, prof, cells, spring, S[S_JBHA], spike, h)
+        w_new = _bit_step(S, Q, P, geo, spring, S[S_JBHA], spike, h)
         S[S_W_B] = w_new
         S[S_TH_B] += w_new * h
-    _sweep_profile(S[S_TH_B], S[S_U], prof, cells, blades)
-    # lateral bit forces: tangential blade forces (uneven blades do not cancel)
-    n = blades.shape[0]
+    # the blades cut what they passed during the step (the model's bottom-hole profile)
+    theta, kidx, old_v, old_s, prof_v, prof_s, depths = geo
+    th_b, u_b = S[S_TH_B], S[S_U]
+    model_kernel.update_profile(th_a, th_b, th_b - th_a, th_b - th_a, u_a, u_b, u_b - u_a,
+                                u_b - u_a, theta, kidx, old_v, old_s, prof_v, prof_s, P[P_HGRID])
+    S[S_LOADF] += (S[S_FZ] - S[S_LOADF]) * h / P[P_TLOAD]
+
+
+@njit(cache=True)
+def _lateral_forces(S: np.ndarray, P: np.ndarray, geo: tuple) -> None:  # type: ignore[type-arg]
+    """Lateral bit force: the tangential blade forces, which uneven blades do not cancel."""
+    theta, kidx, old_v, old_s, prof_v, prof_s, depths = geo
     fx = 0.0
     fy = 0.0
     if S[S_W_B] > P[P_WSTICK]:
-        n_cells = prof.shape[0]
-        for i in range(n):
-            ahead = cells[i] + 1
-            if ahead >= n_cells:
-                ahead -= n_cells
-            di = S[S_U] - prof[ahead]
-            if di < 0.0:
-                di = 0.0
-            f = P[P_A] * P[P_EPS] * di + P[P_MU] * S[S_WCONT] / n
-            ang = S[S_TH_B] + blades[i]
+        n = theta.shape[0]
+        for j in range(n):
+            dj = depths[j] if depths[j] > 0.0 else 0.0
+            f = P[P_A] * P[P_EPS] * dj + P[P_MU] * S[S_WCONT] / n
+            ang = S[S_TH_B] + theta[j]
             fx -= f * math.sin(ang)
             fy += f * math.cos(ang)
     S[S_FX] = fx
     S[S_FY] = fy
-    S[S_LOADF] += (S[S_FZ] - S[S_LOADF]) * h / P[P_TLOAD]
 
 
 @njit(cache=True)
@@ -433,9 +409,7 @@ def run_chunk(
     S: np.ndarray,
     Q: np.ndarray,
     P: np.ndarray,
-    prof: np.ndarray,
-    cells: np.ndarray,
-    blades: np.ndarray,
+    geo: tuple,  # type: ignore[type-arg]
     cmds: np.ndarray,
     n_cmds: int,
     noise: np.ndarray,
@@ -479,7 +453,7 @@ def run_chunk(
         if F[D_DYNO, F_SPIKE_FROM] <= t < F[D_DYNO, F_SPIKE_TO]:
             span = F[D_DYNO, F_SPIKE_TO] - F[D_DYNO, F_SPIKE_FROM]
             spike = F[D_DYNO, F_SPIKE_NM] * math.sin(math.pi * (t - F[D_DYNO, F_SPIKE_FROM]) / span)
-        _plant_step(S, Q, P, prof, cells, blades, tau, spike, h)
+        _plant_step(S, Q, P, geo, tau, spike, h)
         sub += 1
         Q[Q_SUB] = sub
         if sub % spt != 0:
@@ -487,6 +461,7 @@ def run_chunk(
         # ---- a 1 ms tick: lateral orbit, drifts, then every frame due now
         tick = sub // spt
         t_now = sub * h
+        _lateral_forces(S, P, geo)
         wb = S[S_W_B]
         q = wb / P[P_WN]
         radius = P[P_ECC] * q * q / math.sqrt((1.0 - q * q) ** 2 + (2.0 * P[P_ZETA_L] * q) ** 2)

@@ -23,13 +23,15 @@ from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
 import numpy as np
+from can.interfaces.virtual import VirtualBus
 
 from sim.errors import ConfigError
+from sim.model import _kernel as model_kernel
 from sim.rig import kernel as K
 from sim.rig.codec import build_layouts, layout_tables
 from sim.rig.config import GRAVITY_M_PER_S2, PlantParams, RigCalibration, load_plant_config
 from sim.rig.faults import DEVICE_NAMES, Fault, coerce_faults, faults_from_config
-from sim.rig.frames import make_frame
+from sim.rig.frames import FAST_PATH, make_frame
 
 # Messages in kernel order with their signal slots (data slots first, then status, counter).
 BINDINGS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -149,6 +151,11 @@ class SimulatedRig:
         self._fault_started: set[int] = set()
         self._fault_ended: set[int] = set()
         self._realtime_epoch: float | None = None
+        self._reusable_frames = (
+            [make_frame(0.0, i, bytes(d)) for i, d in zip(self._ids, self._dlcs)]
+            if FAST_PATH and isinstance(bus, VirtualBus)
+            else None
+        )
         self._closed = False
         self.frames_sent = 0
         self.frames_dropped = 0
@@ -230,14 +237,26 @@ class SimulatedRig:
         P[K.P_EY_G], P[K.P_EY_O] = c.eddy_y_gain_m_per_V, c.eddy_y_offset_m
         P[K.P_LC_G], P[K.P_LC_O] = c.load_gain_N_per_mV, c.load_offset_N
         self._P = P
-        spacing = np.array(p.blade_spacing_rad)
-        # blade 0 at angle 0; blade i trails blade i-1 by spacing[i-1] (and blade 0 trails the last)
-        self._blades = -np.concatenate(([0.0], np.cumsum(spacing[:-1])))
-        self._prof = np.zeros(p.profile_cells)
-        cell = 2.0 * math.pi / p.profile_cells
-        self._cells = np.array(
-            [int((b % (2.0 * math.pi)) / cell) % p.profile_cells for b in self._blades], dtype=np.int64
+        # bottom-hole profile of the model (sim.model._kernel layout): blade 0 at angle 0, blade j
+        # trailing blade j-1 by blade_spacing[j] (blade 0 trails the last by blade_spacing[0])
+        spacing = p.blade_spacing_rad
+        theta = np.zeros(len(spacing))
+        for j in range(1, len(spacing)):
+            theta[j] = theta[j - 1] - spacing[j]
+        n_blades = len(spacing)
+        self._geo = (
+            theta,
+            np.zeros(n_blades, dtype=np.int64),
+            np.zeros(n_blades),
+            np.zeros(n_blades),
+            np.zeros(p.profile_cells),
+            np.zeros(p.profile_cells),
+            np.zeros(n_blades),
         )
+        P[K.P_HGRID] = 2.0 * math.pi / p.profile_cells
+        theta_, kidx, old_v, old_s, prof_v, prof_s, _ = self._geo
+        model_kernel.steady_profile(0.0, 0.0, 0.0, theta_, kidx, old_v, old_s, prof_v, prof_s,
+                                    P[K.P_HGRID])
         self._counters = np.zeros(K.N_MESSAGES, dtype=np.int64)
         self._boot = np.ones(K.N_DEVICES, dtype=np.int64)  # the first heartbeat is a boot-up
         self._held = np.zeros((K.N_MESSAGES, 8))
@@ -510,7 +529,7 @@ class SimulatedRig:
         noise = self._rng.standard_normal((max(n_ticks, 1), K.N_NOISE))
         F = self._fault_table(t0, t1) if self.faults else self._F_idle
         n_out = K.run_chunk(
-            n_sub, self._S, self._Q, self._P, self._prof, self._cells, self._blades,
+            n_sub, self._S, self._Q, self._P, self._geo,
             cmds, cmds.shape[0], noise, F, self._periods, self._n_data, self._counters,
             self._boot, self._held, self._held_ok, self._lf, self._li,
             self._buf, self._out_msg, self._out_sub,
@@ -539,14 +558,24 @@ class SimulatedRig:
         epoch = self._realtime_epoch if realtime else None
         send = self._bus.send
         sent = 0
-        if not frame_faults:
-            if not realtime:  # the hot path of accelerated mode
+        if not frame_faults and not realtime:  # the hot path of accelerated mode
+            reuse = self._reusable_frames
+            if reuse is not None:
+                # the virtual bus hands every receiver a deep copy: one frame object per message
+                for i in range(n_out):
+                    m = msgs[i]
+                    frame = reuse[m]
+                    frame.timestamp = subs[i] * h
+                    o = 8 * i
+                    frame.data = data[o : o + dlcs[m]]
+                    send(frame)
+            else:
                 for i in range(n_out):
                     m = msgs[i]
                     o = 8 * i
                     send(make_frame(subs[i] * h, ids[m], data[o : o + dlcs[m]]))
-                self.frames_sent += n_out
-                return n_out
+            self.frames_sent += n_out
+            return n_out
         perf = time.perf_counter
         for i in range(n_out):
             m = msgs[i]
