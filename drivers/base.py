@@ -191,6 +191,9 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self.calibration: dict[str, Any] = dict(self.config.get("calibration") or {})
         self.limits: dict[str, Any] = dict(self.config.get("limits") or {})
         self.stale_periods = int(self.config.get("stale_periods", 5))
+        #: Floor of the stale timeout: host scheduling jitter must not make a 1 kHz device
+        #: "stale" after 5 ms of a busy Python thread (config ``stale_min_s``, default 50 ms).
+        self.stale_min_s = float(self.config.get("stale_min_s", 0.05))
         self.frames: tuple[str, ...] = tuple(self.config.get("frames") or self.default_frames)
         self.heartbeat_frame: str | None = self.config.get("heartbeat", self.default_heartbeat)
         self.node_state: int | None = None  # from the node's heartbeat
@@ -365,10 +368,16 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
             self._note("saturated", "%s: saturated", self.name)
 
     # ----- health ---------------------------------------------------------------------
+    @property
+    def stale_timeout_s(self) -> float:
+        """Seconds without a data frame after which the device is stale."""
+        return max(self.stale_periods * self.period_s, self.stale_min_s)
+
     def is_stale(self, now_s: float) -> bool:
-        """True if no data frame came for ``stale_periods`` nominal periods (or never)."""
+        """True if no data frame came for ``stale_periods`` nominal periods (at least
+        ``stale_min_s``), or never."""
         last = self.last_rx_s
-        stale = last is None or now_s - last > self.stale_periods * self.period_s
+        stale = last is None or now_s - last > self.stale_timeout_s
         if stale and not self.health.stale:
             self.health.stale_events += 1
             self._note("stale", "%s: stale (no data for %d periods)", self.name,

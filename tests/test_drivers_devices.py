@@ -162,8 +162,10 @@ def test_stale_after_k_periods(dyno, db, rig_raw):
     assert dyno.is_stale(0.0) and dyno.health.stale
     for msg in dyn_pair(db, 0):
         dyno.on_message_received(msg)
-    assert not dyno.is_stale(100.0 + k * 0.001 - 1e-6)
-    assert dyno.is_stale(100.0 + k * 0.001 + 1e-6)
+    timeout = max(k * 0.001, dyno.stale_min_s)
+    assert dyno.stale_timeout_s == timeout
+    assert not dyno.is_stale(100.0 + timeout - 1e-6)
+    assert dyno.is_stale(100.0 + timeout + 1e-6)
     assert dyno.health.stale_events == 1
 
 

@@ -70,11 +70,12 @@ def render(snap: dict[str, Any]) -> Any:
     from rich.table import Table
 
     table = Table(title=f"rig monitor {snap['bus_spec']}  t = {snap['now_s']:.3f} s")
-    for column in ("device", "readings", "rate Hz", "frames", "lost", "out of range",
-                   "saturated", "errors", "state"):
-        table.add_column(column, justify="left" if column in ("device", "readings") else "right")
+    table.add_column("device", no_wrap=True)
+    table.add_column("readings", no_wrap=True, min_width=22)
+    for column in ("Hz", "frames", "lost", "oor", "sat", "err", "state"):
+        table.add_column(column, justify="right")
     for name, d in snap["devices"].items():
-        text = "  ".join(f"{k}={_format(v)}" for k, v in d["readings"].items()) or "-"
+        text = "\n".join(f"{k} {_format(v)}" for k, v in d["readings"].items()) or "-"
         state = "STALE" if d["stale"] else "ok"
         table.add_row(name, text, f"{d['rate_hz']:.1f}", str(d["frames"]), str(d["lost"]),
                       str(d["out_of_range"]), str(d["saturated"]), str(d["decode_errors"]),
