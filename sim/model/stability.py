@@ -247,32 +247,49 @@ def relative_residual(model_params: Any, omega0: Any, v: Any, lam: Any) -> Any:
 
 
 def _newton(model: LinearModel, omega0: Any, v: Any, lam: Any, iterations: int) -> Any:
-    """Vectorised Newton on f from the starting values ``lam`` (same shape out)."""
-    lam = np.array(lam, dtype=complex)
+    """Vectorised Newton on f from the starting values ``lam`` (broadcast shape out).
+
+    Only the values still moving are iterated; NaN starting values stay NaN.
+    """
+    lam0, w0, v0 = np.broadcast_arrays(np.asarray(lam, dtype=complex),
+                                       np.asarray(omega0, dtype=float),
+                                       np.asarray(v, dtype=float))
+    shape = lam0.shape
+    lam_all = lam0.ravel().copy()
+    w_all, v_all = w0.ravel(), v0.ravel()
+    active = np.nonzero(np.isfinite(lam_all))[0]
     zb2 = 2.0 * model.zeta * model.beta
     k2 = 2.0 * model.kappa
     b2 = model.beta**2
-    groups = [(angle / np.asarray(omega0, dtype=float), count) for angle, count in
-              delay_groups(model)]
+    psi = model.psi
+    groups = delay_groups(model)
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
         for _ in range(iterations):
+            if active.size == 0:
+                break
+            lam = lam_all[active]
+            v = v_all[active]
+            inv_w = 1.0 / w_all[active]
             a = lam * (lam + zb2) + b2
             b = lam * (lam + k2) + 1.0
-            s = 0.0
-            ds = 0.0
-            for delay, count in groups:
+            s = np.zeros_like(lam)
+            ds = np.zeros_like(lam)
+            for angle, count in groups:
+                delay = angle * inv_w
                 e = np.exp(-delay * lam)
-                s = s + count * (1.0 - e)
-                ds = ds + (count * delay) * e
-            f = a * (b - v * s) + model.psi * s * b
-            df = ((2.0 * lam + zb2) * (b - v * s) + a * (2.0 * lam + k2 - v * ds)
-                  + model.psi * (ds * b + s * (2.0 * lam + k2)))
+                s += count * (1.0 - e)
+                ds += (count * delay) * e
+            bvs = b - v * s
+            f = a * bvs + psi * s * b
+            df = ((2.0 * lam + zb2) * bvs + a * (2.0 * lam + k2 - v * ds)
+                  + psi * (ds * b + s * (2.0 * lam + k2)))
             step = f / df
-            step = np.where(np.isfinite(step), step, 0.0)
-            lam = lam - step
-            if np.all(np.abs(step) <= 1e-15 * (1.0 + np.abs(lam))):
-                break
-    return lam
+            finite = np.isfinite(step)
+            step = np.where(finite, step, 0.0)
+            lam_all[active] = lam - step
+            moving = finite & (np.abs(step) > 1e-15 * (1.0 + np.abs(lam)))
+            active = active[moving]
+    return lam_all.reshape(shape)
 
 
 # ----------------------------------------------------------------------------- the DDE itself
@@ -525,7 +542,7 @@ def chart_rows(
         seeds = np.concatenate([tops[r, c] for r, c in corners], axis=1)
         valid = np.isfinite(seeds)
         w, v = w_all[fine][:, None], v_all[fine][:, None]
-        roots = _newton(model, w, v, np.where(valid, seeds, 0.0), 12)
+        roots = _newton(model, w, v, seeds, 12)
         res = relative_residual(model, w, v, roots)
         ok = valid & np.isfinite(roots) & (res < CONVERGED_RESIDUAL)
         abscissa = np.where(ok, roots.real, -np.inf).max(axis=1)
