@@ -29,8 +29,8 @@ import math
 import operator
 import os
 import platform
-import re
 import socket
+import struct
 import subprocess
 import threading
 import time
@@ -131,7 +131,6 @@ _SCHEMA_TYPES: dict[str, Any] = {
     "str": "string",
 }
 
-_BAD_LITERAL = re.compile(r"[:\[,](?:None|nan|-?inf|True|False|np\.|<)")
 
 
 def _plain(value: Any) -> Any:
@@ -151,12 +150,19 @@ def _plain(value: Any) -> Any:
     return str(value)
 
 
+_BOOL_JSON = ("false", "true")
+_TIME_FIELDS = ("t_s", "rx_time_s")
+
+
 class SampleEncoder:
     """Encodes samples of one class to JSON bytes, with the matching JSON Schema.
 
-    Dataclass samples get a precompiled ``%``-format over their fields (about 2 us per
-    sample); anything the fast path cannot express exactly (None, NaN, enums, strings) falls
-    back to ``json.dumps`` for that sample. Mapping samples always take ``json.dumps``.
+    Dataclass samples get a precompiled ``%``-format over their fields: times (``t_s``,
+    ``*_time_s``) with ``%.9f`` (ns), other floats with ``%.17g`` (exact round trip), ints
+    with ``%d``, bools mapped to ``true``/``false``. One sum over the float fields checks
+    they are all finite; anything the fast path cannot express exactly (NaN, None, enums,
+    strings) falls back to ``json.dumps`` for that sample. Mapping samples always take
+    ``json.dumps``.
     """
 
     def __init__(self, device: str, first: Any) -> None:
@@ -169,7 +175,10 @@ class SampleEncoder:
                 k if k != "any" else _json_type_of_value(getattr(first, n))
                 for k, n in zip(kinds, self.names)
             ]
-            self._getter: Callable[[Any], Any] | None = operator.attrgetter(*self.names)
+            getter = operator.attrgetter(*self.names)
+            self._getter: Callable[[Any], Any] | None = (
+                getter if len(self.names) > 1 else (lambda obj, g=getter: (g(obj),))
+            )
         elif isinstance(first, Mapping):
             self.names = [str(k) for k in first]
             kinds = [_json_type_of_value(v) for v in first.values()]
@@ -180,13 +189,21 @@ class SampleEncoder:
                 "(expected a dataclass or a mapping)"
             )
         self.kinds = kinds
-        self._single = len(self.names) == 1
         self._bool_fields = [i for i, k in enumerate(kinds) if k == "bool"]
-        specs = {"float": "%r", "int": "%d", "bool": "%s"}
-        self._fast = self._getter is not None and all(k in specs for k in kinds)
-        self._format = "{" + ",".join(
-            f"{json.dumps(n)}:{specs.get(k, '%s')}" for n, k in zip(self.names, kinds)
-        ) + "}"
+        float_fields = [i for i, k in enumerate(kinds) if k == "float"]
+        self._floats: Callable[[Any], Any] | None = None
+        if float_fields:
+            picker = operator.itemgetter(*float_fields)
+            self._floats = picker if len(float_fields) > 1 else (lambda v, p=picker: (p(v),))
+        self._time_index = next((self.names.index(n) for n in ("rx_time_s", "t_s") if n in self.names), None)
+        specs = []
+        for name, kind in zip(self.names, kinds):
+            if kind == "float":
+                specs.append("%.9f" if name in _TIME_FIELDS or name.endswith("_time_s") else "%.17g")
+            else:
+                specs.append({"int": "%d", "bool": "%s"}.get(kind, "%s"))
+        self._fast = self._getter is not None and all(k in ("float", "int", "bool") for k in kinds)
+        self._format = "{" + ",".join(f"{json.dumps(n)}:{spec}" for n, spec in zip(self.names, specs)) + "}"
         cls_name = type(first).__name__
         self.schema: dict[str, Any] = {
             "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -208,28 +225,95 @@ class SampleEncoder:
         """The sample as a JSON-safe dict."""
         if self._getter is None:
             return {str(k): _plain(v) for k, v in sample.items()}
-        values = self._getter(sample)
-        if self._single:
-            values = (values,)
-        return {n: _plain(v) for n, v in zip(self.names, values)}
+        return {n: _plain(v) for n, v in zip(self.names, self._getter(sample))}
 
-    def encode(self, sample: Any) -> bytes:
-        """JSON bytes of one sample."""
+    def encode(self, sample: Any) -> tuple[bytes, float | None]:
+        """``(JSON bytes, time of the sample in s or None)``: rx_time_s, else t_s."""
         if self._fast:
             values = self._getter(sample)  # type: ignore[misc]
-            if self._single:
-                values = (values,)
-            if self._bool_fields:
-                values = list(values)
-                for i in self._bool_fields:
-                    values[i] = "true" if values[i] else "false"
+            t = values[self._time_index] if self._time_index is not None else None
             try:
-                text = self._format % tuple(values)
+                finite = self._floats is None or math.isfinite(sum(self._floats(values)))
+                if finite:
+                    if self._bool_fields:
+                        values = list(values)
+                        for i in self._bool_fields:
+                            values[i] = _BOOL_JSON[bool(values[i])]
+                        values = tuple(values)
+                    return (self._format % values).encode(), t
             except (TypeError, ValueError):
-                text = None
-            if text is not None and _BAD_LITERAL.search(text) is None:
-                return text.encode()
-        return json.dumps(self.to_dict(sample), separators=(",", ":")).encode()
+                pass
+            return json.dumps(self.to_dict(sample), separators=(",", ":")).encode(), _time_or_none(t)
+        plain = self.to_dict(sample)
+        t = plain.get("rx_time_s", plain.get("t_s"))
+        return json.dumps(plain, separators=(",", ":")).encode(), _time_or_none(t)
+
+
+def _time_or_none(t: Any) -> float | None:
+    return float(t) if isinstance(t, (int, float)) and math.isfinite(t) else None
+
+
+class _ChunkAppender:
+    """Appends Message records to the open chunk of an ``mcap`` ``Writer``, fast.
+
+    ``Writer.add_message`` builds a ``Message`` object and writes it field by field (about
+    4 us a message); this does the same bookkeeping (statistics, chunk times, message index)
+    with one precompiled ``struct`` per record, byte for byte the same output (a test checks
+    it). It uses the Writer's private chunk builder; if a future ``mcap`` changes those, it
+    switches itself off and ``add`` goes through ``Writer.add_message``.
+    """
+
+    _HEADER = struct.Struct("<BQHIQQ")
+
+    def __init__(self, writer: Any) -> None:
+        self._writer = writer
+        try:
+            from mcap.records import MessageIndex
+
+            self._builder = writer._Writer__chunk_builder
+            self._stats = writer._Writer__statistics
+            self._chunk_size = int(writer._Writer__chunk_size)
+            self._finalize = writer._Writer__maybe_finalize_chunk
+            self._records = self._builder.record_writer
+            _ = self._records._buffer
+            self._index_type = MessageIndex
+            _ = (self._builder.message_indices, self._builder.num_messages,
+                 self._stats.channel_message_counts, self._stats.message_count)
+            self.fast = self._builder is not None
+        except (AttributeError, ImportError, TypeError):
+            self.fast = False
+
+    def add(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+        if not self.fast:
+            self._writer.add_message(channel_id, log_time, data, publish_time, sequence)
+            return
+        stats = self._stats
+        if stats.message_count == 0:
+            stats.message_start_time = log_time
+        elif log_time < stats.message_start_time:
+            stats.message_start_time = log_time
+        if log_time > stats.message_end_time:
+            stats.message_end_time = log_time
+        stats.channel_message_counts[channel_id] += 1
+        stats.message_count += 1
+        builder = self._builder
+        if builder.num_messages == 0:
+            builder.message_start_time = log_time
+        elif log_time < builder.message_start_time:
+            builder.message_start_time = log_time
+        if log_time > builder.message_end_time:
+            builder.message_end_time = log_time
+        index = builder.message_indices.get(channel_id)
+        if not index:
+            index = builder.message_indices[channel_id] = self._index_type(channel_id=channel_id, records=[])
+        buffer = self._records._buffer  # replaced by a new BytesIO whenever a chunk is closed
+        offset = buffer.tell()
+        index.records.append((log_time, offset))
+        builder.num_messages += 1
+        buffer.write(self._HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time))
+        buffer.write(data)
+        if offset + 31 + len(data) > self._chunk_size:
+            self._finalize()
 
 
 EVENT_SCHEMA: dict[str, Any] = {
@@ -422,6 +506,7 @@ class Recorder(can.Listener):
             raise RecordingError(f"{self.path}: cannot create the recording ({err.strerror})") from err
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._writer.start(profile="", library="aberdeen-rig recorder")
+        self._append = _ChunkAppender(self._writer).add
         meta = {name: dict(values) for name, values in (metadata or {}).items()}
         meta.setdefault("software", software_metadata())
         for name, values in meta.items():
@@ -618,7 +703,7 @@ class Recorder(can.Listener):
     def _write_frames(self, count: int) -> None:
         frames = self._frames
         pack_into = FRAME_STRUCT.pack_into
-        add = self._writer.add_message
+        add = self._append
         fd_flag = FRAME_FLAGS["is_fd"]
         while count > 0:
             n = min(count, FRAMES_PER_BATCH)
@@ -659,11 +744,9 @@ class Recorder(can.Listener):
                 self._device_channels[device] = self._json_channel(
                     DEVICE_TOPIC_PREFIX + device, encoder.schema_name, encoder.schema
                 )
-        rx = getattr(sample, "rx_time_s", None) if encoder._getter is not None else sample.get("rx_time_s")
-        if rx is None:
-            rx = getattr(sample, "t_s", None) if encoder._getter is not None else sample.get("t_s")
-        t_ns = _ns(rx) if rx is not None else _ns(self._last_time_s)
-        self._writer.add_message(self._device_channels[device], t_ns, encoder.encode(sample), t_ns)
+        data, t = encoder.encode(sample)
+        t_ns = int(t * 1e9 + 0.5) if t is not None and t > 0 else (0 if t is not None else _ns(self._last_time_s))
+        self._append(self._device_channels[device], t_ns, data, t_ns)
         self.stats.samples += 1
 
     def _write_event(self, kind: str, t_s: float | None, fields: Mapping[str, Any]) -> None:
@@ -681,7 +764,7 @@ class Recorder(can.Listener):
 
     def _write_json(self, channel: int, value: Mapping[str, Any], t_ns: int) -> None:
         data = json.dumps(_plain(value), separators=(",", ":")).encode()
-        self._writer.add_message(channel, t_ns, data, t_ns)
+        self._append(channel, t_ns, data, t_ns)
 
 
 def _ns(t_s: float) -> int:
