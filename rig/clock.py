@@ -3,7 +3,7 @@
 - :class:`AcceleratedClock` (bus spec ``sim``): the simulator owns time. ``sleep(dt)``
   advances in chunks of at most 5 ms of simulated time; per chunk: the pollers (the motor
   driver's ``poll(now)`` sends due MOTOR_CMD frames), ``sim.advance(chunk)``, then the host
-  bus is drained synchronously (``bus.recv(timeout=0)``) into the listeners, then the tick
+  bus is drained synchronously (all waiting frames, no thread) into the listeners, then the tick
   hooks (``on_tick``: the runner's interlocks) run with the new time. No threads: a run is
   deterministic for a seed. Time is kept as integer nanoseconds, never ``t += dt``.
 - :class:`WallClock` (any other bus): ``now()`` is ``time.time()`` (the time base of received
@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Iterator, Protocol, Sequence
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 TickHook = Callable[[float], None]
 CHUNK_S = 0.005
@@ -102,21 +103,41 @@ class AcceleratedClock(_Ticking):
 
     def drain(self) -> int:
         """Hand every frame waiting on the host bus to the listeners; returns how many."""
-        recv = self.bus.recv
         listeners = self.listeners
         n = 0
-        while True:
-            msg = recv(timeout=0)
-            if msg is None:
-                break
-            n += 1
-            for listener in listeners:
-                try:
-                    listener.on_message_received(msg)
-                except Exception as err:  # like can.Notifier: the listener's on_error decides
-                    listener.on_error(err)
+        for batch in self._batches():
+            n += len(batch)
+            for msg in batch:
+                for listener in listeners:
+                    try:
+                        listener.on_message_received(msg)
+                    except Exception as err:  # like can.Notifier: the listener's on_error
+                        listener.on_error(err)
         self.frames_drained += n
         return n
+
+    def _batches(self) -> Iterator[list[can.Message]]:
+        """The waiting frames, in order, in batches.
+
+        The host bus of an accelerated session is a python-can virtual bus on a private
+        channel that only this (single) thread reads: its queue is taken whole, which is
+        several times cheaper than one ``bus.recv(timeout=0)`` per frame. Any other bus
+        (or one with filters) goes through ``recv``.
+        """
+        bus = self.bus
+        rx_queue = getattr(bus, "queue", None)
+        if isinstance(bus, VirtualBus) and not bus.filters and rx_queue is not None:
+            while True:
+                with rx_queue.mutex:
+                    batch = list(rx_queue.queue)
+                    rx_queue.queue.clear()
+                    rx_queue.not_full.notify_all()
+                if not batch:
+                    return
+                yield batch
+        else:
+            while (msg := bus.recv(timeout=0)) is not None:
+                yield [msg]
 
 
 class WallClock(_Ticking):
