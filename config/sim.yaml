@@ -32,7 +32,7 @@ shaft:
   pipe_inertia_kg_m2: 0.01
   flexible:                   # used only with kind: flexible
     stiffness_Nm_per_rad: 8.0
-    damping_Nm_s_per_rad: 0.05
+    damping_Nm_s_per_rad: 0.2
 
 bha:
   inertia_kg_m2: 0.25         # BHA + bit holder + bit

@@ -15,6 +15,7 @@ Two ways to run it:
 
 from __future__ import annotations
 
+import errno
 import heapq
 import math
 import threading
@@ -22,6 +23,7 @@ import time
 from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
+import can
 import numpy as np
 from can.interfaces.virtual import VirtualBus
 
@@ -59,6 +61,8 @@ COMMAND_SIGNALS = (
     "MotorCmd_TargetSpeed", "MotorCmd_Enable", "MotorCmd_QuickStop", "MotorCmd_FaultReset",
     "MotorCmd_Accel", "MotorCmd_Heartbeat",
 )
+SEND_RETRIES = 200  # a full socketcan transmit queue (errno 105): retry every 0.5 ms for 0.1 s
+SEND_RETRY_SLEEP_S = 0.0005
 MAX_CHUNK_TICKS = 10  # the kernel is called for at most 10 ms of simulated time at once
 STATE_NAMES = {0: "DISABLED", 1: "READY", 2: "RUNNING", 3: "QUICK_STOP", 4: "FAULT"}
 FAULT_CODE_NAMES = {0: "NONE", 1: "HEARTBEAT_LOST", 2: "OVERCURRENT", 3: "OVERSPEED", 4: "BUS_OFF"}
@@ -157,6 +161,7 @@ class SimulatedRig:
             else None
         )
         self._closed = False
+        self._warm_up()
         self.frames_sent = 0
         self.frames_dropped = 0
         self.commands_received = 0
@@ -268,6 +273,15 @@ class SimulatedRig:
         self._out_msg = np.zeros(max_frames, dtype=np.int64)
         self._out_sub = np.zeros(max_frames, dtype=np.int64)
         self._no_cmds = np.zeros((0, K.N_C))
+
+    def _warm_up(self) -> None:
+        """Load (or compile) the kernel now, not at the first real-time tick."""
+        K.run_chunk(
+            0, self._S, self._Q, self._P, self._geo, self._no_cmds, 0,
+            np.zeros((1, K.N_NOISE)), self._F_idle, self._periods, self._n_data,
+            self._counters, self._boot, self._held, self._held_ok, self._lf, self._li,
+            self._buf, self._out_msg, self._out_sub,
+        )
 
     @staticmethod
     def _empty_fault_table() -> np.ndarray:
@@ -569,14 +583,17 @@ class SimulatedRig:
                     o = 8 * i
                     frame.data = data[o : o + dlcs[m]]
                     send(frame)
-            else:
-                for i in range(n_out):
-                    m = msgs[i]
-                    o = 8 * i
-                    send(make_frame(subs[i] * h, ids[m], data[o : o + dlcs[m]]))
-            self.frames_sent += n_out
-            return n_out
+                self.frames_sent += n_out
+                return n_out
+            send_counted = self._send_with_retry
+            for i in range(n_out):
+                m = msgs[i]
+                o = 8 * i
+                sent += send_counted(make_frame(subs[i] * h, ids[m], data[o : o + dlcs[m]]))
+            self.frames_sent += sent
+            return sent
         perf = time.perf_counter
+        send_counted = self._send_with_retry
         for i in range(n_out):
             m = msgs[i]
             o = 8 * i
@@ -595,10 +612,22 @@ class SimulatedRig:
                 continue
             if realtime and lateness is not None:
                 lateness.append(perf() - (schedule_wall0 + (subs[i] - start_sub) * h))
-            send(frame)
-            sent += 1
+            sent += send_counted(frame)
         self.frames_sent += sent
         return sent
+
+    def _send_with_retry(self, frame: Any) -> int:
+        """Send one frame; on a full transmit queue (ENOBUFS) retry for up to 0.1 s, then drop."""
+        for _ in range(SEND_RETRIES):
+            try:
+                self._bus.send(frame)
+                return 1
+            except can.CanOperationError as err:
+                if getattr(err, "error_code", None) != errno.ENOBUFS and "105" not in str(err):
+                    raise
+                time.sleep(SEND_RETRY_SLEEP_S)
+        self.frames_dropped += 1
+        return 0
 
     def _frame_verdict(self, device: int, message: int, t: float) -> tuple[str, float]:
         name = DEVICE_NAMES[device]
@@ -623,7 +652,6 @@ class SimulatedRig:
         sent = 0
         while self._late and self._late[0][0] <= t_now + 1e-12:
             _, _, frame = heapq.heappop(self._late)
-            self._bus.send(frame)
-            sent += 1
+            sent += self._send_with_retry(frame)
         self.frames_sent += sent
         return sent
