@@ -151,6 +151,7 @@ def _plain(value: Any) -> Any:
 
 
 _BOOL_JSON = ("false", "true")
+FLOAT_FORMAT = "%.12g"
 _TIME_FIELDS = ("t_s", "rx_time_s")
 
 
@@ -158,8 +159,9 @@ class SampleEncoder:
     """Encodes samples of one class to JSON bytes, with the matching JSON Schema.
 
     Dataclass samples get a precompiled ``%``-format over their fields: times (``t_s``,
-    ``*_time_s``) with ``%.9f`` (ns), other floats with ``%.17g`` (exact round trip), ints
-    with ``%d``, bools mapped to ``true``/``false``. One sum over the float fields checks
+    ``*_time_s``) with ``%.9f`` (ns), other floats with ``%.12g`` (12 significant digits:
+    a relative rounding below 1e-12, far finer than any sensor, and no float noise digits to
+    spoil compression), ints with ``%d``, bools mapped to ``true``/``false``. One sum over the float fields checks
     they are all finite; anything the fast path cannot express exactly (NaN, None, enums,
     strings) falls back to ``json.dumps`` for that sample. Mapping samples always take
     ``json.dumps``.
@@ -199,7 +201,7 @@ class SampleEncoder:
         specs = []
         for name, kind in zip(self.names, kinds):
             if kind == "float":
-                specs.append("%.9f" if name in _TIME_FIELDS or name.endswith("_time_s") else "%.17g")
+                specs.append("%.9f" if name in _TIME_FIELDS or name.endswith("_time_s") else FLOAT_FORMAT)
             else:
                 specs.append({"int": "%d", "bool": "%s"}.get(kind, "%s"))
         self._fast = self._getter is not None and all(k in ("float", "int", "bool") for k in kinds)
@@ -277,6 +279,9 @@ class _ChunkAppender:
             self._records = self._builder.record_writer
             _ = self._records._buffer
             self._index_type = MessageIndex
+            from mcap.writer import IndexType
+
+            self._index_messages = bool(writer._Writer__index_types & IndexType.MESSAGE)
             _ = (self._builder.message_indices, self._builder.num_messages,
                  self._stats.channel_message_counts, self._stats.message_count)
             self.fast = self._builder is not None
@@ -303,12 +308,13 @@ class _ChunkAppender:
             builder.message_start_time = log_time
         if log_time > builder.message_end_time:
             builder.message_end_time = log_time
-        index = builder.message_indices.get(channel_id)
-        if not index:
-            index = builder.message_indices[channel_id] = self._index_type(channel_id=channel_id, records=[])
         buffer = self._records._buffer  # replaced by a new BytesIO whenever a chunk is closed
         offset = buffer.tell()
-        index.records.append((log_time, offset))
+        if self._index_messages:
+            index = builder.message_indices.get(channel_id)
+            if not index:
+                index = builder.message_indices[channel_id] = self._index_type(channel_id=channel_id, records=[])
+            index.records.append((log_time, offset))
         builder.num_messages += 1
         buffer.write(self._HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time))
         buffer.write(data)
@@ -484,7 +490,7 @@ class Recorder(can.Listener):
         flush_interval_s: float = 1.0,
         chunk_size: int = 2 * 1024 * 1024,
     ) -> None:
-        from mcap.writer import CompressionType, Writer
+        from mcap.writer import CompressionType, IndexType, Writer
 
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
@@ -504,7 +510,10 @@ class Recorder(can.Listener):
             self._file = open(self.path, "wb")
         except OSError as err:
             raise RecordingError(f"{self.path}: cannot create the recording ({err.strerror})") from err
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        # No per-message index records: 16 uncompressed bytes a message, a third of the file;
+        # the chunk indexes remain and rig.recording scans a chunk's records itself.
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
+                              index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
         self._writer.start(profile="", library="aberdeen-rig recorder")
         self._append = _ChunkAppender(self._writer).add
         meta = {name: dict(values) for name, values in (metadata or {}).items()}

@@ -274,32 +274,57 @@ class RecordingReader:
         pairs = struct.unpack_from(f"<{records_len // 8}Q", body, 6)
         return sorted(pairs[1::2])
 
+    def _chunk_messages(self, chunk_index: Any, channel_id: int) -> Iterator[tuple[int, int, bytes]]:
+        """``(log_time, publish_time, payload)`` of ``channel_id`` in one chunk, in record order.
+
+        Uses the chunk's message index when the file has one, else scans the chunk's records
+        (our recorder writes no message indexes: they would be a third of the file).
+        """
+        unpack = _MESSAGE_HEADER.unpack_from
+        if chunk_index.message_index_offsets:
+            offsets = self._message_offsets(chunk_index, channel_id)
+            if not offsets:
+                return
+            data = self._read_chunk_data(chunk_index)
+            for off in offsets:
+                opcode, length, cid, _seq, log_time, publish_time = unpack(data, off)
+                if opcode != _MESSAGE_OPCODE or cid != channel_id:
+                    raise RecordingError(f"{self.path}: message index points at a wrong record")
+                yield log_time, publish_time, data[off + 31 : off + 9 + length]
+            return
+        data = self._read_chunk_data(chunk_index)
+        header = _RECORD_HEADER.unpack_from
+        wanted = struct.pack("<H", channel_id)
+        off, end = 0, len(data)
+        while off < end:
+            opcode, length = header(data, off)
+            if opcode == _MESSAGE_OPCODE and data[off + 9 : off + 11] == wanted:
+                _op, _len, _cid, _seq, log_time, publish_time = unpack(data, off)
+                yield log_time, publish_time, data[off + 31 : off + 9 + length]
+            off += 9 + length
+        if off != end:
+            raise RecordingError(f"{self.path}: chunk at byte {chunk_index.chunk_start_offset} is damaged")
+
     def iter_raw(
         self, topic: str, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[tuple[int, int, bytes]]:
         """``(log_time_ns, publish_time_ns, payload)`` of every message on ``topic``, in file order.
 
-        ``start_ns``/``end_ns`` skip chunks entirely outside ``[start_ns, end_ns]``; messages
-        are not filtered further here.
+        ``start_ns``/``end_ns`` skip chunks entirely outside ``[start_ns, end_ns]`` and
+        messages ending before ``start_ns``; finer filtering is the caller's.
         """
         channel = self._channel(topic)
         for chunk_index in self._chunks:
-            if channel.id not in chunk_index.message_index_offsets:
+            if chunk_index.message_index_offsets and channel.id not in chunk_index.message_index_offsets:
                 continue
             if end_ns is not None and chunk_index.message_start_time > end_ns:
                 continue
-            offsets = self._message_offsets(chunk_index, channel.id)
-            if not offsets:
+            if start_ns is not None and chunk_index.message_end_time < start_ns and topic != RAW_TOPIC:
                 continue
-            data = self._read_chunk_data(chunk_index)
-            unpack = _MESSAGE_HEADER.unpack_from
-            for off in offsets:
-                opcode, length, channel_id, _seq, log_time, publish_time = unpack(data, off)
-                if opcode != _MESSAGE_OPCODE or channel_id != channel.id:
-                    raise RecordingError(f"{self.path}: message index points at a wrong record")
+            for log_time, publish_time, payload in self._chunk_messages(chunk_index, channel.id):
                 if start_ns is not None and max(log_time, publish_time) < start_ns:
                     continue
-                yield log_time, publish_time, data[off + 31 : off + 9 + length]
+                yield log_time, publish_time, payload
 
     # -- frames ---------------------------------------------------------------------------
     def _check_raw_channel(self) -> ChannelInfo:
@@ -476,25 +501,15 @@ class RecordingReader:
             end = max(c.message_end_time for c in self._chunks)
         if RAW_TOPIC in self.channels and self._chunks:
             last = None
+            raw_id = self.channels[RAW_TOPIC].id
             for chunk_index in reversed(self._chunks):
-                if self.channels[RAW_TOPIC].id in chunk_index.message_index_offsets:
-                    for _log, pub, _p in self.iter_raw_in_chunk(chunk_index, RAW_TOPIC):
-                        last = pub
+                for _log, pub, _p in self._chunk_messages(chunk_index, raw_id):
+                    last = pub
+                if last is not None:
                     break
             if last is not None:
                 end = max(end, last)
         return start, end
-
-    def iter_raw_in_chunk(self, chunk_index: Any, topic: str) -> Iterator[tuple[int, int, bytes]]:
-        """Messages of ``topic`` in one chunk (helper of :meth:`time_range_ns`)."""
-        channel = self._channel(topic)
-        offsets = self._message_offsets(chunk_index, channel.id)
-        if not offsets:
-            return
-        data = self._read_chunk_data(chunk_index)
-        for off in offsets:
-            _op, length, _ch, _seq, log_time, publish_time = _MESSAGE_HEADER.unpack_from(data, off)
-            yield log_time, publish_time, data[off + 31 : off + 9 + length]
 
     def summary(self) -> dict[str, Any]:
         """What ``rig info --json`` prints.
@@ -547,7 +562,7 @@ def recover_recording(
     from mcap.data_stream import ReadDataStream
     from mcap.records import Attachment, Channel, Chunk, Message, Metadata, Schema
     from mcap.stream_reader import breakup_chunk
-    from mcap.writer import CompressionType, Writer
+    from mcap.writer import CompressionType, IndexType, Writer
 
     source, output = Path(source), Path(output)
     if source.resolve() == output.resolve():
@@ -575,7 +590,8 @@ def recover_recording(
 
     output.parent.mkdir(parents=True, exist_ok=True)
     with open(output, "wb") as out:
-        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer = Writer(out, compression=CompressionType.ZSTD,
+                        index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
         writer.start(profile="", library="aberdeen-rig recover")
 
         def add_schema(rec: Any) -> None:
