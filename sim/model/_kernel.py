@@ -34,7 +34,8 @@ P_H = 6  # profile grid spacing (rad)
 P_TOP_SPEED = 7  # input: top angular speed omega0
 P_LOAD = 8  # input: static axial load w0 (weight less hook load)
 P_TOP_V = 9  # input: top axial speed v0
-NPAR = 10
+P_INV_H = 10  # 1 / profile grid spacing
+NPAR = 11
 
 # stats indices returned by run_steps
 S_STICK = 0
@@ -54,10 +55,10 @@ NDIAG = 4
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def surface_ahead(psi_b, k, ov, os, prof_v, prof_s, h):  # type: ignore[no-untyped-def]
+def surface_ahead(psi_b, k, ov, os, prof_v, prof_s, h, inv_h):  # type: ignore[no-untyped-def]
     """Profile height just ahead of a blade at rock angle ``psi_b`` (unwrapped)."""
     mask = prof_v.shape[0] - 1  # the grid size is a power of two
-    u = psi_b / h
+    u = psi_b * inv_h
     m = math.floor(u)
     t = u - m
     mi = int(m)
@@ -80,7 +81,8 @@ def surface_ahead(psi_b, k, ov, os, prof_v, prof_s, h):  # type: ignore[no-untyp
 def blade_depths(x, phi, theta, kidx, old_v, old_s, prof_v, prof_s, h, out):  # type: ignore[no-untyped-def]
     """Depth of cut of each blade (may be negative: blade above the surface) into ``out``."""
     for j in range(theta.shape[0]):
-        out[j] = x - surface_ahead(phi + theta[j], kidx[j], old_v[j], old_s[j], prof_v, prof_s, h)
+        out[j] = x - surface_ahead(phi + theta[j], kidx[j], old_v[j], old_s[j], prof_v, prof_s, h,
+                                   1.0 / h)
 
 
 @njit(cache=True, error_model="numpy")
@@ -91,10 +93,11 @@ def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dy, diag):  # type: i
     phi = y[2]
     phid = y[3]
     h = par[P_H]
+    inv_h = par[P_INV_H]
     dc = 0.0
     contact = 0.0
     for j in range(theta.shape[0]):
-        d = x - surface_ahead(phi + theta[j], kidx[j], old_v[j], old_s[j], prof_v, prof_s, h)
+        d = x - surface_ahead(phi + theta[j], kidx[j], old_v[j], old_s[j], prof_v, prof_s, h, inv_h)
         if d > 0.0:
             dc += d
             contact = 1.0
@@ -189,7 +192,7 @@ def update_profile(phi_a, phi_b, dphi_a, dphi_b, x_a, x_b, dx_a, dx_b,
             span = phi_b - phi_a
             s = (target - phi_a) / span if span != 0.0 else 1.0
             s = min(max(s, 0.0), 1.0)
-            for _ in range(2):
+            for _ in range(1):
                 f = _hermite(phi_a, phi_b, dphi_a, dphi_b, s) - target
                 fp = _hermite_ds(phi_a, phi_b, dphi_a, dphi_b, s)
                 if fp > 0.0:
@@ -211,49 +214,53 @@ def update_profile(phi_a, phi_b, dphi_a, dphi_b, x_a, x_b, dx_a, dx_b,
         kidx[j] = k
 
 
+WORK = 6 * 6 + 2 * NDIAG  # scratch: k1..k4, stage state, step-start state, two diag blocks
+
+
 @njit(cache=True, error_model="numpy")
-def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dt, nsteps,
+def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, dt, nsteps,
               sample_every, samples, stats, first_end, last_start):  # type: ignore[no-untyped-def]
     """Advance ``nsteps`` RK4 steps of ``dt``; returns the number of samples written.
 
     ``samples`` rows: x, x', phi, phi', depth of cut, stick flag, bounce flag, wob, tob at the
-    start of every ``sample_every``-th step (``sample_every`` <= 0: none). ``stats``
-    accumulates stick / bounce step counts and phi' min/max over steps < ``first_end`` and
-    >= ``last_start``.
+    start of every ``sample_every``-th step (``sample_every`` <= 0: none, and no ``stats``).
+    ``stats`` accumulates stick / bounce step counts and phi' min/max over steps <
+    ``first_end`` and >= ``last_start``.
     """
-    k1 = np.empty(6)
-    k2 = np.empty(6)
-    k3 = np.empty(6)
-    k4 = np.empty(6)
-    ys = np.empty(6)
-    y0 = np.empty(6)
-    diag = np.empty(NDIAG)
-    diag2 = np.empty(NDIAG)
+    k1 = work[0:6]
+    k2 = work[6:12]
+    k3 = work[12:18]
+    k4 = work[18:24]
+    ys = work[24:30]
+    y0 = work[30:36]
+    diag = work[36:36 + NDIAG]
+    diag2 = work[36 + NDIAG:36 + 2 * NDIAG]
     written = 0
     h = par[P_H]
     for i in range(nsteps):
         rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, k1, diag)
-        stuck = 1.0 if y[3] == 0.0 else 0.0
-        bounce = 1.0 if diag[D_CONTACT] == 0.0 else 0.0
-        stats[S_STICK] += stuck
-        stats[S_BOUNCE] += bounce
-        if i < first_end:
-            stats[S_FIRST_MIN] = min(stats[S_FIRST_MIN], y[3])
-            stats[S_FIRST_MAX] = max(stats[S_FIRST_MAX], y[3])
-        if i >= last_start:
-            stats[S_LAST_MIN] = min(stats[S_LAST_MIN], y[3])
-            stats[S_LAST_MAX] = max(stats[S_LAST_MAX], y[3])
-        if sample_every > 0 and i % sample_every == 0 and written < samples.shape[0]:
-            samples[written, 0] = y[0]
-            samples[written, 1] = y[1]
-            samples[written, 2] = y[2]
-            samples[written, 3] = y[3]
-            samples[written, 4] = diag[D_DEPTH]
-            samples[written, 5] = stuck
-            samples[written, 6] = bounce
-            samples[written, 7] = diag[D_WOB]
-            samples[written, 8] = diag[D_TOB]
-            written += 1
+        if sample_every > 0:
+            stuck = 1.0 if y[3] == 0.0 else 0.0
+            bounce = 1.0 if diag[D_CONTACT] == 0.0 else 0.0
+            stats[S_STICK] += stuck
+            stats[S_BOUNCE] += bounce
+            if i < first_end:
+                stats[S_FIRST_MIN] = min(stats[S_FIRST_MIN], y[3])
+                stats[S_FIRST_MAX] = max(stats[S_FIRST_MAX], y[3])
+            if i >= last_start:
+                stats[S_LAST_MIN] = min(stats[S_LAST_MIN], y[3])
+                stats[S_LAST_MAX] = max(stats[S_LAST_MAX], y[3])
+            if i % sample_every == 0 and written < samples.shape[0]:
+                samples[written, 0] = y[0]
+                samples[written, 1] = y[1]
+                samples[written, 2] = y[2]
+                samples[written, 3] = y[3]
+                samples[written, 4] = diag[D_DEPTH]
+                samples[written, 5] = stuck
+                samples[written, 6] = bounce
+                samples[written, 7] = diag[D_WOB]
+                samples[written, 8] = diag[D_TOB]
+                written += 1
         for q in range(6):
             y0[q] = y[q]
             ys[q] = y[q] + 0.5 * dt * k1[q]
@@ -270,6 +277,41 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dt, nsteps,
                        theta, kidx, old_v, old_s, prof_v, prof_s, h)
         capture(y, y0, par, theta, kidx, old_v, old_s, prof_v, prof_s, ys, diag2)
     return written
+
+
+# ------------------------------------------------------------- packed state
+# One float64 buffer holds everything of a simulator but the blade indices, so that a call
+# from Python (the rig loop: one call per millisecond) passes few arguments:
+#   [0:6] y | par | stats | work | theta[n] | old_v[n] | old_s[n] | prof_v[N] | prof_s[N]
+# and one int64 buffer: [n, N, kidx[0..n-1]].
+O_Y = 0
+O_PAR = 6
+O_STATS = O_PAR + NPAR
+O_WORK = O_STATS + NSTATS
+O_BLADES = O_WORK + WORK
+
+
+def packed_size(n: int, points: int) -> int:
+    return O_BLADES + 3 * n + 2 * points
+
+
+@njit(cache=True, error_model="numpy")
+def run_packed(buf, ib, dt, nsteps, sample_every, samples, first_end, last_start):  # type: ignore[no-untyped-def]
+    """:func:`run_steps` on a packed state (see above)."""
+    n = ib[0]
+    npts = ib[1]
+    ob = O_BLADES
+    return run_steps(buf[O_Y:O_Y + 6], buf[O_PAR:O_PAR + NPAR], buf[ob:ob + n], ib[2:2 + n],
+                     buf[ob + n:ob + 2 * n], buf[ob + 2 * n:ob + 3 * n],
+                     buf[ob + 3 * n:ob + 3 * n + npts], buf[ob + 3 * n + npts:ob + 3 * n + 2 * npts],
+                     buf[O_WORK:O_WORK + WORK], dt, nsteps, sample_every, samples,
+                     buf[O_STATS:O_STATS + NSTATS], first_end, last_start)
+
+
+@njit(cache=True, error_model="numpy")
+def step_packed(buf, ib, dt, nsteps, samples):  # type: ignore[no-untyped-def]
+    """``nsteps`` steps of ``dt`` on a packed state, no sampling (the rig loop)."""
+    run_packed(buf, ib, dt, nsteps, 0, samples, 0, 0)
 
 
 @njit(cache=True, error_model="numpy")

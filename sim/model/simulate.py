@@ -78,7 +78,7 @@ import numpy as np
 from sim.model.params import ModelParams
 
 DEFAULT_DT = 0.005
-DEFAULT_PROFILE_POINTS = 512
+DEFAULT_PROFILE_POINTS = 512  # of the physical-unit BitRockInteraction
 DEFAULT_MAX_SAMPLES = 200_000
 
 SAMPLE_COLUMNS = ("x", "xd", "phi", "phid", "depth_of_cut", "stick", "bounce", "wob", "tob")
@@ -107,6 +107,16 @@ def _perturbation(perturb: float | Sequence[float]) -> tuple[float, float, float
     return (0.0, values[0], values[1], values[2], values[3])
 
 
+def default_profile_points(omega0: float, dt: float) -> int:
+    """Profile grid tied to the time step: the smallest power of two (>= 64) whose spacing is
+    at most the angle the top turns in one step, so both discretisations refine together."""
+    target = 2.0 * math.pi / max(omega0 * dt, 1e-12)
+    points = 64
+    while points < target and points < (1 << 22):
+        points *= 2
+    return points
+
+
 class DrillStringSimulator:
     """The model with explicit state, advanced by fixed RK4 steps (see the module docstring).
 
@@ -114,6 +124,7 @@ class DrillStringSimulator:
     top's angular speed, omega0 at the start), ``hook_load`` (the static downward load w0 on
     the string: weight less hook load; steady drilling at v needs ``model.steady_load(v)``)
     and ``top_axial_speed`` (the top's descent rate, v0 = v omega0 at the start).
+    ``profile_points`` (a power of two) defaults to :func:`default_profile_points`.
     """
 
     def __init__(
@@ -123,7 +134,7 @@ class DrillStringSimulator:
         v: float,
         dt: float = DEFAULT_DT,
         perturb: float | Sequence[float] = 0.0,
-        profile_points: int = DEFAULT_PROFILE_POINTS,
+        profile_points: int | None = None,
     ) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ValueError(f"dt: expected a step > 0, found {dt!r}")
@@ -131,6 +142,8 @@ class DrillStringSimulator:
             raise ValueError(f"omega0: expected a speed > 0, found {omega0!r}")
         if not (v >= 0 and math.isfinite(v)):
             raise ValueError(f"v: expected v >= 0, found {v!r}")
+        if profile_points is None:
+            profile_points = default_profile_points(omega0, dt)
         _check_profile_points(profile_points)
         k = _kernel()
         self._k = k
@@ -138,19 +151,29 @@ class DrillStringSimulator:
         self.omega0 = float(omega0)
         self.v = float(v)
         self.dt = float(dt)
+        self.profile_points = profile_points
         n = model.n
+        npts = profile_points
+        self._buf = np.zeros(k.packed_size(n, npts))
+        self._ib = np.zeros(2 + n, dtype=np.int64)
+        self._ib[0], self._ib[1] = n, npts
+        ob = k.O_BLADES
+        # views into the packed state (shared memory)
+        self._y = self._buf[k.O_Y:k.O_Y + 6]
+        self._par = self._buf[k.O_PAR:k.O_PAR + k.NPAR]
+        self._stats = self._buf[k.O_STATS:k.O_STATS + k.NSTATS]
+        self._theta = self._buf[ob:ob + n]
+        self._old_v = self._buf[ob + n:ob + 2 * n]
+        self._old_s = self._buf[ob + 2 * n:ob + 3 * n]
+        self._prof_v = self._buf[ob + 3 * n:ob + 3 * n + npts]
+        self._prof_s = self._buf[ob + 3 * n + npts:ob + 3 * n + 2 * npts]
+        self._kidx = self._ib[2:]
+        self._state_view = self._y[:4]
         # blade j trails blade j-1 by alpha_j; blade 0 trails the last one by alpha_0
-        theta = np.zeros(n)
         for j in range(1, n):
-            theta[j] = theta[j - 1] - model.blade_angles_rad[j]
-        self._theta = theta
-        self._h = 2.0 * math.pi / profile_points
-        self._prof_v = np.zeros(profile_points)
-        self._prof_s = np.zeros(profile_points)
-        self._kidx = np.zeros(n, dtype=np.int64)
-        self._old_v = np.zeros(n)
-        self._old_s = np.zeros(n)
-        par = np.zeros(k.NPAR)
+            self._theta[j] = self._theta[j - 1] - model.blade_angles_rad[j]
+        self._h = 2.0 * math.pi / npts
+        par = self._par
         par[k.P_BETA] = model.beta
         par[k.P_PSI] = model.psi
         par[k.P_ZETA] = model.zeta
@@ -158,24 +181,29 @@ class DrillStringSimulator:
         par[k.P_WF] = model.wear_flat_force
         par[k.P_TF] = model.wear_flat_torque
         par[k.P_H] = self._h
+        par[k.P_INV_H] = 1.0 / self._h
         v0 = self.v * self.omega0
         par[k.P_TOP_SPEED] = self.omega0
         par[k.P_LOAD] = model.steady_load(self.v)
         par[k.P_TOP_V] = v0
-        self._par = par
+        self._i_top_speed = k.O_PAR + k.P_TOP_SPEED
+        self._i_load = k.O_PAR + k.P_LOAD
+        self._i_top_v = k.O_PAR + k.P_TOP_V
         # steady drilling: spring offsets balance damping and the steady bit forces
         x_s = -2.0 * model.zeta * v0 / model.beta
         phi_s = -(2.0 * model.kappa * self.omega0 + model.steady_torque(self.v))
-        k.steady_profile(x_s, phi_s, self.v, theta, self._kidx, self._old_v, self._old_s,
+        k.steady_profile(x_s, phi_s, self.v, self._theta, self._kidx, self._old_v, self._old_s,
                          self._prof_v, self._prof_s, self._h)
         rel, dx, dxd, dphi, dphid = _perturbation(perturb)
-        self._y = np.array([x_s + dx, v0 + dxd, phi_s + dphi, self.omega0 * (1.0 + rel) + dphid,
-                            0.0, 0.0])
+        self._y[:] = (x_s + dx, v0 + dxd, phi_s + dphi, self.omega0 * (1.0 + rel) + dphid,
+                      0.0, 0.0)
         self._reseat_blades()
         self._steps = 0
         self._odd_time = 0.0
-        self._stats = self._fresh_stats()
+        self.reset_statistics()
         self._no_samples = np.zeros((0, len(SAMPLE_COLUMNS)))
+        self._plans: dict[float, tuple[int, float, bool]] = {}
+        self._step_packed = k.step_packed
 
     def _reseat_blades(self) -> None:
         """Put the blades where the bit angle now is, without cutting (an angle jump).
@@ -191,11 +219,12 @@ class DrillStringSimulator:
                 self._old_v[j] = self._prof_v[k_new & mask]
                 self._old_s[j] = self._prof_s[k_new & mask]
 
-    def _fresh_stats(self) -> np.ndarray:
-        st = np.zeros(self._k.NSTATS)
+    def reset_statistics(self) -> None:
+        """Zero the stick/bounce counters and the phi' windows of batch runs."""
+        st = self._stats
+        st[:] = 0.0
         st[self._k.S_FIRST_MIN] = st[self._k.S_LAST_MIN] = np.inf
         st[self._k.S_FIRST_MAX] = st[self._k.S_LAST_MAX] = -np.inf
-        return st
 
     # ----------------------------------------------------------------- state
     @property
@@ -240,40 +269,57 @@ class DrillStringSimulator:
     def set_inputs(self, top_speed: float | None = None, hook_load: float | None = None,
                    top_axial_speed: float | None = None) -> None:
         """Change the inputs (they hold until changed again)."""
-        k = self._k
         if top_speed is not None:
-            self._par[k.P_TOP_SPEED] = top_speed
+            self._buf[self._i_top_speed] = top_speed
         if hook_load is not None:
-            self._par[k.P_LOAD] = hook_load
+            self._buf[self._i_load] = hook_load
         if top_axial_speed is not None:
-            self._par[k.P_TOP_V] = top_axial_speed
+            self._buf[self._i_top_v] = top_axial_speed
+
+    def _plan(self, dt: float) -> tuple[int, float, bool]:
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt: expected a duration > 0, found {dt!r}")
+        ratio = dt / self.dt
+        nsteps = round(ratio)
+        if nsteps >= 1 and abs(ratio - nsteps) <= 1e-9 * ratio:
+            plan = (nsteps, self.dt, True)
+        else:
+            nsteps = max(1, math.ceil(ratio))
+            plan = (nsteps, dt / nsteps, False)
+        if len(self._plans) < 64:
+            self._plans[dt] = plan
+        return plan
 
     def advance(self, dt: float, top_speed: float | None = None, hook_load: float | None = None,
                 top_axial_speed: float | None = None) -> np.ndarray:
         """Advance by ``dt`` (dimensionless) with the given inputs; returns (x, x', phi, phi').
 
         ``dt`` is covered by whole steps of the simulator's ``dt`` when it is a multiple of it,
-        else by ``ceil(dt / self.dt)`` equal shorter steps.
+        else by ``ceil(dt / self.dt)`` equal shorter steps. The returned array is a live view
+        of the state: copy it to keep it.
         """
-        if top_speed is not None or hook_load is not None or top_axial_speed is not None:
-            self.set_inputs(top_speed, hook_load, top_axial_speed)
-        ratio = dt / self.dt
-        nsteps = round(ratio)
-        if nsteps >= 1 and abs(ratio - nsteps) <= 1e-9 * ratio:
-            step = self.dt
+        buf = self._buf
+        if top_speed is not None:
+            buf[self._i_top_speed] = top_speed
+        if hook_load is not None:
+            buf[self._i_load] = hook_load
+        if top_axial_speed is not None:
+            buf[self._i_top_v] = top_axial_speed
+        plan = self._plans.get(dt)
+        if plan is None:
+            plan = self._plan(dt)
+        nsteps, step, whole = plan
+        if whole:
             self._steps += nsteps
         else:
-            nsteps = max(1, math.ceil(ratio))
-            step = dt / nsteps
             self._odd_time += dt
-        self._run(step, nsteps, 0, self._no_samples, 0, 0)
-        return self._y[:4]
+        self._step_packed(buf, self._ib, step, nsteps, self._no_samples)
+        return self._state_view
 
     def _run(self, step: float, nsteps: int, sample_every: int, samples: np.ndarray,
              first_end: int, last_start: int) -> int:
-        return int(self._k.run_steps(self._y, self._par, self._theta, self._kidx, self._old_v,
-                                     self._old_s, self._prof_v, self._prof_s, step, nsteps,
-                                     sample_every, samples, self._stats, first_end, last_start))
+        return int(self._k.run_packed(self._buf, self._ib, step, nsteps, sample_every, samples,
+                                      first_end, last_start))
 
 
 @dataclass
@@ -338,7 +384,7 @@ def simulate(
     perturb: float | Sequence[float] = 0.01,
     sample_dt: float | None = None,
     max_samples: int = DEFAULT_MAX_SAMPLES,
-    profile_points: int = DEFAULT_PROFILE_POINTS,
+    profile_points: int | None = None,
     progress: Callable[[float], None] | None = None,
 ) -> SimulationResult:
     """Simulate from steady drilling plus ``perturb`` for ``duration`` (dimensionless time).
