@@ -60,7 +60,7 @@ def test_fz_mean_and_load_cell_equal_the_stack_weight(db: Any, rig_raw: dict[str
         dyn = host.decoded("DYN_FZMZ", 4.0, 4.5)
         fz = dyn["Dyn_FzCharge"] / _cal(rig_raw, "dynamometer")["fz_pC_per_N"]
         assert fz.mean() == pytest.approx(weight, rel=3e-3)
-        assert host.rig.plant_state().bit_speed_rad_s == 0.0
+        assert abs(host.rig.plant_state().bit_speed_rad_s) < 1e-9
 
 
 def test_mz_is_the_torque_on_bit(db: Any, rig_raw: dict[str, Any]) -> None:

@@ -158,9 +158,10 @@ def _apply_command(S: np.ndarray, Q: np.ndarray, P: np.ndarray, cmd: np.ndarray,
 
 @njit(cache=True)
 def _motor_torque(S: np.ndarray, Q: np.ndarray, P: np.ndarray, h: float) -> float:
-    """Drive state machine, speed ramp and PI loop; returns the motor torque."""
+    """Drive state machine, speed ramp and PI loop with acceleration feed-forward."""
     state = Q[Q_STATE]
     w_m = S[S_W_M]
+    r_old = S[S_RAMP]
     if state == ST_FAULT:
         S[S_RAMP] = _ramp(S[S_RAMP], 0.0, P[P_QSDEC], h)
         if S[S_RAMP] == 0.0 and abs(w_m) < 1e-3:
@@ -180,8 +181,11 @@ def _motor_torque(S: np.ndarray, Q: np.ndarray, P: np.ndarray, h: float) -> floa
             Q[Q_STATE] = ST_READY
         else:
             Q[Q_STATE] = ST_RUNNING
+    inertia = P[P_JM] + P[P_JPIPE]
+    if P[P_FLEX] == 0.0:
+        inertia += S[S_JBHA]
     err = S[S_RAMP] - w_m
-    tau = P[P_KP] * err + S[S_INTEG]
+    tau = P[P_KP] * err + S[S_INTEG] + inertia * (S[S_RAMP] - r_old) / h
     if tau > P[P_TMAX]:
         tau = P[P_TMAX]
     elif tau < -P[P_TMAX]:
