@@ -3,7 +3,8 @@
 Template (as python-can's ``BusABC.recv`` / ``_recv_internal``): the public
 :meth:`DeviceDriver.on_message_received` is written once here; subclasses register their
 frames in :meth:`DeviceDriver._setup` with :meth:`DeviceDriver._route` and implement one
-private ``_decode_*`` hook per frame, which gets the decoded values tuple and the message.
+private ``_decode_*`` hook per frame, which gets its route, the decoded values tuple and the
+message.
 
 Every frame a driver receives lands in exactly one *category* of :class:`DriverHealth`
 (``frames``, ``heartbeats``, ``commands_seen``, ``wrong_length``, ``decode_errors``,
@@ -129,7 +130,7 @@ class Route:
         self,
         codec: MessageCodec,
         decode: Callable[[bytes], tuple],
-        hook: Callable[[tuple, can.Message], None],
+        hook: Callable[["Route", tuple, can.Message], None],
         clock: SampleClock | None,
         kind: str,
     ) -> None:
@@ -220,12 +221,13 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self,
         message: str,
         suffixes: Sequence[str],
-        hook: Callable[[tuple, can.Message], None],
+        hook: Callable[[Route, tuple, can.Message], None],
         *,
         kind: str = "data",
         range_flag: bool = True,
     ) -> Route:
-        """Send frames of ``message`` to ``hook(values, msg)``; values in ``suffixes`` order."""
+        """Send frames of ``message`` to ``hook(route, values, msg)``; values in ``suffixes``
+        order (then the out-of-range flag unless ``range_flag`` is False)."""
         codec = self.codec.message(message)
         if codec.is_extended_id:
             raise CodecError(f"{message}: extended ids are not used on this rig")
@@ -237,7 +239,7 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self._routes[codec.frame_id] = route
         return route
 
-    def _decode_heartbeat(self, values: tuple, msg: can.Message) -> None:
+    def _decode_heartbeat(self, route: Route, values: tuple, msg: can.Message) -> None:
         self.health.heartbeats += 1
         self.node_state = values[0]
         self.last_heartbeat_rx_s = msg.timestamp
@@ -277,7 +279,7 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
                 self._note("wrong_length", "%s: %d bytes instead of %d", route.codec.name,
                            len(data), route.length)
                 return
-            route.hook(route.decode(data), msg)
+            route.hook(route, route.decode(data), msg)
         except Exception as err:
             self.health.decode_errors += 1
             self._note("decode_error", "%s: could not decode %r: %r", self.name, msg, err)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import can
 
-from drivers.base import DeviceDriver, config_number
+from drivers.base import DeviceDriver, Route, config_number
 
 TWO_PI = 2.0 * math.pi
 RPM_PER_RAD_S = 60.0 / TWO_PI
@@ -125,9 +125,8 @@ class DynamometerDriver(DeviceDriver[DynamometerSample]):
         # (counter, fx_N, fy_N, saturated, out_of_range) of the last DYN_FXY
         self._pending_fxy: tuple[int, float, float, bool, bool] | None = None
 
-    def _decode_fxy(self, values: tuple, msg: can.Message) -> None:
+    def _decode_fxy(self, route: Route, values: tuple, msg: can.Message) -> None:
         fx_pC, fy_pC, sat, status, counter, oor = values
-        route = self._routes[msg.arbitration_id]
         if self._time(route, counter, msg) is None:
             return
         fx = fx_pC / self._fx_pC_per_N
@@ -138,9 +137,8 @@ class DynamometerDriver(DeviceDriver[DynamometerSample]):
         self._flag(oor, saturated, status)
         self._pending_fxy = (counter, fx, fy, saturated or status == 3, oor)
 
-    def _decode_fzmz(self, values: tuple, msg: can.Message) -> None:
+    def _decode_fzmz(self, route: Route, values: tuple, msg: can.Message) -> None:
         fz_pC, mz_pC, sat, status, counter, oor = values
-        route = self._routes[msg.arbitration_id]
         t_s = self._time(route, counter, msg)
         if t_s is None:
             return
@@ -173,9 +171,9 @@ class EncoderDriver(DeviceDriver[EncoderSample]):
         self._last_count: int | None = None
         self._total_counts = 0
 
-    def _decode_encoder(self, values: tuple, msg: can.Message) -> None:
+    def _decode_encoder(self, route: Route, values: tuple, msg: can.Message) -> None:
         count, speed, status, counter, oor = values
-        t_s = self._time(self._routes[msg.arbitration_id], counter, msg)
+        t_s = self._time(route, counter, msg)
         if t_s is None:
             return
         last = self._last_count
@@ -219,9 +217,9 @@ class EddyProbeDriver(DeviceDriver[EddyProbeSample]):
         (frame,) = self.frames
         self._route(frame, ("XVoltage", "YVoltage", "_Status", "_Counter"), self._decode_eddy)
 
-    def _decode_eddy(self, values: tuple, msg: can.Message) -> None:
+    def _decode_eddy(self, route: Route, values: tuple, msg: can.Message) -> None:
         x_V, y_V, status, counter, oor = values
-        t_s = self._time(self._routes[msg.arbitration_id], counter, msg)
+        t_s = self._time(route, counter, msg)
         if t_s is None:
             return
         self._flag(oor, False, status)
@@ -251,9 +249,9 @@ class LvdtDriver(DeviceDriver[LvdtSample]):
         (frame,) = self.frames
         self._route(frame, ("_Voltage", "_Status", "_Counter"), self._decode_lvdt)
 
-    def _decode_lvdt(self, values: tuple, msg: can.Message) -> None:
+    def _decode_lvdt(self, route: Route, values: tuple, msg: can.Message) -> None:
         volts, status, counter, oor = values
-        t_s = self._time(self._routes[msg.arbitration_id], counter, msg)
+        t_s = self._time(route, counter, msg)
         if t_s is None:
             return
         position = self._gain * volts + self._offset
@@ -274,9 +272,9 @@ class LoadCellDriver(DeviceDriver[LoadCellSample]):
         (frame,) = self.frames
         self._route(frame, ("_Signal", "_Status", "_Counter"), self._decode_load)
 
-    def _decode_load(self, values: tuple, msg: can.Message) -> None:
+    def _decode_load(self, route: Route, values: tuple, msg: can.Message) -> None:
         mV, status, counter, oor = values
-        t_s = self._time(self._routes[msg.arbitration_id], counter, msg)
+        t_s = self._time(route, counter, msg)
         if t_s is None:
             return
         self._flag(oor, False, status)

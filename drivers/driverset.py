@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import asdict, dataclass
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import can
 
@@ -69,14 +69,16 @@ class DriverSet(can.Listener):
     def __init__(self, drivers: Mapping[str, DeviceDriver[Any]]) -> None:
         self.drivers: dict[str, DeviceDriver[Any]] = dict(drivers)
         self.health = BusHealth()
-        self._routes: dict[int, tuple[DeviceDriver[Any], Route]] = {}
+        # id -> (the owning driver's _accept, route)
+        self._routes: dict[int, tuple[Callable[[Route, can.Message], None], Route]] = {}
+        owners: dict[int, DeviceDriver[Any]] = {}
         for driver in self.drivers.values():
             for frame_id, route in driver._routes.items():
-                if frame_id in self._routes:
-                    other = self._routes[frame_id][0]
-                    raise DriverError(f"frame 0x{frame_id:X} claimed by both {other.name} "
-                                      f"and {driver.name}")
-                self._routes[frame_id] = (driver, route)
+                if frame_id in owners:
+                    raise DriverError(f"frame 0x{frame_id:X} claimed by both "
+                                      f"{owners[frame_id].name} and {driver.name}")
+                owners[frame_id] = driver
+                self._routes[frame_id] = (driver._accept, route)
         self._logged: set[str] = set()
         self._closed = False
 
@@ -152,7 +154,7 @@ class DriverSet(can.Listener):
             health.unknown += 1
             self._note("unknown", "frame 0x%X not in the rig's database", msg.arbitration_id)
             return
-        entry[0]._accept(entry[1], msg)
+        entry[0](entry[1], msg)
 
     def on_error(self, exc: Exception) -> None:
         """A Notifier's receive error: counted and logged once, never re-raised."""

@@ -29,7 +29,7 @@ from typing import Any, Callable
 
 import can
 
-from drivers.base import DeviceDriver, config_number
+from drivers.base import DeviceDriver, Route, config_number
 from drivers.devices import RPM_PER_RAD_S
 from drivers.errors import DriverError, LimitError, SendError
 
@@ -125,16 +125,16 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
                                               "_FaultReset", "_Accel", "_Heartbeat"))
 
     # ----- receiving ------------------------------------------------------------------
-    def _decode_status(self, values: tuple, msg: can.Message) -> None:
+    def _decode_status(self, route: Route, values: tuple, msg: can.Message) -> None:
         rpm, torque, state, status, fault, counter, oor = values
-        t_s = self._time(self._routes[msg.arbitration_id], counter, msg)
+        t_s = self._time(route, counter, msg)
         if t_s is None:
             return
         self._flag(oor, False, status)
         self._publish(MotorStatusSample(t_s, msg.timestamp, counter, rpm / RPM_PER_RAD_S,
                                         torque, state, status, fault))
 
-    def _decode_command_seen(self, values: tuple, msg: can.Message) -> None:
+    def _decode_command_seen(self, route: Route, values: tuple, msg: can.Message) -> None:
         self.health.commands_seen += 1
         self._note("command_seen", "%s: a MOTOR_CMD from another sender is on the bus",
                    self.name)
