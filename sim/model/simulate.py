@@ -121,9 +121,10 @@ class DrillStringSimulator:
     """The model with explicit state, advanced by fixed RK4 steps (see the module docstring).
 
     Inputs (dimensionless, changeable between calls to :meth:`advance`): ``top_speed`` (the
-    top's angular speed, omega0 at the start), ``hook_load`` (the static downward load w0 on
-    the string: weight less hook load; steady drilling at v needs ``model.steady_load(v)``)
-    and ``top_axial_speed`` (the top's descent rate, v0 = v omega0 at the start).
+    top's angular speed, omega0 at the start), ``hook_load`` (the force the hook takes off the
+    string's weight, 0 at the start: the static load on the bit is w0 = ``string_weight`` -
+    hook load, and ``string_weight`` = ``model.steady_load(v)``, what steady drilling at v
+    needs) and ``top_axial_speed`` (the top's descent rate, v0 = v omega0 at the start).
     ``profile_points`` (a power of two) defaults to :func:`default_profile_points`.
     """
 
@@ -184,7 +185,8 @@ class DrillStringSimulator:
         par[k.P_INV_H] = 1.0 / self._h
         v0 = self.v * self.omega0
         par[k.P_TOP_SPEED] = self.omega0
-        par[k.P_LOAD] = model.steady_load(self.v)
+        self.string_weight = model.steady_load(self.v)
+        par[k.P_LOAD] = self.string_weight
         par[k.P_TOP_V] = v0
         self._i_top_speed = k.O_PAR + k.P_TOP_SPEED
         self._i_load = k.O_PAR + k.P_LOAD
@@ -272,7 +274,7 @@ class DrillStringSimulator:
         if top_speed is not None:
             self._buf[self._i_top_speed] = top_speed
         if hook_load is not None:
-            self._buf[self._i_load] = hook_load
+            self._buf[self._i_load] = self.string_weight - hook_load
         if top_axial_speed is not None:
             self._buf[self._i_top_v] = top_axial_speed
 
@@ -302,7 +304,7 @@ class DrillStringSimulator:
         if top_speed is not None:
             buf[self._i_top_speed] = top_speed
         if hook_load is not None:
-            buf[self._i_load] = hook_load
+            buf[self._i_load] = self.string_weight - hook_load
         if top_axial_speed is not None:
             buf[self._i_top_v] = top_axial_speed
         plan = self._plans.get(dt)
