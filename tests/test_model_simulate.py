@@ -167,8 +167,9 @@ def test_decay_or_growth_rate_matches_rightmost_root(model: ModelParams, point: 
     r = simulate(m, omega0, v, 400.0, dt=0.01, perturb=1e-4)
     assert r.stick_fraction == 0.0 and r.bounce_fraction == 0.0
     rate, freq = _envelope_rate(r, omega0, t_from=60.0)
-    assert rate == pytest.approx(root.real, rel=0.03, abs=1e-4)
-    assert freq == pytest.approx(abs(root.imag), rel=2e-3)
+    # measured: both agree with the root to about 1e-8 absolute
+    assert rate == pytest.approx(root.real, rel=1e-3)
+    assert freq == pytest.approx(abs(root.imag), rel=1e-5)
     assert (rate > 0) == (root.real > 0)
 
 
