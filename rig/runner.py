@@ -43,6 +43,7 @@ from rig.plans.messages import (
 )
 from rig.plans.steady import (
     TWO_PI,
+    angle_at,
     check_settled,
     fitted_slope,
     revolution_crossing,
@@ -197,7 +198,9 @@ class WobCheck:
     wob_nominal_N: float
     wob_static_mean_N: float
     wob_static_std_N: float
-    deviation_fraction: float
+    deviation_fraction: float  # of the Fz change across the disk change (drift-free)
+    absolute_deviation_fraction: float  # of the absolute reading (includes drift)
+    drift_offset_N: float  # Fz reading minus nominal before the change (0 for the first)
     ok: bool
     accepted: bool
 
@@ -352,6 +355,8 @@ class TobRunner:
         self._unsubscribe: list[Callable[[], None]] = []
         self._current_rpm = 0.0
         self._step_started_s = 0.0
+        self._last_stack: Any = None
+        self._wob_before: tuple[float, float] | None = None
 
     # ------------------------------------------------------------------ publishing
     def _event(self, kind: str, t_s: float | None = None, **fields: Any) -> None:
@@ -832,11 +837,17 @@ class TobRunner:
         angle0 = self.bottom.b[-1]
         t_end: float | None = None
         revolutions = 0.0
+        target: int | None = None
         while True:
             t_last = self.bottom.t[-1]
             revs = (self.bottom.b[-1] - angle0) / TWO_PI
-            target = revolution_target(revs, t_last - t_start, a.min_revolutions, a.min_s)
-            if target is not None:
+            if target is None and t_last - t_start >= a.min_s:
+                # fixed once known: the turns made in min_s, rounded up, at least N
+                bt, _, bang = self.bottom.tail(t_start)
+                at_min = angle_at(bt, bang, t_start + a.min_s)
+                turns = (at_min - angle0) / TWO_PI if at_min is not None else revs
+                target = revolution_target(turns, a.min_revolutions)
+            if target is not None and revs >= target:
                 bt, _, bang = self.bottom.tail(t_start)
                 t_end = revolution_crossing(bt, bang, angle0, target)
                 if t_end is not None:
@@ -847,9 +858,9 @@ class TobRunner:
                 revolutions = revs
                 break
             # sleep until about when the target is reached (bounded), to keep checks rare
-            rate = max((revs / max(t_last - t_start, 1e-6)), 1e-6)
-            need_revs = (target if target is not None else max(a.min_revolutions, 1)) - revs
-            guess = max(need_revs / rate, a.min_s - (t_last - t_start), self.tick_s)
+            rate = max(revs / max(t_last - t_start, 1e-6), 1e-6)
+            goal = target if target is not None else max(a.min_revolutions, rate * a.min_s)
+            guess = max((goal - revs) / rate, a.min_s - (t_last - t_start), self.tick_s)
             self._wait(min(guess, 1.0, a.max_s))
         # every device must have delivered samples up to the window's end
         self._wait(
@@ -986,6 +997,10 @@ class TobRunner:
             if rpm is None or abs(rpm) >= STOPPED_RPM:
                 raise SafetyError(f"disk change refused: the motor is turning ({rpm} rpm)")
         self.motor.disable()
+        self._wob_before = None
+        if self._last_stack is not None:  # Fz under the old stack, for the drift-free check
+            mean, _ = self._static_fz()
+            self._wob_before = (mean, self._last_stack.wob_nominal_N)
         stack = msg.stack
         self.operator.notify(f"put {describe_stack(stack)} on the BHA")
         if self.progress is not None:
@@ -998,19 +1013,43 @@ class TobRunner:
             wob_nominal_N=stack.wob_nominal_N,
             operator=self.operator.name,
         )
+        self._last_stack = stack
+
+    def _static_fz(self) -> tuple[float, float]:
+        """Mean and std of the dynamometer Fz, motor stopped (after ``settle_s``)."""
+        w = self.cfg.wob_check
+        self._wait(w.settle_s)
+        self._clear_buffers()
+        self._wait(w.average_s)
+        _, _, fz = self.dyn.arrays()
+        if not fz.size:
+            return math.nan, math.nan
+        return float(fz.mean()), float(fz.std())
 
     def _check_wob(self, msg: CheckWob) -> None:
+        """Static WOB against nominal. Two comparisons: the change of Fz across the disk change
+        against the change of nominal WOB (``tolerance_fraction``; free of the charge
+        amplifier's slow drift), and the absolute reading (``absolute_tolerance_fraction``,
+        looser: it includes the drift accumulated since the start)."""
         stack = msg.stack
         w = self.cfg.wob_check
+        before = self._wob_before
         while True:
-            self._wait(w.settle_s)
-            self._clear_buffers()
-            self._wait(w.average_s)
-            _, _, fz = self.dyn.arrays()
-            mean = float(fz.mean()) if fz.size else math.nan
-            std = float(fz.std()) if fz.size else math.nan
-            dev = abs(mean - stack.wob_nominal_N) / stack.wob_nominal_N
-            ok = math.isfinite(mean) and dev <= w.tolerance_fraction
+            mean, std = self._static_fz()
+            nominal = stack.wob_nominal_N
+            absolute_dev = abs(mean - nominal) / nominal
+            if before is not None and math.isfinite(before[0]):
+                change = mean - before[0]
+                expected = nominal - before[1]
+                dev = abs(change - expected) / nominal
+                offset = before[0] - before[1]
+            else:
+                dev, offset = absolute_dev, 0.0
+            ok = (
+                math.isfinite(mean)
+                and dev <= w.tolerance_fraction
+                and absolute_dev <= w.absolute_tolerance_fraction
+            )
             accepted = ok
             if not ok:
                 answer = self.operator.wob_check_failed(stack, mean)
@@ -1018,15 +1057,16 @@ class TobRunner:
                     self._event("operator_note", text=f"WOB check retried ({mean:.1f} N)")
                     continue
                 accepted = answer == "accept" or w.on_fail == "warn"
-            check = WobCheck(stack.index, stack.n_disks, stack.wob_nominal_N, mean, std,
-                             dev, ok, accepted)
+            check = WobCheck(stack.index, stack.n_disks, nominal, mean, std, dev,
+                             absolute_dev, offset, ok, accepted)
             self.wob_checks.append(check)
             self._event("wob_checked", **{k: _finite(v) for k, v in asdict(check).items()})
             if not accepted:
                 raise AbortRun(
-                    f"static WOB {mean:.1f} N is {dev * 100:.1f} % off the nominal "
-                    f"{stack.wob_nominal_N:.1f} N of {describe_stack(stack)} (tolerance "
-                    f"{w.tolerance_fraction * 100:g} %)"
+                    f"static WOB {mean:.1f} N does not match {describe_stack(stack)}: "
+                    f"{dev * 100:.1f} % off (tolerance {w.tolerance_fraction * 100:g} %), "
+                    f"absolute {absolute_dev * 100:.1f} % off (tolerance "
+                    f"{w.absolute_tolerance_fraction * 100:g} %)"
                 )
             return
 

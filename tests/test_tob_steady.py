@@ -12,6 +12,7 @@ import pytest
 
 from rig.plans.config import SettleCriteria, Tolerance
 from rig.plans.steady import (
+    angle_at,
     check_settled,
     fitted_slope,
     revolution_crossing,
@@ -88,13 +89,16 @@ def test_noise_within_tolerance_settles() -> None:
 
 
 def test_revolution_target_and_crossing() -> None:
-    assert revolution_target(0.5, 10.0, 1, 5.0) is None  # not a whole turn yet
-    assert revolution_target(1.2, 2.0, 1, 5.0) is None  # not long enough yet
-    assert revolution_target(1.2, 6.0, 1, 5.0) == 2
-    assert revolution_target(3.0, 6.0, 1, 5.0) == 3
+    # at least N turns and at least min_s: turns in min_s rounded up, never below N
+    assert revolution_target(0.2, 1) == 1  # slow: one turn takes longer than min_s
+    assert revolution_target(1.2, 1) == 2  # fast: 1.2 turns in min_s -> 2 whole turns
+    assert revolution_target(3.0, 1) == 3
+    assert revolution_target(0.5, 2) == 2
     # 12 rpm -> 5 s per turn; 2 turns from angle0 at t = 1 + 10 s
     t = np.arange(0.0, 20.0, 0.002)
     angle = 0.3 + 2 * math.pi * 0.2 * t
+    assert angle_at(t, angle, 1.0) == pytest.approx(0.3 + 2 * math.pi * 0.2)
+    assert angle_at(t, angle, 25.0) is None
     t_end = revolution_crossing(t, angle, 0.3 + 2 * math.pi * 0.2 * 1.0, 2)
     assert t_end == pytest.approx(11.0, abs=0.0021)
     assert revolution_crossing(t, angle, 0.3, 10) is None

@@ -37,11 +37,16 @@ averaging:
   max_s: 300.0
 
 # Static WOB check after each disk change: motor stopped, bit on rock, mean dynamometer Fz over
-# `average_s` (after `settle_s`) against the stack's nominal value.
+# `average_s` (after `settle_s`) against the stack's nominal value. `tolerance_fraction` bounds
+# the change of Fz across the disk change against the change of nominal WOB (free of the charge
+# amplifier's slow drift: Fz is read just before and just after the change);
+# `absolute_tolerance_fraction` bounds the absolute reading, drift included (a Kistler charge
+# amplifier drifts by a few hundred N per hour in operate mode; the simulated one 0.3 pC/s).
 wob_check:
   settle_s: 1.0
   average_s: 2.0
   tolerance_fraction: 0.05
+  absolute_tolerance_fraction: 0.25
   on_fail: abort            # abort | warn
 
 # Interlocks (suspenders). Limits come from rig.yaml (limits:); these only say what to do.

@@ -359,7 +359,7 @@ class _RealtimeSimSession:
         self.session = Session(f"virtual:{channel}", config=rig_config, db=db)
 
     def _run_sim(self) -> None:
-        self.sim.run_realtime(stop=self._stop)
+        self.sim.run_realtime(stop_event=self._stop)
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.session, name)

@@ -95,7 +95,8 @@ class AveragingSpec:
 class WobCheckSpec:
     settle_s: float
     average_s: float
-    tolerance_fraction: float
+    tolerance_fraction: float  # change of Fz across a disk change vs nominal change
+    absolute_tolerance_fraction: float  # absolute Fz vs nominal (includes amplifier drift)
     on_fail: str  # "abort" | "warn"
 
 
@@ -388,13 +389,21 @@ def _parse_averaging(c: _Checker, value: object) -> AveragingSpec:
 
 
 def _parse_wob_check(c: _Checker, value: object) -> WobCheckSpec:
-    m = c.mapping(value, "wob_check", ("settle_s", "average_s", "tolerance_fraction", "on_fail"))
+    keys = ("settle_s", "average_s", "tolerance_fraction", "absolute_tolerance_fraction",
+            "on_fail")
+    m = c.mapping(value, "wob_check", keys)
+    tol = c.number(m, "tolerance_fraction", "wob_check", low=0.0, strict_low=True, high=1.0)
+    absolute = c.number(
+        m, "absolute_tolerance_fraction", "wob_check", low=0.0, strict_low=True, high=1.0
+    )
+    if absolute < tol:
+        raise c.fail("wob_check.absolute_tolerance_fraction",
+                     f"a fraction >= wob_check.tolerance_fraction ({tol:g})", absolute)
     return WobCheckSpec(
         settle_s=c.number(m, "settle_s", "wob_check", low=0.0),
         average_s=c.number(m, "average_s", "wob_check", low=0.0, strict_low=True),
-        tolerance_fraction=c.number(
-            m, "tolerance_fraction", "wob_check", low=0.0, strict_low=True, high=1.0
-        ),
+        tolerance_fraction=tol,
+        absolute_tolerance_fraction=absolute,
         on_fail=c.choice(m, "on_fail", "wob_check", ("abort", "warn")),
     )
 

@@ -111,17 +111,19 @@ def check_settled(
     return SettleCheck(tob.ok and spd.ok, tob, spd)
 
 
-def revolution_target(
-    revolutions_so_far: float, elapsed_s: float, min_revolutions: int, min_s: float
-) -> int | None:
-    """How many whole revolutions the averaging window must span, once that is known.
+def revolution_target(revolutions_at_min_s: float, min_revolutions: int) -> int:
+    """How many whole revolutions the averaging window spans: the smallest whole number that
+    is at least ``min_revolutions`` and at least the turns made in the first ``min_s``
+    seconds (so the window lasts at least ``min_s`` and ends on a whole revolution)."""
+    return max(int(min_revolutions), math.ceil(revolutions_at_min_s - 1e-9))
 
-    None while fewer than ``min_revolutions`` turns or less than ``min_s`` have passed; then
-    the next whole number of turns at or above both (the window ends on a whole revolution).
-    """
-    if revolutions_so_far < min_revolutions or elapsed_s < min_s:
+
+def angle_at(t: ArrayLike, angle_rad: ArrayLike, t_s: float) -> float | None:
+    """The angle at ``t_s`` interpolated between samples (None before or after the data)."""
+    ta = np.asarray(t, dtype=float)
+    if ta.size == 0 or t_s < ta[0] or t_s > ta[-1]:
         return None
-    return max(min_revolutions, math.ceil(revolutions_so_far - 1e-12))
+    return float(np.interp(t_s, ta, np.asarray(angle_rad, dtype=float)))
 
 
 def revolution_crossing(
