@@ -372,6 +372,8 @@ class SimulatedRig:
             sub0 = int(self._Q[K.Q_SUB])
             # chunks end on tick boundaries so that a chunk holds at most MAX_CHUNK_TICKS ticks
             n = min(n_total, max_sub - (sub0 % self._spt))
+            if self.faults:
+                n = self._split_at_transitions(sub0, n)
             sent += self._emit(*self._run(n), realtime=False)
             n_total -= n
         sent += self._flush_late(self.time_s, realtime=False)
@@ -513,17 +515,33 @@ class SimulatedRig:
                 F[K.D_DYNO, K.F_SPIKE_NM] = amplitude
         return self._F_idle if F is None else F
 
+    def _transition_substeps(self) -> list[int]:
+        """Substeps after which a bus-off starts or ends (a chunk must end there)."""
+        marks = []
+        for f in self.faults:
+            if f.name == "bus_off":
+                marks.append(int(round(f.at_s / self._h)) - 1)
+                marks.append(int(round(f.end_s / self._h)) - 1)
+        return marks
+
+    def _split_at_transitions(self, sub0: int, n: int) -> int:
+        for mark in self._transition_substeps():
+            if sub0 < mark < sub0 + n:
+                n = mark - sub0
+        return n
+
     def _bus_off_transitions(self, t0: float) -> None:
-        """Start and end effects of bus-off faults reached by time ``t0``."""
+        """Start and end effects of bus-off faults reached by the substep starting at ``t0``."""
+        t_next = t0 + self._h + 1e-9  # the first frame this chunk can send is at t0 + h
         for i, f in enumerate(self.faults):
             if f.name != "bus_off":
                 continue
             devices = range(K.N_DEVICES) if f.device is None else [DEVICE_NAMES.index(f.device)]
-            if i not in self._fault_started and t0 >= f.at_s:
+            if i not in self._fault_started and t_next >= f.at_s:
                 self._fault_started.add(i)
                 if K.D_MOTOR in devices:
                     self._Q[K.Q_FAULT_REQ] = K.FAULT_BUS_OFF
-            if i not in self._fault_ended and t0 >= f.end_s:
+            if i not in self._fault_ended and t_next >= f.end_s:
                 self._fault_ended.add(i)
                 for d in devices:  # the node restarts: counters from 0, boot-up heartbeat
                     self._boot[d] = 1
