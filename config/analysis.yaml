@@ -6,6 +6,9 @@ tob_fit:
   # Which model of `models` is fitted. The formula is an ASSUMPTION (the seed does not give
   # its fitted formula, see ../docs/regenerative-study.md and ../../shared/MODEL.md).
   model: stribeck_viscous
+  # Fitted instead at a WOB with too few steps for `model` (a fit needs more steps than free
+  # parameters, so that it has residual degrees of freedom and a covariance). null: no fit.
+  fallback_model: stribeck_exp_viscous
   speed: bottom                  # bottom | top: which encoder's mean speed is the abscissa
   min_points: 4                  # fewer steps at one WOB than this: no fit for that WOB
   wob_group_gap_N: 100.0         # without stack numbers, steps whose mean WOB differ by less
@@ -30,7 +33,7 @@ tob_fit:
     # friction coefficient times WOB W (the step's mean Fz) times the bit radius)
     friction_coefficient:
       constants:
-        bit_radius_m: 0.0254
+        bit_radius_m: 0.038          # config/sim.yaml bit.radius_m (the rig's bit)
       parameters:
         mu_c:           {start: 0.3,  min: 0.0,   max: 5.0}
         mu_s:           {start: 0.4,  min: 0.0,   max: 5.0}
@@ -40,7 +43,8 @@ tob_fit:
 spectra:
   window: hann
   detrend: linear
-  segment_revolutions: 8         # Welch segment length in bit revolutions (resolution f_rot/8)
+  segment_revolutions: 4         # Welch segment length in bit revolutions (resolution f_rot/4):
+                                 # a 10 s window at 54 rpm still gives 3 averaged segments
   overlap: 0.5
   min_segment_s: 2.0             # never shorter segments than this
   max_frequency_Hz: 200.0        # spectra stored and drawn up to this

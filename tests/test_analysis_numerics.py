@@ -224,3 +224,26 @@ def test_config_errors_name_file_key_and_value(tmp_path: Path) -> None:
         parse_analysis_config(doc, "bad.yaml")
     with pytest.raises(ConfigError, match=r"nope.yaml: \(file\)"):
         load_analysis_config(tmp_path / "nope.yaml")
+
+
+def test_fallback_model_where_too_few_steps_for_the_chosen_one() -> None:
+    from rig.analysis.report import fit_groups
+
+    config = load_analysis_config()
+    assert config.tob_fit.fallback is not None
+    model = TOB_MODELS["stribeck_exp_viscous"]
+    true = [9.0, 12.0, 1.0, 0.4]
+    steps = []
+    for stack, rpms in ((0, [1, 3, 8, 20, 54]), (1, [1, 3, 8, 20]), (2, [1, 2, 3, 5, 8, 20, 54])):
+        for rpm in rpms:
+            w = rpm * 2 * np.pi / 60
+            tob = float(model.evaluate(np.array([w]), true, np.zeros(1), {})[0])
+            steps.append({"step": len(steps), "stack_index": stack, "n_disks": stack,
+                          "wob_mean_N": 1500.0 + stack, "bottom_speed_mean_rad_s": w,
+                          "tob_mean_Nm": tob + 1e-3 * np.sin(7 * len(steps))})
+    fits, _ = fit_groups(steps, config)
+    assert fits["stack_0"]["fallback"] and fits["stack_0"]["model"] == "stribeck_exp_viscous"
+    assert fits["stack_0"]["dof"] == 1
+    assert fits["stack_0"]["parameters"]["ws_rad_s"] == pytest.approx(1.0, rel=0.05)
+    assert not fits["stack_1"]["success"] and "need 6" in fits["stack_1"]["message"]
+    assert not fits["stack_2"]["fallback"] and fits["stack_2"]["model"] == "stribeck_viscous"

@@ -33,6 +33,7 @@ class TobFitSettings:
     parameters: tuple[ParameterSpec, ...]
     constants: dict[str, float]
     wob_group_gap_N: float = 100.0
+    fallback: "TobFitSettings | None" = None   # fitted where too few points for ``model``
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,20 +122,11 @@ def _parameters(raw: Any, path: str, file: str) -> tuple[ParameterSpec, ...]:
     return tuple(specs)
 
 
-def _tob_fit(doc: Mapping[str, Any], file: str) -> TobFitSettings:
+def _model_spec(models: Mapping[str, Any], model: str, file: str
+                ) -> tuple[tuple[ParameterSpec, ...], dict[str, float]]:
+    """Parameters (start, bounds) and constants of one model of ``tob_fit.models``."""
     from rig.analysis.tob_models import TOB_MODELS
 
-    section = _section(doc, "tob_fit", file)
-    model = section.get("model", "stribeck_viscous")
-    if model not in TOB_MODELS:
-        raise ConfigError(file, "tob_fit.model", f"one of {sorted(TOB_MODELS)}", model)
-    speed = section.get("speed", "bottom")
-    if speed not in ("bottom", "top"):
-        raise ConfigError(file, "tob_fit.speed", "'bottom' or 'top'", speed)
-    min_points = section.get("min_points", 4)
-    if isinstance(min_points, bool) or not isinstance(min_points, int) or min_points < 2:
-        raise ConfigError(file, "tob_fit.min_points", "an integer >= 2", min_points)
-    models = _section(section, "models", file)
     if model not in models:
         raise ConfigError(file, f"tob_fit.models.{model}", "the parameters of the chosen model",
                           "nothing")
@@ -157,8 +149,35 @@ def _tob_fit(doc: Mapping[str, Any], file: str) -> TobFitSettings:
         if name not in constants:
             raise ConfigError(file, f"tob_fit.models.{model}.constants.{name}", "a number",
                               "nothing")
+    return params, constants
+
+
+def _tob_fit(doc: Mapping[str, Any], file: str) -> TobFitSettings:
+    from rig.analysis.tob_models import TOB_MODELS
+
+    section = _section(doc, "tob_fit", file)
+    models = _section(section, "models", file)
+    chosen = {}
+    for key, default in (("model", "stribeck_viscous"), ("fallback_model", None)):
+        name = section.get(key, default)
+        if name is not None and name not in TOB_MODELS:
+            raise ConfigError(file, f"tob_fit.{key}", f"one of {sorted(TOB_MODELS)}"
+                              + (" or null" if key == "fallback_model" else ""), name)
+        chosen[key] = name
+    speed = section.get("speed", "bottom")
+    if speed not in ("bottom", "top"):
+        raise ConfigError(file, "tob_fit.speed", "'bottom' or 'top'", speed)
+    min_points = section.get("min_points", 4)
+    if isinstance(min_points, bool) or not isinstance(min_points, int) or min_points < 2:
+        raise ConfigError(file, "tob_fit.min_points", "an integer >= 2", min_points)
+    params, constants = _model_spec(models, chosen["model"], file)
     gap = _number(section, "wob_group_gap_N", "tob_fit", file, 100.0, positive=True)
-    return TobFitSettings(model, speed, min_points, params, constants, gap)
+    fallback = None
+    if chosen["fallback_model"] is not None:
+        fb_params, fb_constants = _model_spec(models, chosen["fallback_model"], file)
+        fallback = TobFitSettings(chosen["fallback_model"], speed, min_points, fb_params,
+                                  fb_constants, gap)
+    return TobFitSettings(chosen["model"], speed, min_points, params, constants, gap, fallback)
 
 
 def parse_analysis_config(doc: Any, file: str = "<analysis config>") -> AnalysisConfig:

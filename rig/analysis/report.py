@@ -217,15 +217,23 @@ def fit_groups(steps: Sequence[Mapping[str, Any]], config: AnalysisConfig
             "n_disks": pts[0].get("n_disks") if pts else None,
             "speed": settings.speed,
         }
-        if len(pts) < max(settings.min_points, len(settings.parameters)):
+        chosen = None
+        for candidate in (settings, settings.fallback):
+            if candidate is not None and \
+                    len(pts) >= max(candidate.min_points, len(candidate.parameters) + 1):
+                chosen = candidate
+                break
+        if chosen is None:
+            need = max(settings.min_points, len(settings.parameters) + 1)
             entry.update(model=settings.model, success=False,
-                         message=f"{len(pts)} usable steps, need "
-                                 f"{max(settings.min_points, len(settings.parameters))}")
+                         message=f"{len(pts)} usable steps, need {need} (more than the "
+                                 f"{len(settings.parameters)} parameters)")
             fits[key] = None
         else:
-            fit = fit_tob_model(settings.model, w, t, settings.parameters, wob_N=wob,
-                                constants=settings.constants)
+            fit = fit_tob_model(chosen.model, w, t, chosen.parameters, wob_N=wob,
+                                constants=chosen.constants)
             entry.update(fit.to_dict())
+            entry["fallback"] = chosen is not settings
             fits[key] = fit
         out[key] = entry
     return out, fits
@@ -366,10 +374,12 @@ def summary_lines(report: AnalysisReport) -> Iterable[str]:
                f"{_fmt(diff, 7, 3)} {_fmt(idx, 7, 1)} {_fmt(sev, 6, 2)} {s['whirl_direction']}")
     for key, f in report.fits.items():
         if f.get("success"):
-            params = ", ".join(f"{k}={v:.3g}+-{f['uncertainties'][k]:.2g}"
+            params = ", ".join(f"{k}={_num_text(v)}+-{_num_text(f['uncertainties'][k])}"
                                for k, v in f["parameters"].items())
-            yield f"fit {key} ({f['model']}, {f['n_points']} pts, R2={f['r_squared']:.3f}, " \
-                  f"rmse={f['rmse_Nm']:.3g} N m): {params}"
+            fb = ", fallback" if f.get("fallback") else ""
+            yield f"fit {key} ({f['model']}{fb}, {f['n_points']} pts, " \
+                  f"R2={_num_text(f['r_squared'], '.4f')}, " \
+                  f"rmse={_num_text(f['rmse_Nm'])} N m): {params}"
         else:
             yield f"fit {key}: none ({f.get('message')})"
     yield (f"regenerative check ({reg['n_blades']} blades from {reg['n_blades_source']}): "
@@ -377,6 +387,10 @@ def summary_lines(report: AnalysisReport) -> Iterable[str]:
            f"{reg['threshold_dB']} dB, flagged steps: {reg['steps_flagged'] or 'none'}")
     if report.figures:
         yield f"figures: {len(report.figures)} in {Path(report.figures[0]).parent}"
+
+
+def _num_text(value: Any, spec: str = ".3g") -> str:
+    return "n/a" if value is None else format(value, spec)
 
 
 def _fmt(value: Any, width: int, digits: int) -> str:

@@ -134,11 +134,12 @@ class RegenerativeCheck:
     mz_at_f_rot: LineProminence
     index_dB: float | None          # max over Fz and Mz of the n f_rot index
     flagged: bool
+    index_sd_dB: float | None = None  # spread of one peak's estimate: 4.34 / sqrt(segments)
 
     def to_dict(self) -> dict[str, object]:
         return {"n_blades": self.n_blades, "f_rot_Hz": self.f_rot_Hz,
                 "line_Hz": self.n_blades * self.f_rot_Hz, "index_dB": self.index_dB,
-                "flagged": self.flagged, "fz": self.fz.to_dict(), "mz": self.mz.to_dict(),
+                "index_sd_dB": self.index_sd_dB, "flagged": self.flagged, "fz": self.fz.to_dict(), "mz": self.mz.to_dict(),
                 "fz_at_f_rot": self.fz_at_f_rot.to_dict(),
                 "mz_at_f_rot": self.mz_at_f_rot.to_dict()}
 
@@ -149,11 +150,16 @@ def regenerative_check(fz_spectrum: Spectrum, mz_spectrum: Spectrum, f_rot_Hz: f
     line = n_blades * f_rot_Hz
     fz = line_prominence(fz_spectrum, line, settings, f_rot_Hz)
     mz = line_prominence(mz_spectrum, line, settings, f_rot_Hz)
-    # the f_rot line has few bins around it: its floor band is f_rot (1 +- 0.9)
-    wide = replace(settings, floor_band_rel=max(settings.floor_band_rel, 0.9))
+    # the f_rot line has few bins around it: its floor band is f_rot (1 +- 0.9), 2 bins at least
+    wide = replace(settings, floor_band_rel=max(settings.floor_band_rel, 0.9), min_floor_bins=2)
     fz1 = line_prominence(fz_spectrum, f_rot_Hz, wide, f_rot_Hz)
     mz1 = line_prominence(mz_spectrum, f_rot_Hz, wide, f_rot_Hz)
     values = [p.index_dB for p in (fz, mz) if p.index_dB is not None]
     index = max(values) if values else None
+    # a Welch PSD value averaged over K segments scatters like chi2(2K)/2K: about
+    # 10 log10(e) / sqrt(K) dB (the floor, a median over many bins, much less)
+    segments = max(1, min(fz_spectrum.n_segments or 1, mz_spectrum.n_segments or 1))
+    sd = 10.0 * np.log10(np.e) / np.sqrt(segments) if index is not None else None
     return RegenerativeCheck(n_blades, float(f_rot_Hz), fz, mz, fz1, mz1, index,
-                             index is not None and index > settings.threshold_dB)
+                             index is not None and index > settings.threshold_dB,
+                             float(sd) if sd is not None else None)

@@ -142,7 +142,9 @@ def fit_tob_model(name: str, speed_rad_s: ArrayLike, torque_Nm: ArrayLike,
     taken as true standard deviations); without, the covariance is scaled by rss/dof. Two
     starting points are tried (the configured one and one from the data); the better is kept.
     """
-    from scipy.optimize import curve_fit
+    import warnings
+
+    from scipy.optimize import OptimizeWarning, curve_fit
 
     model = TOB_MODELS[name]
     constants = dict(constants or {})
@@ -175,8 +177,11 @@ def fit_tob_model(name: str, speed_rad_s: ArrayLike, torque_Nm: ArrayLike,
     starts = [[s.start for s in specs], _data_driven_start(name, w, t, specs, wob, constants)]
     for p0 in starts:
         try:
-            popt, pcov = curve_fit(f, w, t, p0=p0, sigma=sigma, absolute_sigma=sigma is not None,
-                                   bounds=(lower, upper), method="trf", max_nfev=20000)
+            with warnings.catch_warnings():   # an undetermined covariance is reported as inf
+                warnings.simplefilter("ignore", OptimizeWarning)
+                popt, pcov = curve_fit(f, w, t, p0=p0, sigma=sigma,
+                                       absolute_sigma=sigma is not None, bounds=(lower, upper),
+                                       method="trf", max_nfev=20000)
         except (RuntimeError, ValueError) as err:
             last_error = str(err)
             continue
