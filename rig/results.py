@@ -178,7 +178,8 @@ def plot_tob_curves(
     ax.set_ylabel("TOB [N m]")
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8, ncol=2, loc="best")
+    if curves or tripped:
+        ax.legend(fontsize=8, ncol=2, loc="best")
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out)

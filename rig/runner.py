@@ -617,7 +617,8 @@ class TobRunner:
             try:
                 self.motor.set_speed(0.0, self.cfg.limits.acceleration_rpm_per_s)
                 self.motor.disable()
-            except Exception as err:
+                self.clock.sleep(0.05)  # the disabled command goes out (and is recorded)
+            except BaseException as err:  # noqa: BLE001 - the way out must finish
                 log.error("could not disable the motor: %s", err)
         return stopped
 

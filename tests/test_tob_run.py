@@ -1,0 +1,140 @@
+"""End to end: ``rig run tob`` with the quick protocol on the built-in simulated rig.
+
+One run (module fixture, the same as ``make demo``), then: the outputs exist and agree, the
+mean TOB of every step equals the mean recomputed independently from the recording's raw
+frames over the step's averaging window (within 0.5 %), and the curves show the seed's
+features (TOB grows with WOB; with speed it falls then rises; flat below 1.10 kN).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import cantools
+import numpy as np
+import pytest
+import yaml
+
+from rig.plans.config import QUICK_PROTOCOL
+from rig.recording import open_recording
+from rig.results import RESULT_COLUMNS, read_results_json
+
+ROOT = Path(__file__).resolve().parents[1]
+RIG = yaml.safe_load((ROOT / "config" / "rig.yaml").read_text())
+MZ_PC_PER_NM = RIG["calibration"]["dynamometer"]["mz_pC_per_Nm"]
+FZ_PC_PER_N = RIG["calibration"]["dynamometer"]["fz_pC_per_N"]
+THRESHOLD_N = 1100.0  # seed: below 1.10 kN the TOB is flat in speed
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    out = tmp_path_factory.mktemp("quick")
+    t0 = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "rig.cli", "run", "tob", "--protocol", str(QUICK_PROTOCOL),
+         "--out", str(out), "--json"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    wall = time.perf_counter() - t0
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    doc = json.loads(proc.stdout)
+    doc["_process_wall_s"] = wall
+    return doc
+
+
+def test_summary_and_files(quick: dict[str, Any]) -> None:
+    for key in ("session", "recording", "results_csv", "results_json", "plot", "steps",
+                "settled", "tripped", "duration_sim_s", "wall_s"):
+        assert key in quick
+    assert quick["steps"] == 45 and quick["tripped"] == 0
+    assert quick["settled"] >= 40
+    rec_dir = Path(quick["recording"]).parent
+    assert rec_dir.name == quick["session"]
+    for key in ("recording", "results_csv", "results_json", "plot"):
+        assert Path(quick[key]).is_file() and Path(quick[key]).parent == rec_dir
+    assert Path(quick["plot"]).read_bytes()[:4] == b"\x89PNG"
+    assert quick["rrd"] and Path(quick["rrd"]).is_file()  # no display here: the .rrd
+    rows = list(csv.DictReader(open(quick["results_csv"])))
+    assert len(rows) == 45 and tuple(rows[0]) == RESULT_COLUMNS
+    with open_recording(quick["recording"]) as rec:
+        recorded = [m for _, m in rec.messages("/results/steps")]
+        meta = rec.metadata()
+        attachments = rec.attachment_names()
+    assert len(recorded) == 45
+    assert {"rig", "protocol", "software", "session"} <= set(meta)
+    assert "protocol.yaml" in attachments and "aberdeen.dbc" in attachments
+
+
+def test_quick_protocol_within_60s_wall(quick: dict[str, Any]) -> None:
+    assert quick["wall_s"] <= 60.0, quick["wall_s"]
+    assert quick["duration_sim_s"] / quick["wall_s"] >= 10.0
+
+
+def _raw_dynamometer(recording: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t, Fz, Mz) of every DYN_FZMZ frame, decoded with cantools from the DBC and the
+    calibration of rig.yaml; t is the frame's (simulated) timestamp."""
+    db = cantools.database.load_file(str(ROOT / "config" / "aberdeen.dbc"),
+                                     database_format="dbc", strict=True)
+    msg_def = db.get_message_by_name("DYN_FZMZ")
+    t, fz, mz = [], [], []
+    with open_recording(recording) as rec:
+        for msg in rec.frames():
+            if msg.arbitration_id != msg_def.frame_id:
+                continue
+            d = msg_def.decode(msg.data, decode_choices=False)
+            t.append(msg.timestamp)
+            fz.append(d["Dyn_FzCharge"] / FZ_PC_PER_N)
+            mz.append(d["Dyn_MzCharge"] / MZ_PC_PER_NM)
+    return np.array(t), np.array(fz), np.array(mz)
+
+
+def test_mean_tob_equals_the_raw_frames_mean(quick: dict[str, Any]) -> None:
+    t, fz, mz = _raw_dynamometer(quick["recording"])
+    _, steps = read_results_json(quick["results_json"])
+    for s in steps:
+        sel = (t >= s.window_start_s) & (t < s.window_end_s)
+        assert sel.sum() >= 0.9 * 1000 * (s.window_end_s - s.window_start_s)
+        tob = mz[sel].mean()
+        assert s.tob_mean_Nm == pytest.approx(tob, rel=0.005), s.step_id
+        assert s.wob_mean_N == pytest.approx(fz[sel].mean(), rel=0.005)
+        assert s.revolutions >= 1 and float(s.revolutions).is_integer()
+
+
+def _curves(results_json: str) -> dict[float, list[tuple[float, float]]]:
+    _, steps = read_results_json(results_json)
+    curves: dict[float, list[tuple[float, float]]] = {}
+    for s in steps:
+        curves.setdefault(s.wob_nominal_N, []).append((s.speed_cmd_rpm, s.tob_mean_Nm))
+    return {w: sorted(v) for w, v in sorted(curves.items())}
+
+
+def test_curves_show_the_seeds_features(quick: dict[str, Any]) -> None:
+    curves = _curves(quick["results_json"])
+    wobs = list(curves)
+    assert len(wobs) == 9
+    tob = np.array([[v for _, v in curves[w]] for w in wobs])  # rows: WOB, cols: speed
+    # TOB grows with WOB at every speed
+    assert np.all(np.diff(tob, axis=0) > 0), tob
+    for w, row in zip(wobs, tob):
+        if w < THRESHOLD_N:  # flat below 1.10 kN
+            assert (row.max() - row.min()) / row.mean() < 0.05, (w, row)
+        elif w > THRESHOLD_N + 150.0:  # falls then rises with speed
+            k = int(np.argmin(row))
+            assert 0 < k < len(row) - 1, (w, row)
+            assert row[0] - row[k] > 0.03 * row[k] and row[-1] - row[k] > 0.03 * row[k]
+
+
+def test_plot_has_one_curve_per_wob(quick: dict[str, Any]) -> None:
+    from rig.results import tob_curves
+
+    _, steps = read_results_json(quick["results_json"])
+    curves = tob_curves(steps)
+    assert len(curves) == 9 and all(len(c.speed_rpm) == 5 for c in curves)
+    assert all(math.isfinite(x) for c in curves for x in c.tob_std_Nm)
