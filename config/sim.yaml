@@ -21,7 +21,7 @@ motor:                        # speed-controlled drive (PI speed loop on the top
   max_speed_rpm: 1370.0
   max_torque_Nm: 150.0
   max_accel_rpm_per_s: 2000.0 # the drive's own ramp limit; MotorCmd_Accel is capped by it (0 = use this)
-  quick_stop_decel_rpm_per_s: 2000.0
+  quick_stop_decel_rpm_per_s: 2000.0  # quick stop, faults, and disable (brake to standstill, then power off)
   speed_kp_Nm_s_per_rad: 50.0
   speed_ki_Nm_per_rad: 1000.0
   watchdog_timeout_s: 0.2     # quick stop + fault HEARTBEAT_LOST when MotorCmd_Heartbeat does not change

@@ -82,14 +82,20 @@ def test_quick_stop_decelerates_at_the_quick_stop_ramp_and_holds(db: Any, rig_ra
         assert _state(host)[0] == "RUNNING"
 
 
-def test_disable_cuts_the_torque_and_the_rock_stops_the_string(db: Any, rig_raw: dict[str, Any]) -> None:
-    with SimRigHost(db, rig_raw, stack=4) as host:
-        host.drive(30.0, 1.5)
+def test_disable_brakes_to_standstill_then_cuts_the_torque(db: Any, rig_raw: dict[str, Any]) -> None:
+    with SimRigHost(db, rig_raw, stack=0) as host:
+        host.set(accel_rpm_s=1000.0)
+        host.drive(400.0, 1.0)
         host.set(enable=0)
-        host.run(1.0)
+        host.run(0.1)
         state = host.rig.plant_state()
         assert state.motor_state == "DISABLED"
+        assert state.motor_speed_rad_s / RPM == pytest.approx(400.0 - 2000.0 * 0.1, abs=15.0)
+        host.run(0.3)
+        state = host.rig.plant_state()
         assert state.motor_torque_Nm == 0.0 and state.motor_speed_rad_s == 0.0
+        host.run(0.5)
+        assert host.rig.plant_state().motor_speed_rad_s == 0.0
 
 
 @pytest.mark.parametrize("accel, expected", [(60.0, 60.0), (0.0, 2000.0), (5000.0, 2000.0)])

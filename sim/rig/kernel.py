@@ -54,7 +54,7 @@ NMT_BOOT, NMT_OPERATIONAL = 0, 5
 N_S = 30
 
 # ---- integer state Q ------------------------------------------------------------------------
-Q_SUB, Q_STATE, Q_FAULT, Q_ENABLE, Q_QS, Q_RESET, Q_HB, Q_ARMED, Q_FAULT_REQ, Q_STUCK = range(10)
+Q_SUB, Q_STATE, Q_FAULT, Q_ENABLE, Q_QS, Q_RESET, Q_HB, Q_ARMED, Q_FAULT_REQ, Q_BRAKING = range(10)
 N_Q = 10
 
 # ---- parameters P ---------------------------------------------------------------------------
@@ -168,14 +168,26 @@ def _motor_torque(S: np.ndarray, Q: np.ndarray, P: np.ndarray, h: float) -> floa
             S[S_INTEG] = 0.0
             return 0.0  # power stage off once stopped
     elif Q[Q_ENABLE] == 0:
+        # disable operation: brake to standstill at the quick-stop ramp, then power stage off
         Q[Q_STATE] = ST_DISABLED
-        S[S_RAMP] = w_m
-        S[S_INTEG] = 0.0
-        return 0.0
+        if Q[Q_BRAKING] == 0 and abs(w_m) >= 1e-3:
+            Q[Q_BRAKING] = 1
+            S[S_RAMP] = w_m
+        if Q[Q_BRAKING] == 1:
+            S[S_RAMP] = _ramp(S[S_RAMP], 0.0, P[P_QSDEC], h)
+            if S[S_RAMP] == 0.0 and abs(w_m) < 1e-3:
+                Q[Q_BRAKING] = 0
+        if Q[Q_BRAKING] == 0:
+            S[S_RAMP] = 0.0
+            S[S_INTEG] = 0.0
+            return 0.0
     elif Q[Q_QS] == 1:
+        Q[Q_BRAKING] = 0
         Q[Q_STATE] = ST_QUICK_STOP
         S[S_RAMP] = _ramp(S[S_RAMP], 0.0, P[P_QSDEC], h)
     else:
+        if Q[Q_BRAKING] == 1:  # enabled again while braking: follow the target from here
+            Q[Q_BRAKING] = 0
         S[S_RAMP] = _ramp(S[S_RAMP], S[S_TARGET], S[S_ACCEL], h)
         if S[S_TARGET] == 0.0 and S[S_RAMP] == 0.0 and abs(w_m) < 1e-3:
             Q[Q_STATE] = ST_READY
