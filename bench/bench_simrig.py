@@ -52,7 +52,7 @@ def bench_accelerated(sim_seconds: float, chunk_s: float = 0.005) -> dict[str, f
         rig.advance(0.05)  # compile / load the kernel cache outside the timing
         while host_bus.recv(0) is not None:
             pass
-        n_chunks = int(round(sim_seconds / chunk_s))
+        n_chunks = round(sim_seconds / chunk_s)
         sim_wall = 0.0
         sim_cpu = 0.0
         drain_wall = 0.0

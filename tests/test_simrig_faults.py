@@ -140,7 +140,7 @@ def test_late_frames_arrive_late_and_after_the_others(db: Any, rig_raw: dict[str
         assert np.allclose(delays[late & (sample_times >= 1.0) & (sample_times < 1.2)], 0.05)
         assert np.allclose(delays[sample_times >= 1.2], 0.0)
         # a late frame reaches the host after frames of other devices sampled later
-        index = [i for i, m in enumerate(host.frames) if m.arbitration_id == 0x130 and m.timestamp > 1.0][0]
+        index = next(i for i, m in enumerate(host.frames) if m.arbitration_id == 0x130 and m.timestamp > 1.0)
         assert host.frames[index - 1].timestamp <= host.frames[index].timestamp
 
 

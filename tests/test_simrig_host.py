@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 import uuid
 from collections import defaultdict
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 import can
 import numpy as np
@@ -62,7 +63,7 @@ class SimRigHost:
         self.sim_bus.shutdown()
         self.bus.shutdown()
 
-    def __enter__(self) -> "SimRigHost":
+    def __enter__(self) -> SimRigHost:  # noqa: PYI034
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -87,7 +88,7 @@ class SimRigHost:
 
     def run(self, duration_s: float) -> None:
         """Advance ``duration_s`` in 5 ms chunks, commanding every 20 ms, keeping the frames."""
-        n = int(round(duration_s / CHUNK_S))
+        n = round(duration_s / CHUNK_S)
         for _ in range(n):
             if self.commanding and self._k % 4 == 0:
                 self._send_command()

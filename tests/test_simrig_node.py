@@ -38,7 +38,7 @@ def test_time_is_a_step_count_and_sub_step_remainders_carry(db: Any, rig_raw: di
         for _ in range(7):
             rig.advance(0.0123)
         assert rig.time_s == pytest.approx(0.1 + 7 * 0.0123, abs=0.00025)
-        assert rig.time_s / 0.00025 == int(round(rig.time_s / 0.00025))
+        assert rig.time_s / 0.00025 == round(rig.time_s / 0.00025)
 
 
 def test_set_disk_stack_changes_the_dead_weight(db: Any, rig_raw: dict[str, Any]) -> None:

@@ -6,6 +6,7 @@ the frames (decoded with cantools), for disk stacks below and above 1.10 kN.
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import numpy as np
@@ -56,7 +57,7 @@ def test_tob_values_are_of_the_seeds_order(curves: dict[int, Any]) -> None:
 
 def test_tob_grows_with_wob_at_every_speed(curves: dict[int, Any]) -> None:
     ordered = [curves[s][1] for s in sorted(curves)]
-    for lower, higher in zip(ordered, ordered[1:]):
+    for lower, higher in itertools.pairwise(ordered):
         assert np.all(higher > lower + 0.5)
 
 

@@ -16,7 +16,8 @@ import signal
 import sys
 import threading
 import time
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 CHUNK_S = 0.005  # accelerated mode advances the plant in 5 ms chunks, like rig.session
 

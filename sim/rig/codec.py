@@ -14,8 +14,9 @@ the same numbers as arrays (:func:`layout_tables`) and packs every periodic fram
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,7 @@ class SignalLayout:
 
     def to_raw(self, value: float) -> int:
         """Physical value -> raw integer: rounded to the resolution, clamped to the DBC range."""
-        raw = int(math.floor((value - self.offset) / self.scale + 0.5))
+        raw = math.floor((value - self.offset) / self.scale + 0.5)
         return min(max(raw, self.raw_min), self.raw_max)
 
     def from_raw(self, raw: int) -> float:

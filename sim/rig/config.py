@@ -10,9 +10,10 @@ found.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 
@@ -121,7 +122,7 @@ class RigCalibration:
     device_names: tuple[str, ...]
 
     @classmethod
-    def from_rig_config(cls, rig_config: Mapping[str, Any]) -> "RigCalibration":
+    def from_rig_config(cls, rig_config: Mapping[str, Any]) -> RigCalibration:
         file = str(rig_config.get("_file", "rig.yaml"))
         r = _Reader(rig_config, file)
         disks = r.node("wob.disks_N")
@@ -236,7 +237,7 @@ class PlantParams:
         return self.sigma_Pa * self.bit_radius_m * self.wear_flat_m
 
     @classmethod
-    def from_config(cls, raw: Mapping[str, Any]) -> "PlantParams":
+    def from_config(cls, raw: Mapping[str, Any]) -> PlantParams:
         file = str(raw.get("_file", DEFAULT_PLANT_PATH))
         r = _Reader(raw, file)
         substep = r.number("time.substep_s", positive=True, maximum=0.001)
@@ -265,7 +266,7 @@ class PlantParams:
         return cls(
             file=file,
             substep_s=substep,
-            substeps_per_tick=int(round(ratio)),
+            substeps_per_tick=round(ratio),
             motor_inertia=r.number("motor.inertia_kg_m2", positive=True),
             max_speed_rad_s=r.number("motor.max_speed_rpm", positive=True) * rpm,
             max_torque_Nm=r.number("motor.max_torque_Nm", positive=True),

@@ -23,8 +23,9 @@ shape) or from a command-line spec ``NAME@T[:DURATION][:DEVICE]`` (``torque_spik
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 from sim.errors import ConfigError
 

@@ -145,10 +145,8 @@ def _apply_command(S: np.ndarray, Q: np.ndarray, P: np.ndarray, cmd: np.ndarray,
     Q[Q_ENABLE] = int(cmd[C_ENABLE])
     Q[Q_QS] = int(cmd[C_QS])
     target = cmd[C_TARGET_RPM] / RAD_S_TO_RPM
-    if target > P[P_WMAX]:
-        target = P[P_WMAX]
-    if target < -P[P_WMAX]:
-        target = -P[P_WMAX]
+    target = min(target, P[P_WMAX])
+    target = max(target, -P[P_WMAX])
     S[S_TARGET] = target
     accel = cmd[C_ACCEL_RPM_S] / RAD_S_TO_RPM
     if accel <= 0.0 or accel > P[P_AMAX]:
@@ -251,8 +249,7 @@ def _bit_step(
     fric_t = P[P_MU] * P[P_GAMMA] * a * wcont / 2.0
     if abs(w) < P[P_WSTICK]:
         wc_pot = P[P_XI] * P[P_EPS] * a * d
-        if wc_pot > wdead:
-            wc_pot = wdead
+        wc_pot = min(wc_pot, wdead)
         t_static = (
             cut_t
             + P[P_MU] * P[P_GAMMA] * a * (wdead - wc_pot) / 2.0
@@ -298,7 +295,7 @@ def _plant_step(
         S[S_W_B] = w_new
         S[S_TH_B] += w_new * h
     # the blades cut what they passed during the step (the model's bottom-hole profile)
-    theta, kidx, old_v, old_s, prof_v, prof_s, depths = geo
+    theta, kidx, old_v, old_s, prof_v, prof_s, _ = geo
     th_b, u_b = S[S_TH_B], S[S_U]
     model_kernel.update_profile(th_a, th_b, th_b - th_a, th_b - th_a, u_a, u_b, u_b - u_a,
                                 u_b - u_a, theta, kidx, old_v, old_s, prof_v, prof_s, P[P_HGRID])
@@ -308,13 +305,14 @@ def _plant_step(
 @njit(cache=True)
 def _lateral_forces(S: np.ndarray, P: np.ndarray, geo: tuple) -> None:  # type: ignore[type-arg]
     """Lateral bit force: the tangential blade forces, which uneven blades do not cancel."""
-    theta, kidx, old_v, old_s, prof_v, prof_s, depths = geo
+    theta = geo[0]
+    depths = geo[6]
     fx = 0.0
     fy = 0.0
     if S[S_W_B] > P[P_WSTICK]:
         n = theta.shape[0]
         for j in range(n):
-            dj = depths[j] if depths[j] > 0.0 else 0.0
+            dj = max(0.0, depths[j])
             f = P[P_A] * P[P_EPS] * dj + P[P_MU] * S[S_WCONT] / n
             ang = S[S_TH_B] + theta[j]
             fx -= f * math.sin(ang)
@@ -481,8 +479,7 @@ def run_chunk(
         wb = S[S_W_B]
         q = wb / P[P_WN]
         radius = P[P_ECC] * q * q / math.sqrt((1.0 - q * q) ** 2 + (2.0 * P[P_ZETA_L] * q) ** 2)
-        if radius > P[P_CLEAR]:
-            radius = P[P_CLEAR]
+        radius = min(radius, P[P_CLEAR])
         S[S_LAT_X] = P[P_CX] + radius * math.cos(S[S_TH_B]) + P[P_COMPL] * S[S_FX]
         S[S_LAT_Y] = P[P_CY] + radius * math.sin(S[S_TH_B]) + P[P_COMPL] * S[S_FY]
         S[S_DRIFT_FX] += P[P_DR_FX] * tick_s

@@ -20,8 +20,9 @@ import heapq
 import math
 import threading
 import time
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import can
 import numpy as np
@@ -174,7 +175,7 @@ class SimulatedRig:
         ticks = cycle / (self._h_tick())
         if abs(ticks - round(ticks)) > 1e-9 or round(ticks) < 1:
             raise ConfigError("aberdeen.dbc", f"{name}.GenMsgCycleTime", "a whole number of ms", cycle)
-        return int(round(ticks))
+        return round(ticks)
 
     def _h_tick(self) -> float:
         return self.params.substep_s * self.params.substeps_per_tick
@@ -361,7 +362,7 @@ class SimulatedRig:
         if not (dt_s >= 0.0) or not math.isfinite(dt_s):
             raise ConfigError("advance", "dt_s", "a finite time >= 0", dt_s)
         pending = self._pending_s + dt_s
-        n_total = int(math.floor(pending / self._h + 1e-9))
+        n_total = math.floor(pending / self._h + 1e-9)
         self._pending_s = max(pending - n_total * self._h, 0.0)
         t_start = self.time_s
         t_end = (int(self._Q[K.Q_SUB]) + n_total) * self._h
@@ -393,7 +394,7 @@ class SimulatedRig:
         wall0 = time.perf_counter()
         self._realtime_epoch = time.time() - self.time_s
         lateness: list[float] = []
-        n_ticks = None if duration_s is None else int(round(duration_s / tick))
+        n_ticks = None if duration_s is None else round(duration_s / tick)
         done = 0
         try:
             while n_ticks is None or done < n_ticks:
@@ -427,7 +428,7 @@ class SimulatedRig:
         self._closed = True
         self._late.clear()
 
-    def __enter__(self) -> "SimulatedRig":
+    def __enter__(self) -> SimulatedRig:  # noqa: PYI034
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -520,8 +521,8 @@ class SimulatedRig:
         marks = []
         for f in self.faults:
             if f.name == "bus_off":
-                marks.append(int(round(f.at_s / self._h)) - 1)
-                marks.append(int(round(f.end_s / self._h)) - 1)
+                marks.append(round(f.at_s / self._h) - 1)
+                marks.append(round(f.end_s / self._h) - 1)
         return marks
 
     def _split_at_transitions(self, sub0: int, n: int) -> int:
