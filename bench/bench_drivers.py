@@ -33,8 +33,8 @@ import can
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from drivers import DriverSet  # noqa: E402
-from rig.config import load_rig_config  # noqa: E402
+from drivers import DriverSet
+from rig.config import load_rig_config
 
 TARGET_FRAMES_PER_S = 90_000
 

@@ -18,8 +18,9 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, Callable, ClassVar, Generic, Mapping, Sequence, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import can
 
@@ -85,7 +86,7 @@ class SampleClock:
     receive times (a silent node for 1 s at 1 kHz is 1000 lost frames, not 1000 mod 256).
     """
 
-    __slots__ = ("period_s", "t_first_s", "k", "last_counter", "last_rx_s", "modulo")
+    __slots__ = ("k", "last_counter", "last_rx_s", "modulo", "period_s", "t_first_s")
 
     def __init__(self, period_s: float, modulo: int = 256) -> None:
         self.period_s = period_s
@@ -124,13 +125,13 @@ class SampleClock:
 class Route:
     """How a driver handles one frame id: expected length, decoder, hook, sample clock."""
 
-    __slots__ = ("codec", "length", "decode", "hook", "clock", "kind")
+    __slots__ = ("clock", "codec", "decode", "hook", "kind", "length")
 
     def __init__(
         self,
         codec: MessageCodec,
         decode: Callable[[bytes], tuple],
-        hook: Callable[["Route", tuple, can.Message], None],
+        hook: Callable[[Route, tuple, can.Message], None],
         clock: SampleClock | None,
         kind: str,
     ) -> None:
@@ -308,7 +309,7 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
     def closed(self) -> bool:
         return self._closed
 
-    def __enter__(self) -> "DeviceDriver[SampleT]":
+    def __enter__(self) -> DeviceDriver[SampleT]:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -13,8 +13,9 @@ Not supported (rejected when the codec is built): IEEE float signals, multiplexe
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 from drivers.errors import DriverError
 
@@ -220,7 +221,7 @@ class MessageCodec:
 class Codec:
     """Precompiled codecs of every message of a database, by name and by frame id."""
 
-    _cache: dict[int, tuple[Any, "Codec"]] = {}
+    _cache: dict[int, tuple[Any, Codec]] = {}
 
     def __init__(self, db: Any) -> None:
         self.db = db
@@ -232,7 +233,7 @@ class Codec:
             self.by_id[(codec.frame_id, codec.is_extended_id)] = codec
 
     @classmethod
-    def for_database(cls, db: Any) -> "Codec":
+    def for_database(cls, db: Any) -> Codec:
         """The codec of ``db``, built once per database object."""
         entry = cls._cache.get(id(db))
         if entry is None or entry[0] is not db:
@@ -248,5 +249,5 @@ class Codec:
     def for_frame(self, frame_id: int, is_extended_id: bool = False) -> MessageCodec | None:
         return self.by_id.get((frame_id, is_extended_id))
 
-    def __iter__(self) -> Iterable[MessageCodec]:  # type: ignore[override]
+    def __iter__(self) -> Iterator[MessageCodec]:
         return iter(self.messages.values())

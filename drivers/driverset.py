@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import asdict, dataclass
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any
 
 import can
 
@@ -84,7 +85,7 @@ class DriverSet(can.Listener):
 
     @classmethod
     def from_config(cls, bus: can.BusABC | None, db: Any,
-                    rig_config: Mapping[str, Any]) -> "DriverSet":
+                    rig_config: Mapping[str, Any]) -> DriverSet:
         """One driver per device of the rig.yaml mapping ``rig_config`` (``RigConfig.raw``)."""
         drivers: dict[str, DeviceDriver[Any]] = {}
         for device in rig_config.get("devices") or {}:
@@ -178,7 +179,7 @@ class DriverSet(can.Listener):
         if errors:
             log.warning("closing drivers: %r", errors)
 
-    def __enter__(self) -> "DriverSet":
+    def __enter__(self) -> DriverSet:
         return self
 
     def __exit__(self, *exc: object) -> None:

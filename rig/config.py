@@ -9,9 +9,10 @@ the file, the key path (``limits.speed_rpm.max``), what was expected and what wa
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from rig.errors import ConfigError
 

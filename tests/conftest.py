@@ -9,8 +9,9 @@ motor ramp at the commanded acceleration, heartbeat watchdog, constant sensor re
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import can
 import can.interfaces.virtual as can_virtual

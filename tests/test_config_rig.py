@@ -13,7 +13,6 @@ import yaml
 
 from rig.config import load_dbc, load_rig_config, parse_rig_config
 from rig.errors import ConfigError
-
 from tests.conftest import CONFIG_DIR
 
 

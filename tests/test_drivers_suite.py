@@ -17,12 +17,12 @@ provision it:
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 
 from rig.session import Session
-
 from tests.conftest import FakeRig
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)

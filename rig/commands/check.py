@@ -53,7 +53,7 @@ def open_listening_session(args: argparse.Namespace) -> Any:
 class _RateMeter:
     """Counts samples of one driver with first/last receive time."""
 
-    __slots__ = ("n", "first_s", "last_s")
+    __slots__ = ("first_s", "last_s", "n")
 
     def __init__(self) -> None:
         self.n = 0
