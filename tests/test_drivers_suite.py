@@ -9,9 +9,9 @@ provision it:
   ``FakeRig`` of conftest (exact values known: adds exact checks);
 - :class:`TestDriversOnSimulatedRig`: in-process virtual bus, accelerated, ``sim.rig``;
 - the vcan harness subclasses it for ``socketcan:vcan0`` with ``rig sim`` in another process
-  (override the ``rig`` fixture, set ``realtime = True``; override :meth:`DriverSuite.
-  suspend_heartbeat` if needed). Time-dependent assertions use :attr:`rate_tolerance` and
-  :meth:`wait_until`, which are loose in real time.
+  (override the ``rig`` fixture, set ``realtime = True`` and the tolerances
+  ``rate_tolerance``, ``max_time_spread_s``, ``lost_fraction``; override
+  :meth:`DriverSuite.suspend_heartbeat` if needed). Waits go through :meth:`wait_until`.
 """
 
 from __future__ import annotations
@@ -40,6 +40,10 @@ class DriverSuite:
     rate_tolerance = 0.02
     #: how long to let data flow before rate checks, in the clock's seconds
     observe_s = 1.0
+    #: allowed spread of (host receive time - device sample time) over half a second
+    max_time_spread_s = 1e-6
+    #: allowed fraction of lost frames (accelerated: none)
+    lost_fraction = 0.0
 
     @pytest.fixture
     def rig(self) -> Iterator[Any]:  # pragma: no cover - provided by subclasses
@@ -92,7 +96,7 @@ class DriverSuite:
                 assert (b - a) * expected == pytest.approx(round((b - a) * expected), abs=1e-6)
             # device time and host receive time agree (up to transport delay and jitter)
             offsets = [s.rx_time_s - s.t_s for s in samples[name]]
-            assert max(offsets) - min(offsets) < (0.05 if self.realtime else 1e-6), name
+            assert max(offsets) - min(offsets) < self.max_time_spread_s, name
 
     def test_no_frames_lost_no_errors_and_everything_accounted(self, rig):
         rig.sleep(self.observe_s)
@@ -101,10 +105,9 @@ class DriverSuite:
         for driver in drivers:
             h = driver.health
             assert h.decode_errors == 0 and h.wrong_length == 0, driver.name
+            assert h.lost <= self.lost_fraction * h.frames, driver.name
             if not self.realtime:
-                assert h.lost == 0 and h.duplicates == 0, driver.name
-            else:
-                assert h.lost <= 0.01 * max(h.frames, 1), driver.name
+                assert h.duplicates == 0, driver.name
         assert drivers.health.error_frames == 0
 
     def test_readings_are_physical(self, rig, rig_config):
