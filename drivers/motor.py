@@ -230,8 +230,9 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         msg = self._next_frame(timestamp)
         self._send(msg)
         if self._task is not None:
+            # a copy of the payload: the task's modifier edits its message in place
             self._task.modify_data(can.Message(arbitration_id=msg.arbitration_id,
-                                               is_extended_id=False, data=msg.data))
+                                               is_extended_id=False, data=bytes(msg.data)))
 
     def _send(self, msg: can.Message) -> None:
         """bus.send with a bounded retry on a full transmit queue."""
@@ -256,6 +257,9 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
             raise SendError(f"{self.name}: transmit queue still full after "
                             f"{self.send_attempts} attempts")
         self.frames_sent += 1
+        self._notify_sent(msg)
+
+    def _notify_sent(self, msg: can.Message) -> None:
         for listener in self._sent_listeners:
             try:
                 listener(msg)
@@ -265,7 +269,10 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
                            self.name, err)
 
     def on_sent(self, callback: Callable[[can.Message], None]) -> None:
-        """Also hand every frame this driver sends to ``callback`` (e.g. the recorder)."""
+        """Also hand every frame this driver sends to ``callback`` (e.g. the recorder).
+
+        In real time the periodic heartbeat frames are reported from the send_periodic
+        thread, just before they are sent (stamped with ``time.time()``)."""
         self._sent_listeners.append(callback)
 
     # real time ------------------------------------------------------------------------
@@ -311,6 +318,10 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
             if self.command.fault_reset:
                 self.command = replace(self.command, fault_reset=False)
             self.frames_sent += 1
+            if self._sent_listeners:  # a copy: the task keeps reusing its message
+                self._notify_sent(can.Message(arbitration_id=msg.arbitration_id,
+                                              is_extended_id=False, data=bytes(msg.data),
+                                              timestamp=time.time()))
 
     def _periodic_error(self, exc: Exception) -> bool:
         if is_queue_full(exc):

@@ -400,7 +400,8 @@ def test_realtime_heartbeat_with_send_periodic(db, motor_config):
     assert all((b - a) % 256 == 1 for a, b in zip(beats, beats[1:])), beats
     assert any(c["MotorCmd_TargetSpeed"] == 42.0 and c["MotorCmd_Enable"] for c in cmds)
     assert cmds[-1]["MotorCmd_TargetSpeed"] == 0.0 and cmds[-1]["MotorCmd_Enable"] == 0
-    assert len(sent) >= 3  # frames sent from this thread (not the periodic ones)
+    assert len(sent) == len(frames)  # every frame sent, periodic ones included, reported
+    assert [bytes(m.data) for m in sent] == [bytes(m.data) for m in frames]
 
 
 def test_driver_on_a_notifier_never_kills_it(db, rig_raw):
