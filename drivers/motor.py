@@ -275,6 +275,11 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         thread, just before they are sent (stamped with ``time.time()``)."""
         self._sent_listeners.append(callback)
 
+    def remove_on_sent(self, callback: Callable[[can.Message], None]) -> None:
+        """Undo :meth:`on_sent` (no error if ``callback`` was not registered)."""
+        if callback in self._sent_listeners:
+            self._sent_listeners.remove(callback)
+
     # real time ------------------------------------------------------------------------
     def start_heartbeat(self) -> None:
         """Real-time mode: MOTOR_CMD every period with ``bus.send_periodic``."""

@@ -160,10 +160,7 @@ class Session:
         if self.notifier is not None and listener in self.notifier.listeners:
             self.notifier.remove_listener(listener)
         if "motor" in self.drivers:
-            motor = self.drivers.motor
-            sent = getattr(listener, "on_message_received", None)
-            if sent in motor._sent_listeners:
-                motor._sent_listeners.remove(sent)
+            self.drivers.motor.remove_on_sent(listener.on_message_received)
 
     def _check_notifier(self) -> None:
         if self.notifier is not None and self.notifier.exception is not None:
