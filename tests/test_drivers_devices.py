@@ -10,6 +10,8 @@ from typing import Any
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from drivers import (
     DriverSet,
@@ -18,6 +20,7 @@ from drivers import (
     LoadCellDriver,
     LvdtDriver,
     MotorDriver,
+    SampleClock,
     TopEncoderDriver,
     device_config,
 )
@@ -422,3 +425,23 @@ def test_driver_on_a_notifier_never_kills_it(db, rig_raw):
         assert notifier.exception is None
         assert drivers.health.received == drivers.accounted() == 3
         assert drivers.lvdt.health.frames == 1
+
+
+# ----- sample clock property ---------------------------------------------------------------
+
+@settings(max_examples=100, deadline=None)
+@given(gaps=st.lists(st.integers(min_value=1, max_value=2000), min_size=1, max_size=60),
+       jitter=st.lists(st.floats(min_value=-0.3, max_value=0.3), min_size=61, max_size=61),
+       first=st.integers(min_value=0, max_value=255))
+def test_sample_clock_recovers_any_gap_sequence(gaps, jitter, first):
+    """Counter mod 256 + receive times with +-0.3 period jitter -> exact k and lost count."""
+    period = 0.002
+    clock = SampleClock(period)
+    k = 0
+    t_s, lost = clock.update(first, 50.0 + jitter[0] * period)
+    t0 = t_s
+    for i, gap in enumerate(gaps, 1):
+        k += gap
+        t_s, lost = clock.update((first + k) % 256, 50.0 + (k + jitter[i]) * period)
+        assert lost == gap - 1
+        assert t_s == pytest.approx(t0 + k * period, abs=1e-9)
