@@ -510,10 +510,11 @@ class Recorder(can.Listener):
             self._file = open(self.path, "wb")
         except OSError as err:
             raise RecordingError(f"{self.path}: cannot create the recording ({err.strerror})") from err
-        # No per-message index records: 16 uncompressed bytes a message, a third of the file;
-        # the chunk indexes remain and rig.recording scans a chunk's records itself.
+        # All the MCAP indexes, message indexes included (16 bytes a message, uncompressed,
+        # about a third of the file): readers then seek to one channel's messages (the raw
+        # frames for replay and analysis) without walking the decoded samples.
         self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
-                              index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
+                              index_types=IndexType.ALL)
         self._writer.start(profile="", library="aberdeen-rig recorder")
         self._append = _ChunkAppender(self._writer).add
         meta = {name: dict(values) for name, values in (metadata or {}).items()}

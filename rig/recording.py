@@ -29,7 +29,7 @@ import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any, Iterator
+from typing import IO, TYPE_CHECKING, Any, Iterable, Iterator
 
 from rig.errors import RecordingError
 
@@ -155,6 +155,7 @@ class ChannelInfo:
 # channel_id u16, sequence u32, log_time u64, publish_time u64, data.
 _RECORD_HEADER = struct.Struct("<BQ")
 _MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_SCAN_HEADER = struct.Struct("<BQH")  # opcode, length, and channel_id if it is a Message
 _MESSAGE_OPCODE = 0x05
 
 
@@ -274,57 +275,68 @@ class RecordingReader:
         pairs = struct.unpack_from(f"<{records_len // 8}Q", body, 6)
         return sorted(pairs[1::2])
 
-    def _chunk_messages(self, chunk_index: Any, channel_id: int) -> Iterator[tuple[int, int, bytes]]:
-        """``(log_time, publish_time, payload)`` of ``channel_id`` in one chunk, in record order.
+    def _chunk_messages(self, chunk_index: Any, channel_ids: frozenset[int]) -> Iterator[tuple[int, int, int, bytes]]:
+        """``(channel_id, log_time, publish_time, payload)`` of the wanted channels in one chunk,
+        in record order.
 
-        Uses the chunk's message index when the file has one, else scans the chunk's records
-        (our recorder writes no message indexes: they would be a third of the file).
+        Uses the chunk's message indexes (our recorder writes them), else scans the chunk's
+        records (files of other writers may have none).
         """
         unpack = _MESSAGE_HEADER.unpack_from
         if chunk_index.message_index_offsets:
-            offsets = self._message_offsets(chunk_index, channel_id)
+            offsets = sorted(o for cid in channel_ids for o in self._message_offsets(chunk_index, cid))
             if not offsets:
                 return
             data = self._read_chunk_data(chunk_index)
             for off in offsets:
                 opcode, length, cid, _seq, log_time, publish_time = unpack(data, off)
-                if opcode != _MESSAGE_OPCODE or cid != channel_id:
+                if opcode != _MESSAGE_OPCODE or cid not in channel_ids:
                     raise RecordingError(f"{self.path}: message index points at a wrong record")
-                yield log_time, publish_time, data[off + 31 : off + 9 + length]
+                yield cid, log_time, publish_time, data[off + 31 : off + 9 + length]
             return
         data = self._read_chunk_data(chunk_index)
-        header = _RECORD_HEADER.unpack_from
-        wanted = struct.pack("<H", channel_id)
+        header = _SCAN_HEADER.unpack_from
         off, end = 0, len(data)
-        while off < end:
-            opcode, length = header(data, off)
-            if opcode == _MESSAGE_OPCODE and data[off + 9 : off + 11] == wanted:
-                _op, _len, _cid, _seq, log_time, publish_time = unpack(data, off)
-                yield log_time, publish_time, data[off + 31 : off + 9 + length]
-            off += 9 + length
+        try:
+            while off < end:
+                opcode, length, cid = header(data, off)
+                if opcode == _MESSAGE_OPCODE and cid in channel_ids:
+                    _op, _len, _cid, _seq, log_time, publish_time = unpack(data, off)
+                    yield cid, log_time, publish_time, data[off + 31 : off + 9 + length]
+                off += 9 + length
+        except struct.error:
+            off = -1
         if off != end:
             raise RecordingError(f"{self.path}: chunk at byte {chunk_index.chunk_start_offset} is damaged")
+
+    def iter_topics(
+        self, topics: Iterable[str], start_ns: int | None = None, end_ns: int | None = None
+    ) -> Iterator[tuple[str, int, int, bytes]]:
+        """``(topic, log_time_ns, publish_time_ns, payload)`` of several topics in one pass,
+        in file order.
+
+        ``start_ns``/``end_ns`` skip chunks entirely outside ``[start_ns, end_ns]`` and
+        messages ending before ``start_ns``; finer filtering is the caller's. (A raw batch
+        reaches from its ``log_time`` to its ``publish_time``.)
+        """
+        by_id = {self._channel(t).id: t for t in topics}
+        ids = frozenset(by_id)
+        for chunk_index in self._chunks:
+            if chunk_index.message_index_offsets and ids.isdisjoint(chunk_index.message_index_offsets):
+                continue
+            if end_ns is not None and chunk_index.message_start_time > end_ns:
+                continue
+            for cid, log_time, publish_time, payload in self._chunk_messages(chunk_index, ids):
+                if start_ns is not None and max(log_time, publish_time) < start_ns:
+                    continue
+                yield by_id[cid], log_time, publish_time, payload
 
     def iter_raw(
         self, topic: str, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[tuple[int, int, bytes]]:
-        """``(log_time_ns, publish_time_ns, payload)`` of every message on ``topic``, in file order.
-
-        ``start_ns``/``end_ns`` skip chunks entirely outside ``[start_ns, end_ns]`` and
-        messages ending before ``start_ns``; finer filtering is the caller's.
-        """
-        channel = self._channel(topic)
-        for chunk_index in self._chunks:
-            if chunk_index.message_index_offsets and channel.id not in chunk_index.message_index_offsets:
-                continue
-            if end_ns is not None and chunk_index.message_start_time > end_ns:
-                continue
-            if start_ns is not None and chunk_index.message_end_time < start_ns and topic != RAW_TOPIC:
-                continue
-            for log_time, publish_time, payload in self._chunk_messages(chunk_index, channel.id):
-                if start_ns is not None and max(log_time, publish_time) < start_ns:
-                    continue
-                yield log_time, publish_time, payload
+        """``(log_time_ns, publish_time_ns, payload)`` of every message on ``topic``, in file order."""
+        for _topic, log_time, publish_time, payload in self.iter_topics((topic,), start_ns, end_ns):
+            yield log_time, publish_time, payload
 
     # -- frames ---------------------------------------------------------------------------
     def _check_raw_channel(self) -> ChannelInfo:
@@ -356,13 +368,26 @@ class RecordingReader:
         Only frames with ``start_s <= timestamp <= end_s`` are kept. This is the fast path
         (no Python object per frame).
         """
+        for _topic, batch in self.frames_and_messages(start_s, end_s, ()):
+            yield batch  # type: ignore[misc]
+
+    def frames_and_messages(
+        self, start_s: float | None = None, end_s: float | None = None, topics: Iterable[str] = ()
+    ) -> Iterator[tuple[str, Any]]:
+        """One pass over the file: ``(RAW_TOPIC, frame batch array)`` and ``(topic, dict)`` of
+        the JSON ``topics`` asked for, in file order (JSON messages are not time-filtered)."""
         import numpy as np
 
         self._check_raw_channel()
+        for topic in topics:
+            self._check_json_channel(topic)
         dtype = frame_dtype()
         start_ns = None if start_s is None else int(start_s * 1e9) - 1
         end_ns = None if end_s is None else int(end_s * 1e9) + 1
-        for _log, _pub, payload in self.iter_raw(RAW_TOPIC, start_ns, end_ns):
+        for topic, _log, _pub, payload in self.iter_topics((RAW_TOPIC, *topics), start_ns, end_ns):
+            if topic != RAW_TOPIC:
+                yield topic, self._json(topic, _log, payload)
+                continue
             if len(payload) % FRAME_SIZE:
                 raise RecordingError(
                     f"{self.path}: channel {RAW_TOPIC}: a batch of {len(payload)} bytes is "
@@ -379,7 +404,7 @@ class RecordingReader:
                 if not keep.all():
                     batch = batch[keep]
             if len(batch):
-                yield batch
+                yield RAW_TOPIC, batch
 
     def frame_array(self, start_s: float | None = None, end_s: float | None = None) -> "np.ndarray":
         """All raw frames in ``[start_s, end_s]`` as one structured array."""
@@ -406,21 +431,28 @@ class RecordingReader:
         """The JSON Schema of a JSON channel."""
         return self._channel(topic).json_schema()
 
-    def messages(self, topic: str) -> Iterator[tuple[int, dict[str, Any]]]:
-        """``(log_time_ns, message)`` of every JSON message on ``topic``, in recorded order."""
+    def _check_json_channel(self, topic: str) -> ChannelInfo:
         channel = self._channel(topic)
         if channel.message_encoding != JSON_ENCODING:
             raise RecordingError(
                 f"{self.path}: channel {topic}: expected {JSON_ENCODING!r} messages, found "
                 f"{channel.message_encoding!r}"
             )
+        return channel
+
+    def _json(self, topic: str, log_time: int, payload: bytes) -> Any:
+        try:
+            return json.loads(payload)
+        except ValueError as err:
+            raise RecordingError(
+                f"{self.path}: channel {topic}: a message at {log_time} ns is not JSON ({err})"
+            ) from err
+
+    def messages(self, topic: str) -> Iterator[tuple[int, dict[str, Any]]]:
+        """``(log_time_ns, message)`` of every JSON message on ``topic``, in recorded order."""
+        self._check_json_channel(topic)
         for log_time, _pub, payload in self.iter_raw(topic):
-            try:
-                yield log_time, json.loads(payload)
-            except ValueError as err:
-                raise RecordingError(
-                    f"{self.path}: channel {topic}: a message at {log_time} ns is not JSON ({err})"
-                ) from err
+            yield log_time, self._json(topic, log_time, payload)
 
     def message_batches(self, topic: str, batch_size: int = 4096) -> Iterator[tuple[list[int], list[dict[str, Any]]]]:
         """JSON messages of ``topic`` in lists of at most ``batch_size``: (log times, dicts).
@@ -428,12 +460,7 @@ class RecordingReader:
         Parses a whole list with one ``json.loads`` call, several times faster than
         :meth:`messages` for long device channels.
         """
-        channel = self._channel(topic)
-        if channel.message_encoding != JSON_ENCODING:
-            raise RecordingError(
-                f"{self.path}: channel {topic}: expected {JSON_ENCODING!r} messages, found "
-                f"{channel.message_encoding!r}"
-            )
+        self._check_json_channel(topic)
         times: list[int] = []
         payloads: list[bytes] = []
 
@@ -503,7 +530,7 @@ class RecordingReader:
             last = None
             raw_id = self.channels[RAW_TOPIC].id
             for chunk_index in reversed(self._chunks):
-                for _log, pub, _p in self._chunk_messages(chunk_index, raw_id):
+                for _cid, _log, pub, _p in self._chunk_messages(chunk_index, frozenset((raw_id,))):
                     last = pub
                 if last is not None:
                     break
@@ -590,8 +617,7 @@ def recover_recording(
 
     output.parent.mkdir(parents=True, exist_ok=True)
     with open(output, "wb") as out:
-        writer = Writer(out, compression=CompressionType.ZSTD,
-                        index_types=IndexType.CHUNK | IndexType.ATTACHMENT | IndexType.METADATA)
+        writer = Writer(out, compression=CompressionType.ZSTD, index_types=IndexType.ALL)
         writer.start(profile="", library="aberdeen-rig recover")
 
         def add_schema(rec: Any) -> None:

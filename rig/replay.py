@@ -150,15 +150,22 @@ def _send_channels(view: Any, ch: Any, display_hz: float | None, report: ReplayR
         report.points[ORBIT_ENTITY] = report.points.get(ORBIT_ENTITY, 0) + len(ch.eddy_t_s[sel])
 
 
-def _windows(rec: RecordingReader, lo: float | None, hi: float | None) -> Iterator[list[np.ndarray]]:
-    """Frame batches grouped into windows of about WINDOW_S seconds of recording."""
+def _windows(rec: RecordingReader, lo: float | None, hi: float | None,
+             messages: dict[str, list[Any]]) -> Iterator[list[np.ndarray]]:
+    """Frame batches grouped into windows of about WINDOW_S seconds of recording; the JSON
+    messages of the topics in ``messages`` are collected on the way (one pass over the file)."""
+    from rig.recording import RAW_TOPIC
+
     group: list[np.ndarray] = []
     window_end: float | None = None
-    for batch in rec.frame_batches(lo, hi):
+    for topic, item in rec.frames_and_messages(lo, hi, tuple(messages)):
+        if topic != RAW_TOPIC:
+            messages[topic].append(item)
+            continue
         if window_end is None:
-            window_end = float(batch["timestamp"][0]) + WINDOW_S
-        group.append(batch)
-        if float(batch["timestamp"][-1]) >= window_end:
+            window_end = float(item["timestamp"][0]) + WINDOW_S
+        group.append(item)
+        if float(item["timestamp"][-1]) >= window_end:
             yield group
             group, window_end = [], None
     if group:
@@ -187,7 +194,9 @@ def replay_to_view(
     as possible (for ``--rrd``); else the recording's seconds per wall second, paced in slices
     of 0.1 s of recording.
     """
-    from rig.analysis.frames import FrameCollector, frames_to_channels
+    from rig.analysis.frames import frames_to_channels
+    from rig.config import load_dbc  # noqa: F401 - imports (cantools) before the clock starts
+    from rig.liveview import ORBIT_ENTITY  # noqa: F401
 
     wall0 = time.monotonic()
     report = ReplayReport()
@@ -195,30 +204,47 @@ def replay_to_view(
         t0, lo, hi = _time_bounds(rec, start_s, end_s)
         first_t: float | None = None
         last_t: float | None = None
+        wanted = {t: [] for t in (EVENTS_TOPIC, STEPS_TOPIC) if t in rec.channels}
         if rec.has_frames():
             raw, db = recording_config(rec)
-            for group in _windows(rec, lo, hi):
+            for group in _windows(rec, lo, hi, wanted):
                 g0 = float(group[0]["timestamp"][0])
                 first_t = g0 if first_t is None else first_t
                 last_t = float(group[-1]["timestamp"][-1])
                 slices = [group] if speed is None else _slices(group, 0.1)
                 for piece in slices:
-                    collector = FrameCollector()
-                    for batch in piece:
-                        collector.add_batch(batch)
-                    report.frames += sum(len(b) for b in piece)
+                    frames = np.concatenate(piece) if len(piece) > 1 else piece[0]
+                    report.frames += len(frames)
                     if speed is not None:
-                        _pace(wall0, float(piece[0]["timestamp"][0]) - first_t, speed)
-                    channels = frames_to_channels(collector.arrays(), db, raw, file=f"{path}: rig config")
+                        _pace(wall0, float(frames["timestamp"][0]) - first_t, speed)
+                    channels = frames_to_channels(_by_id(frames), db, raw, file=f"{path}: rig config")
                     _send_channels(view, channels, display_rate_hz, report)
         else:
             first_t, last_t = _replay_device_channels(rec, view, lo, hi, display_rate_hz, report)
-        _replay_events(rec, view, lo, hi, report)
+            wanted = {t: [m for _, m in rec.messages(t)] for t in wanted}
+        _replay_events(wanted, view, lo, hi, report)
     view.send()
     report.wall_s = time.monotonic() - wall0
     if first_t is not None and last_t is not None:
         report.recording_s = last_t - first_t
     return report
+
+
+def _by_id(frames: np.ndarray) -> dict[int, Any]:
+    """Frames grouped by id as ``rig.analysis.frames.FrameArrays`` (data frames only), in one
+    stable sort rather than a pass per id."""
+    from rig.analysis.frames import FrameArrays
+    from rig.recording import FRAME_FLAGS
+
+    bad = FRAME_FLAGS["is_error_frame"] | FRAME_FLAGS["is_remote_frame"]
+    frames = frames[(frames["flags"] & bad) == 0]
+    order = np.argsort(frames["arbitration_id"], kind="stable")
+    frames = frames[order]
+    ids, starts = np.unique(frames["arbitration_id"], return_index=True)
+    out = {}
+    for arb, part in zip(ids.tolist(), np.split(frames, starts[1:])):
+        out[arb] = FrameArrays(arb, part["timestamp"].astype(float), np.ascontiguousarray(part["data"]))
+    return out
 
 
 def _slices(group: list[np.ndarray], dt_s: float) -> list[list[np.ndarray]]:
@@ -277,26 +303,24 @@ def _replay_device_channels(rec: RecordingReader, view: Any, lo: float | None, h
     return first, last
 
 
-def _replay_events(rec: RecordingReader, view: Any, lo: float | None, hi: float | None,
-                   report: ReplayReport) -> None:
+def _replay_events(messages: dict[str, list[dict[str, Any]]], view: Any, lo: float | None,
+                   hi: float | None, report: ReplayReport) -> None:
     def inside(t: Any) -> bool:
         if not isinstance(t, (int, float)):
             return True
         return (lo is None or t >= lo) and (hi is None or t <= hi)
 
-    if EVENTS_TOPIC in rec.channels:
-        for _, event in rec.messages(EVENTS_TOPIC):
-            if not inside(event.get("t_s")):
-                continue
-            fields = {k: v for k, v in event.items() if k not in ("kind", "t_s")}
-            view.event(str(event.get("kind", "?")), event.get("t_s"), **fields)
-            report.events += 1
-    if STEPS_TOPIC in rec.channels:
-        for _, result in rec.messages(STEPS_TOPIC):
-            if not inside(result.get("window_end_s")):
-                continue
-            view.step_result(result)
-            report.steps += 1
+    for event in messages.get(EVENTS_TOPIC, ()):
+        if not inside(event.get("t_s")):
+            continue
+        fields = {k: v for k, v in event.items() if k not in ("kind", "t_s")}
+        view.event(str(event.get("kind", "?")), event.get("t_s"), **fields)
+        report.events += 1
+    for result in messages.get(STEPS_TOPIC, ()):
+        if not inside(result.get("window_end_s")):
+            continue
+        view.step_result(result)
+        report.steps += 1
 
 
 def replay_to_bus(

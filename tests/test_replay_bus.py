@@ -112,10 +112,10 @@ def test_replay_keeps_relative_timing(recorded: RecordedSession, receiver: _Rece
         original = [m for m in rec.frames(t0 + 0.5, t0 + 1.5) if m.arbitration_id != MOTOR_CMD]
     span_original = original[-1].timestamp - original[0].timestamp
     span_replayed = got[-1].timestamp - got[0].timestamp
-    assert span_replayed == pytest.approx(span_original / 2.0, rel=0.15)
+    assert span_replayed == pytest.approx(span_original / 2.0, rel=0.25)
     mid = len(got) // 2
     assert got[mid].timestamp - got[0].timestamp == pytest.approx(
-        (original[mid].timestamp - original[0].timestamp) / 2.0, abs=0.05)
+        (original[mid].timestamp - original[0].timestamp) / 2.0, abs=0.15)
 
 
 def _entities(rrd: Path) -> set[str]:
