@@ -154,6 +154,19 @@ def read_channels(reader: Any, dbc: Any, rig_raw: Mapping[str, Any],
     return frames_to_channels(collector.arrays(), dbc, rig_raw, "rig.yaml (calibration)")
 
 
+def load_channels(path: str | Path) -> tuple[Channels, BitGeometry, list[StepWindow]]:
+    """The calibrated channels of a recording, its bit and its step windows (for callers
+    that choose their own windows, e.g. sliding windows over one long step)."""
+    from rig.recording import open_recording
+
+    with open_recording(path) as reader:
+        attachments = reader.attachments()
+        dbc, rig_raw, _ = _load_dbc_and_rig(attachments)
+        bit = bit_geometry(reader.metadata(), attachments)
+        channels = read_channels(reader, dbc, rig_raw)
+        return channels, bit, step_windows(reader, channels)
+
+
 def step_windows(reader: Any, channels: Channels) -> list[StepWindow]:
     """Windows from the live results, else the run events, else the commanded speed."""
     from rig.recording import EVENTS_TOPIC, STEPS_TOPIC

@@ -1,0 +1,73 @@
+"""Record the simulated rig drilling at constant speeds with a chosen bit (for the
+regenerative study and the analysis tests): no TOB plan, just steps marked by run events.
+
+Each step: set the speed, wait ``settle_s``, ``step_settled`` event, wait ``window_s``,
+``step_done`` event; ``rig.analysis`` then takes its windows from those events. The plant is
+``config/sim.yaml`` with ``bit.blade_spacing_deg`` replaced; the recording carries it as the
+``sim.yaml`` attachment and in the ``rig`` metadata (``blade_spacing_deg``).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from pathlib import Path
+from typing import Sequence
+
+REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
+
+
+def record_constant_speed_steps(path: str | Path, blade_spacing_deg: Sequence[float],
+                                stacks: Sequence[int], speeds_rpm: Sequence[float],
+                                settle_s: float, window_s: float, seed: int = 0,
+                                label: str = "") -> float:
+    """Drive the simulated rig (accelerated) through ``stacks`` x ``speeds_rpm`` and record
+    the session to ``path``. Returns the wall time (s). The motor ends at zero."""
+    import yaml
+
+    from rig.recorder import Recorder
+    from rig.session import Session
+    from sim.rig.config import load_plant_config
+
+    plant = copy.deepcopy(load_plant_config())
+    plant["bit"]["blade_spacing_deg"] = [float(a) for a in blade_spacing_deg]
+    start = time.perf_counter()
+    session = Session("sim", plant_config=plant, seed=seed)
+    recorder = None
+    try:
+        recorder = Recorder(
+            path,
+            metadata={"rig": {"study": "constant-speed steps", "bit": label,
+                              "blade_spacing_deg": json.dumps(plant["bit"]["blade_spacing_deg"])}},
+            attachments={"rig.yaml": REPO_CONFIG / "rig.yaml",
+                         "aberdeen.dbc": REPO_CONFIG / "aberdeen.dbc",
+                         "sim.yaml": yaml.safe_dump(plant, sort_keys=False).encode()})
+        session.add_listener(recorder)
+        motor = session.motor
+        motor.set_acceleration_rpm_per_s(60.0)
+        try:
+            for stack_index, n_disks in enumerate(stacks):
+                motor.stop_rotation()
+                session.sleep(3.0)
+                session.set_disk_stack(n_disks)
+                session.sleep(2.0)
+                motor.enable()
+                for rpm in speeds_rpm:
+                    motor.set_speed_rpm(rpm)
+                    session.sleep(settle_s)
+                    info = {"speed_cmd_rpm": rpm, "n_disks": n_disks,
+                            "stack_index": stack_index}
+                    recorder.event("step_settled", t_s=session.now(), **info)
+                    session.sleep(window_s)
+                    recorder.event("step_done", t_s=session.now(), **info)
+        finally:
+            motor.stop_rotation()
+            session.sleep(3.0)
+            motor.disable()
+            session.sleep(0.5)
+    finally:
+        session.close()
+        if recorder is not None:
+            recorder.close()
+    return time.perf_counter() - start

@@ -1,0 +1,82 @@
+"""``rig analyze`` on recordings of the simulated rig (sim.rig on the in-process bus).
+
+The plant's steady TOB has a closed form (config/sim.yaml, torque_characteristic): the
+recomputed step means must match it. A uniform 5-blade bit keeps the 5-fold bottom-hole
+pattern and its 5 f_rot line; a strongly uneven bit does not.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rig.analysis.report import analyze_recording
+from rig.analysis.simrig import record_constant_speed_steps
+from rig.cli import main
+from sim.rig.config import load_plant_config
+
+STACK, RPM = 4, 54.0
+
+
+def closed_form_tob_Nm(wob_N: float, speed_rad_s: float) -> float:
+    """Steady TOB of the simulated plant (the formula in config/sim.yaml's comment)."""
+    plant = load_plant_config()
+    rock, tc, a = plant["rock"], plant["torque_characteristic"], plant["bit"]["radius_m"]
+    wf_max = rock["contact_strength_Pa"] * a * rock["wear_flat_length_m"]
+    w_contact = min(wob_N, wf_max)
+    w_cut = wob_N - w_contact
+    gamma, mu = rock["cutter_orientation_gamma"], rock["friction_coefficient"]
+    depth = w_cut / (rock["cutter_inclination"] * rock["intrinsic_specific_energy_Pa"] * a)
+    interface = tc["stribeck_dmu"] * math.exp(-(abs(speed_rad_s) / tc["stribeck_speed_rad_s"])
+                                              ** tc["stribeck_exponent"]) \
+        + tc["viscous_coefficient_s_per_rad"] * abs(speed_rad_s)
+    return (a ** 2 * rock["intrinsic_specific_energy_Pa"] * depth / 2
+            + mu * gamma * a * w_contact / 2 + gamma * a * w_cut / 2 * interface)
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    folder = tmp_path_factory.mktemp("simrig")
+    out = {}
+    for key, blades in (("uniform", [72.0] * 5), ("strong", [50.0, 95.0, 60.0, 85.0, 70.0])):
+        path = folder / f"{key}.mcap"
+        record_constant_speed_steps(path, blades, [STACK], [RPM], settle_s=5.0, window_s=10.0,
+                                    label=key)
+        out[key] = (path, analyze_recording(path, figures=False))
+    return out
+
+
+def test_steps_match_the_plants_closed_form(recordings: dict[str, Any]) -> None:
+    for key, (_, report) in recordings.items():
+        assert report.sources["windows"] == "events"
+        (step,) = report.steps
+        assert step["bottom_speed_mean_rpm"] == pytest.approx(RPM, rel=0.01)
+        assert step["wob_mean_N"] == pytest.approx(850.0 + STACK * 167.5, rel=0.02)
+        expected = closed_form_tob_Nm(step["wob_mean_N"], step["bottom_speed_mean_rad_s"])
+        assert step["tob_mean_Nm"] == pytest.approx(expected, rel=0.02), key
+        assert step["rop_m_per_h"] > 0 and not step["stick_slip"]
+        assert step["live_difference"] is None
+
+
+def test_uniform_bit_shows_the_5_frot_line_strongly_uneven_does_not(
+        recordings: dict[str, Any]) -> None:
+    uniform = recordings["uniform"][1].regenerative
+    strong = recordings["strong"][1].regenerative
+    assert uniform["n_blades"] == strong["n_blades"] == 5
+    assert uniform["blade_angles_deg"] == [72.0] * 5
+    assert "metadata" in uniform["n_blades_source"]
+    assert strong["steps_flagged"] == [] and strong["max_index"] < 10
+    assert uniform["max_index"] > strong["max_index"] + 6
+
+
+def test_cli_on_a_simulated_rig_recording(recordings: dict[str, Any], tmp_path: Path,
+                                          capsys: pytest.CaptureFixture) -> None:
+    path, _ = recordings["uniform"]
+    assert main(["analyze", str(path), "--out", str(tmp_path), "--no-step-figures"]) == 0
+    out = capsys.readouterr().out
+    assert "regenerative check (5 blades from recording metadata" in out
+    assert "windows from events" in out
+    assert (tmp_path / "tob_curves.png").is_file() and (tmp_path / "orbit.png").is_file()
