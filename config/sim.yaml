@@ -22,8 +22,8 @@ motor:                        # speed-controlled drive (PI speed loop on the top
   max_torque_Nm: 150.0
   max_accel_rpm_per_s: 2000.0 # the drive's own ramp limit; MotorCmd_Accel is capped by it (0 = use this)
   quick_stop_decel_rpm_per_s: 2000.0  # quick stop, faults, and disable (brake to standstill, then power off)
-  speed_kp_Nm_s_per_rad: 50.0
-  speed_ki_Nm_per_rad: 1000.0
+  speed_kp_Nm_s_per_rad: 100.0
+  speed_ki_Nm_per_rad: 2000.0
   watchdog_timeout_s: 0.2     # quick stop + fault HEARTBEAT_LOST when MotorCmd_Heartbeat does not change
   viscous_loss_Nm_s_per_rad: 0.02
 
@@ -53,6 +53,9 @@ rock:                         # bit-rock interaction of Detournay & Defourny / R
   cutter_orientation_gamma: 1.0            # gamma
   contact_damping_N_s_per_m: 1.5e+5        # rock holder/dynamometer damping of axial vibration (about the mean ROP)
   mean_rop_filter_s: 0.5                   # time constant of the mean penetration rate the damping acts about
+  heterogeneity: 0.03                      # rock heterogeneity: the cutting torque is a^2 eps d / 2 x (1 + h x(t)),
+  heterogeneity_time_s: 0.01               # x(t) an Ornstein-Uhlenbeck process of unit variance, this correlation time
+                                           # (zero mean: the steady characteristic below is unchanged)
 
 # The torque-on-bit characteristic (seed Sec. 3.2 and Fig. 5).  ASSUMPTION, not from the seed
 # (its fitted formula was not available): with dead weight, the bit only cuts once the WOB

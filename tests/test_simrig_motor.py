@@ -44,7 +44,7 @@ def test_watchdog_trips_200_ms_after_the_heartbeat_stops_changing(db: Any, rig_r
         host.set(fault_reset=0)
         host.run(1.0)
         assert _state(host) == ("RUNNING", "NONE")
-        assert host.rig.plant_state().motor_speed_rad_s == pytest.approx(20.0 * RPM, rel=1e-3)
+        assert host.rig.plant_state().motor_speed_rad_s == pytest.approx(20.0 * RPM, rel=5e-3)
 
 
 def test_watchdog_trips_when_commands_stop_altogether(db: Any, rig_raw: dict[str, Any]) -> None:

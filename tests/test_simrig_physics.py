@@ -65,8 +65,8 @@ def test_fz_mean_and_load_cell_equal_the_stack_weight(db: Any, rig_raw: dict[str
 
 def test_mz_is_the_torque_on_bit(db: Any, rig_raw: dict[str, Any]) -> None:
     with SimRigHost(db, rig_raw, seed=3, stack=5) as host:
-        host.drive(10.0, 2.0)
-        dyn = host.decoded("DYN_FZMZ", 1.5, 2.0)
+        host.drive(10.0, 4.0)
+        dyn = host.decoded("DYN_FZMZ", 2.0, 4.0)
         mz = dyn["Dyn_MzCharge"] / _cal(rig_raw, "dynamometer")["mz_pC_per_Nm"]
         weight = _wob(rig_raw, 5)
         assert mz.mean() == pytest.approx(host.rig.params.steady_tob_Nm(weight, 10 * RPM), rel=5e-3)

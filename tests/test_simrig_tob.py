@@ -32,7 +32,7 @@ def _curve(db: Any, rig_raw: dict[str, Any], stack: int) -> tuple[float, np.ndar
             host.run(1.0)
             mz = host.decoded("DYN_FZMZ")["Dyn_MzCharge"] / sensitivity
             bottom = host.decoded("ENC_BOT")["EncBot_Speed"]
-            assert bottom.mean() == pytest.approx(rpm * RPM, rel=0.01)
+            assert bottom.mean() == pytest.approx(rpm * RPM, rel=0.02)
             means.append(mz.mean())
             closed.append(host.rig.params.steady_tob_Nm(host.rig.wob_static_N, rpm * RPM))
         return host.rig.wob_static_N, np.array(means), np.array(closed)

@@ -201,6 +201,8 @@ class PlantParams:
     gamma: float
     contact_damping: float
     mean_rop_filter_s: float
+    heterogeneity: float
+    heterogeneity_time_s: float
     stribeck_dmu: float
     stribeck_speed: float
     stribeck_exponent: float
@@ -293,6 +295,8 @@ class PlantParams:
             gamma=r.number("rock.cutter_orientation_gamma", positive=True),
             contact_damping=r.number("rock.contact_damping_N_s_per_m", minimum=0.0),
             mean_rop_filter_s=r.number("rock.mean_rop_filter_s", positive=True),
+            heterogeneity=r.number("rock.heterogeneity", minimum=0.0, maximum=0.5),
+            heterogeneity_time_s=r.number("rock.heterogeneity_time_s", minimum=0.002),
             stribeck_dmu=r.number("torque_characteristic.stribeck_dmu", minimum=0.0),
             stribeck_speed=r.number("torque_characteristic.stribeck_speed_rad_s", positive=True),
             stribeck_exponent=r.number("torque_characteristic.stribeck_exponent", positive=True),

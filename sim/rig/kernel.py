@@ -49,9 +49,9 @@ NMT_BOOT, NMT_OPERATIONAL = 0, 5
 (
     S_TH_M, S_W_M, S_TH_B, S_W_B, S_U, S_V, S_RAMP, S_INTEG, S_TAU, S_TOB, S_FZ, S_FX, S_FY,
     S_VLP, S_HB_T, S_TARGET, S_ACCEL, S_WDEAD, S_MASS, S_JBHA, S_LOADF, S_DRIFT_FX, S_DRIFT_FY,
-    S_DRIFT_FZ, S_DRIFT_MZ, S_WC, S_WCONT, S_LAT_X, S_LAT_Y, S_D,
-) = range(30)
-N_S = 30
+    S_DRIFT_FZ, S_DRIFT_MZ, S_WC, S_WCONT, S_LAT_X, S_LAT_Y, S_D, S_HET,
+) = range(31)
+N_S = 31
 
 # ---- integer state Q ------------------------------------------------------------------------
 Q_SUB, Q_STATE, Q_FAULT, Q_ENABLE, Q_QS, Q_RESET, Q_HB, Q_ARMED, Q_FAULT_REQ, Q_BRAKING = range(10)
@@ -64,9 +64,10 @@ N_Q = 10
     P_WS, P_DELTA, P_CVISC, P_WSTICK, P_P0, P_CX, P_CY, P_ECC, P_WN, P_ZETA_L, P_CLEAR, P_COMPL,
     P_TLOAD, P_N_FX, P_N_FY, P_N_FZ, P_N_MZ, P_DR_FX, P_DR_FY, P_DR_FZ, P_DR_MZ, P_N_ENC,
     P_N_EDDY, P_N_LVDT, P_N_LOAD, P_N_MRPM, P_N_MNM, P_S_FX, P_S_FY, P_S_FZ, P_S_MZ, P_SAT,
-    P_CPR_TOP, P_CPR_BOT, P_LV_G, P_LV_O, P_EX_G, P_EX_O, P_EY_G, P_EY_O, P_LC_G, P_LC_O, P_HGRID,
-) = range(67)
-N_P = 67
+    P_CPR_TOP, P_CPR_BOT, P_LV_G, P_LV_O, P_EX_G, P_EX_O, P_EY_G, P_EY_O, P_LC_G, P_LC_O, P_HGRID, P_HET_A,
+    P_HET_TAU,
+) = range(69)
+N_P = 69
 
 # ---- command columns C, fault columns F (per device row) -------------------------------------
 C_T, C_TARGET_RPM, C_ENABLE, C_QS, C_RESET, C_ACCEL_RPM_S, C_HB = range(7)
@@ -77,9 +78,9 @@ N_F = 8
 # ---- noise channels (one standard normal per tick and channel) -------------------------------
 (
     N_FX, N_FY, N_FZ, N_MZ, N_ENC_TOP, N_ENC_BOT, N_EDDY_X, N_EDDY_Y, N_LVDT, N_LOAD,
-    N_MOTOR_RPM, N_MOTOR_NM,
-) = range(12)
-N_NOISE = 12
+    N_MOTOR_RPM, N_MOTOR_NM, N_ROCK,
+) = range(13)
+N_NOISE = 13
 
 RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
 TWO_PI = 2.0 * math.pi
@@ -220,6 +221,8 @@ def _bit_step(
     rotating = w > P[P_WSTICK]
     d, touching = _blade_cut(U, S[S_TH_B], geo, P[P_HGRID])
     S[S_D] = d
+    strength = 1.0 + P[P_HET_A] * S[S_HET]  # rock heterogeneity: the cutting torque fluctuates
+    strength = max(strength, 0.2)
     # ---- axial: dead weight against cutting, wear-flat contact (set-valued) and damping
     wc = P[P_XI] * P[P_EPS] * a * d if rotating else 0.0
     wdead = S[S_WDEAD]
@@ -245,7 +248,7 @@ def _bit_step(
     S[S_WCONT] = wcont
     S[S_FZ] = wc + wcont + damp
     # ---- torque on bit (Karnopp stick around w = 0)
-    cut_t = a * a * P[P_EPS] * d / 2.0
+    cut_t = strength * a * a * P[P_EPS] * d / 2.0
     fric_t = P[P_MU] * P[P_GAMMA] * a * wcont / 2.0
     if abs(w) < P[P_WSTICK]:
         wc_pot = P[P_XI] * P[P_EPS] * a * d
@@ -493,6 +496,9 @@ def run_chunk(
                 gain[d] = 1.0
         noise_row = noise[tick_in_chunk]
         tick_in_chunk += 1
+        # rock heterogeneity: an Ornstein-Uhlenbeck process of unit variance, per tick
+        decay = tick_s / P[P_HET_TAU]
+        S[S_HET] += -S[S_HET] * decay + math.sqrt(2.0 * decay) * noise_row[N_ROCK]
         for m in range(N_MESSAGES):
             if tick % periods[m] != 0:
                 continue

@@ -260,6 +260,8 @@ class SimulatedRig:
             np.zeros(n_blades),
         )
         P[K.P_HGRID] = 2.0 * math.pi / p.profile_cells
+        P[K.P_HET_A] = p.heterogeneity
+        P[K.P_HET_TAU] = p.heterogeneity_time_s
         theta_, kidx, old_v, old_s, prof_v, prof_s, _ = self._geo
         model_kernel.steady_profile(0.0, 0.0, 0.0, theta_, kidx, old_v, old_s, prof_v, prof_s,
                                     P[K.P_HGRID])
