@@ -246,6 +246,23 @@ def test_stepping_equals_batch_and_keeps_time(model: ModelParams) -> None:
     assert np.array_equal(sim.state, np.array(batch.extra["final_state"]))
 
 
+def test_ahead_of_time_build_equals_the_jit_kernel(model: ModelParams) -> None:
+    """The AOT extension (what rig simulate uses) computes bit for bit what numba's jit does."""
+    from sim.model import _kernel, _kernel_aot
+
+    aot = _kernel_aot.load() or _kernel_aot.build()
+    if aot is None:
+        pytest.skip("no ahead-of-time build here (no compiler?)")
+    a = DrillStringSimulator(model, *VIOLENT, dt=0.005, perturb=0.01)
+    buf, ib = a._buf.copy(), a._ib.copy()
+    samples = np.zeros((100, 9))
+    samples_jit = np.zeros((100, 9))
+    assert aot.run_packed(a._buf, a._ib, 0.005, 10000, 100, samples, 1000, 9000) == 100
+    assert _kernel.run_packed(buf, ib, 0.005, 10000, 100, samples_jit, 1000, 9000) == 100
+    assert np.array_equal(a._buf, buf) and np.array_equal(a._ib, ib)
+    assert np.array_equal(samples, samples_jit)
+
+
 def test_rig_loop_inputs_change_between_steps(model: ModelParams) -> None:
     """Stepping by 1 ms of rig time with a new top speed each step; the bit follows it."""
     physical = load_model()

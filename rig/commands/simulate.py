@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
                                  args.perturb)
 
     from sim.model.params import load_model, parse_blade_angles_deg, to_physical
-    from sim.model.simulate import DEFAULT_DT, simulate
+    from sim.model.simulate import DEFAULT_DT, kernel_ready, simulate
 
     step = DEFAULT_DT if dt is None else dt
     if duration / step > 5e9:
@@ -91,6 +91,9 @@ def run(args: argparse.Namespace) -> int:
             [math.degrees(a) for a in parse_blade_angles_deg(args.blades_deg)])
     model = physical.dimensionless()
 
+    if not kernel_ready():
+        print("rig simulate: compiling the simulation kernel (first run only, about 30 s)",
+              file=sys.stderr)
     nsteps = round(duration / step)
     kwargs: dict[str, Any] = {"dt": step, "perturb": perturb, "sample_dt": sample_dt}
     if args.json or nsteps < LONG_RUN_STEPS:

@@ -24,34 +24,11 @@ import math
 import numpy as np
 from numba import njit
 
-P_BETA = 0
-P_PSI = 1
-P_ZETA = 2
-P_KAPPA = 3
-P_WF = 4  # dimensionless wear-flat friction force
-P_TF = 5  # dimensionless wear-flat friction torque
-P_H = 6  # profile grid spacing (rad)
-P_TOP_SPEED = 7  # input: top angular speed omega0
-P_LOAD = 8  # input: static axial load w0 (weight less hook load)
-P_TOP_V = 9  # input: top axial speed v0
-P_INV_H = 10  # 1 / profile grid spacing
-NPAR = 11
-
-# stats indices returned by run_steps
-S_STICK = 0
-S_BOUNCE = 1
-S_FIRST_MIN = 2
-S_FIRST_MAX = 3
-S_LAST_MIN = 4
-S_LAST_MAX = 5
-NSTATS = 6
-
-# diagnostics written by rhs
-D_DEPTH = 0
-D_CONTACT = 1
-D_WOB = 2
-D_TOB = 3
-NDIAG = 4
+from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the callers
+    D_CONTACT, D_DEPTH, D_TOB, D_WOB, NDIAG, NPAR, NSTATS, O_BLADES, O_PAR, O_STATS, O_WORK, O_Y,
+    P_BETA, P_H, P_INV_H, P_KAPPA, P_LOAD, P_PSI, P_TF, P_TOP_SPEED, P_TOP_V, P_WF, P_ZETA,
+    S_BOUNCE, S_FIRST_MAX, S_FIRST_MIN, S_LAST_MAX, S_LAST_MIN, S_STICK, WORK, packed_size,
+)
 
 
 @njit(cache=True, inline="always", error_model="numpy")
@@ -214,9 +191,6 @@ def update_profile(phi_a, phi_b, dphi_a, dphi_b, x_a, x_b, dx_a, dx_b,
         kidx[j] = k
 
 
-WORK = 6 * 6 + 2 * NDIAG  # scratch: k1..k4, stage state, step-start state, two diag blocks
-
-
 @njit(cache=True, error_model="numpy")
 def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, dt, nsteps,
               sample_every, samples, stats, first_end, last_start):  # type: ignore[no-untyped-def]
@@ -280,19 +254,7 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, dt, nstep
 
 
 # ------------------------------------------------------------- packed state
-# One float64 buffer holds everything of a simulator but the blade indices, so that a call
-# from Python (the rig loop: one call per millisecond) passes few arguments:
-#   [0:6] y | par | stats | work | theta[n] | old_v[n] | old_s[n] | prof_v[N] | prof_s[N]
-# and one int64 buffer: [n, N, kidx[0..n-1]].
-O_Y = 0
-O_PAR = 6
-O_STATS = O_PAR + NPAR
-O_WORK = O_STATS + NSTATS
-O_BLADES = O_WORK + WORK
-
-
-def packed_size(n: int, points: int) -> int:
-    return O_BLADES + 3 * n + 2 * points
+# (layout in sim.model._kernel_layout)
 
 
 @njit(cache=True, error_model="numpy")

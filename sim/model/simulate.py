@@ -85,9 +85,26 @@ SAMPLE_COLUMNS = ("x", "xd", "phi", "phid", "depth_of_cut", "stick", "bounce", "
 
 
 def _kernel() -> Any:
+    """The numba (jit, cached) kernel."""
     from sim.model import _kernel
 
     return _kernel
+
+
+def _fast_kernel() -> Any:
+    """Entry points run_packed, step_packed, steady_profile, blade_depths: the ahead-of-time
+    compiled build when it can be had (built on first use), else the jit kernel."""
+    from sim.model import _kernel_aot
+
+    module = _kernel_aot.load() or _kernel_aot.build()
+    return module if module is not None else _kernel()
+
+
+def kernel_ready() -> bool:
+    """True when a simulation can start without compiling anything."""
+    from sim.model import _kernel_aot
+
+    return not _kernel_aot.enabled() or _kernel_aot.load() is not None
 
 
 def _check_profile_points(points: int) -> None:
@@ -146,8 +163,11 @@ class DrillStringSimulator:
         if profile_points is None:
             profile_points = default_profile_points(omega0, dt)
         _check_profile_points(profile_points)
-        k = _kernel()
+        from sim.model import _kernel_layout as k
+
+        f = _fast_kernel()
         self._k = k
+        self._f = f
         self.model = model
         self.omega0 = float(omega0)
         self.v = float(v)
@@ -194,7 +214,7 @@ class DrillStringSimulator:
         # steady drilling: spring offsets balance damping and the steady bit forces
         x_s = -2.0 * model.zeta * v0 / model.beta
         phi_s = -(2.0 * model.kappa * self.omega0 + model.steady_torque(self.v))
-        k.steady_profile(x_s, phi_s, self.v, self._theta, self._kidx, self._old_v, self._old_s,
+        f.steady_profile(x_s, phi_s, self.v, self._theta, self._kidx, self._old_v, self._old_s,
                          self._prof_v, self._prof_s, self._h)
         rel, dx, dxd, dphi, dphid = _perturbation(perturb)
         self._y[:] = (x_s + dx, v0 + dxd, phi_s + dphi, self.omega0 * (1.0 + rel) + dphid,
@@ -205,7 +225,7 @@ class DrillStringSimulator:
         self.reset_statistics()
         self._no_samples = np.zeros((0, len(SAMPLE_COLUMNS)))
         self._plans: dict[float, tuple[int, float, bool]] = {}
-        self._step_packed = k.step_packed
+        self._step_packed = f.step_packed
 
     def _reseat_blades(self) -> None:
         """Put the blades where the bit angle now is, without cutting (an angle jump).
@@ -247,7 +267,7 @@ class DrillStringSimulator:
     def blade_depths(self) -> np.ndarray:
         """Depth of cut of each blade now (negative: above the surface)."""
         out = np.empty(self.model.n)
-        self._k.blade_depths(self._y[0], self._y[2], self._theta, self._kidx, self._old_v,
+        self._f.blade_depths(self._y[0], self._y[2], self._theta, self._kidx, self._old_v,
                              self._old_s, self._prof_v, self._prof_s, self._h, out)
         return out
 
@@ -320,7 +340,7 @@ class DrillStringSimulator:
 
     def _run(self, step: float, nsteps: int, sample_every: int, samples: np.ndarray,
              first_end: int, last_start: int) -> int:
-        return int(self._k.run_packed(self._buf, self._ib, step, nsteps, sample_every, samples,
+        return int(self._f.run_packed(self._buf, self._ib, step, nsteps, sample_every, samples,
                                       first_end, last_start))
 
 
@@ -373,8 +393,12 @@ class SimulationResult:
         cols = ["tau", "x", "xd", "phi", "phid", "depth_of_cut", "stick", "bounce", "wob", "tob"]
         data = np.column_stack([self.tau, self.x, self.xd, self.phi, self.phid,
                                 self.depth_of_cut, self.stick, self.bounce, self.wob, self.tob])
-        fmt = ["%.10g"] * 6 + ["%d", "%d"] + ["%.10g"] * 2
-        np.savetxt(path, data, delimiter=",", header=",".join(cols), comments="", fmt=fmt)
+        row = ",".join(["%.10g"] * 6 + ["%d", "%d"] + ["%.10g"] * 2) + "\n"
+        with open(path, "w", encoding="ascii") as fh:
+            fh.write(",".join(cols) + "\n")
+            for start in range(0, data.shape[0], 65536):  # one formatting call per block
+                block = data[start:start + 65536]
+                fh.write((row * block.shape[0]) % tuple(block.ravel().tolist()))
 
 
 def simulate(
