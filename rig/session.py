@@ -7,7 +7,9 @@
 
 Bus spec ``sim``: a private virtual channel (unique name), a host bus and a sim bus (both
 ``preserve_timestamps=True``: frames carry simulated time), the simulated rig from
-``sim.rig`` and an :class:`~rig.clock.AcceleratedClock`. Any other spec: the bus from
+``sim.rig`` and an :class:`~rig.clock.AcceleratedClock`. With ``realtime=True`` the simulated
+rig instead paces itself to the wall clock in a thread (``SimulatedRig.run_realtime``) and
+the session runs as on any real bus. Any other spec: the bus from
 :func:`rig.bus.open_bus`, a ``can.Notifier`` owned by the session feeding the listeners, the
 motor heartbeat with ``send_periodic`` and a :class:`~rig.clock.WallClock`.
 
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import uuid
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -67,6 +70,7 @@ class Session:
         plant_config: dict[str, Any] | None = None,
         rig_factory: RigFactory | None = None,
         bus_kwargs: dict[str, Any] | None = None,
+        realtime: bool = False,
     ) -> None:
         from drivers import DriverSet
 
@@ -76,14 +80,17 @@ class Session:
         self.db = db if db is not None else self.config.load_dbc()
         self.control = control
         self.sim: Any = None
+        self.sim_error: BaseException | None = None
         self.notifier: can.Notifier | None = None
         self.channel: str | None = None
         self._buses: list[can.BusABC] = []
         self._listeners: list[can.Listener] = []
         self._closed = False
+        self._sim_thread: threading.Thread | None = None
+        self._sim_stop = threading.Event()
         try:
             if self.spec == SIM_SPEC:
-                self.mode = "accelerated"
+                self.mode = "realtime" if realtime else "accelerated"
                 self.bus = self._open_sim(rig_factory or _default_rig_factory, seed, faults,
                                           plant_config)
             else:
@@ -101,6 +108,10 @@ class Session:
                 self.clock = WallClock(self._check_notifier)
                 if control and "motor" in self.drivers:
                     self.drivers.motor.start_heartbeat()
+                if self.sim is not None:
+                    self._sim_thread = threading.Thread(
+                        target=self._run_sim_realtime, name="simulated-rig", daemon=True)
+                    self._sim_thread.start()
         except BaseException:
             self.close()
             raise
@@ -111,11 +122,19 @@ class Session:
         sim_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
                           preserve_timestamps=True)
         self._buses.append(sim_bus)
+        # accelerated: MOTOR_CMD frames carry the sim time they were sent at
         host_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
-                           preserve_timestamps=True)
+                           preserve_timestamps=self.mode == "accelerated")
         self._buses.append(host_bus)
         self.sim = factory(sim_bus, self.db, self.config.raw, plant_config, seed, faults)
         return host_bus
+
+    def _run_sim_realtime(self) -> None:
+        try:
+            self.sim.run_realtime(stop_event=self._sim_stop)
+        except Exception as err:  # the drivers see the rig go silent (stale)
+            self.sim_error = err
+            log.error("simulated rig stopped: %r", err)
 
     # ----- use ------------------------------------------------------------------------
     @property
@@ -183,6 +202,10 @@ class Session:
                 stop = getattr(listener, "stop", None)
                 if stop is not None and listener is not drivers:
                     steps.append((f"listener {listener!r}", stop))
+        if self._sim_thread is not None:
+            thread = self._sim_thread
+            steps.append(("simulated rig thread", lambda: (self._sim_stop.set(),
+                                                          thread.join(timeout=5.0))))
         if self.sim is not None:
             steps.append(("simulated rig", self.sim.close))
         for bus in self._buses:

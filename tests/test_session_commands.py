@@ -105,7 +105,7 @@ def test_monitor_json_snapshot(capsys):
 def test_monitor_table_on_a_running_rig(rig_config, capsys, monkeypatch):
     import rig.commands.check as check_cmd
 
-    monkeypatch.setattr(check_cmd, "open_listening_session", lambda args: Session(
+    monkeypatch.setattr(check_cmd, "open_listening_session", lambda args, **kw: Session(
         "sim", config=rig_config, control=False, rig_factory=lambda *a: FakeRig(*a)))
     import rig.commands.monitor as monitor_cmd
 
@@ -113,6 +113,15 @@ def test_monitor_table_on_a_running_rig(rig_config, capsys, monkeypatch):
     assert main(["monitor", "--bus", "sim", "--duration", "0.6", "--refresh-hz", "5"]) == 0
     out = capsys.readouterr().out
     assert "dynamometer" in out and "fz_N" in out
+
+
+@pytest.mark.skipif(not _simulated_rig_available(), reason="sim.rig.SimulatedRig not there yet")
+def test_monitor_on_the_built_in_sim_in_real_time(capsys):
+    assert main(["monitor", "--bus", "sim", "--duration", "0.8", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    dyn = out["devices"]["dynamometer"]
+    assert dyn["frames"] > 200 and dyn["readings"]["fz_N"] > 0
+    assert dyn["rate_hz"] == pytest.approx(1000.0, rel=0.3)
 
 
 @pytest.mark.skipif(not _simulated_rig_available(), reason="sim.rig.SimulatedRig not there yet")

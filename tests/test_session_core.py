@@ -14,6 +14,7 @@ from rig.clock import AcceleratedClock
 from rig.errors import BusError, RigError
 from rig.session import Session
 from tests.conftest import FakeRig
+from tests.test_drivers_suite import _simulated_rig_available
 
 
 def fake_session(rig_config, **kw) -> Session:
@@ -216,3 +217,20 @@ def test_realtime_session_with_a_rig_in_another_thread(rig_config):
         assert fake.target_rpm == 0.0 and not fake.enabled
     finally:
         sim_bus.shutdown()
+
+
+@pytest.mark.skipif(not _simulated_rig_available(), reason="sim.rig.SimulatedRig not there yet")
+def test_realtime_simulated_rig_in_a_thread(rig_config):
+    before = set(can_virtual.channels)
+    with Session("sim", config=rig_config, realtime=True, seed=2) as s:
+        assert s.mode == "realtime" and s.notifier is not None
+        s.motor.enable()
+        s.motor.set_speed_rpm(20.0)
+        s.sleep(0.8)
+        dyn = s.drivers.dynamometer
+        assert dyn.health.frames > 300 and dyn.latest is not None
+        assert abs(dyn.latest.rx_time_s - time.time()) < 0.5  # stamped on the wall clock
+        assert s.motor.latest.speed_rpm > 5.0  # the heartbeat and commands reach the drive
+        thread = s._sim_thread
+    assert not thread.is_alive() and s.sim_error is None
+    assert set(can_virtual.channels) == before

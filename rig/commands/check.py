@@ -35,8 +35,9 @@ def add_session_arguments(parser: argparse.ArgumentParser, default_duration: flo
     parser.add_argument("--json", action="store_true", help="machine-readable output")
 
 
-def open_listening_session(args: argparse.Namespace) -> Any:
-    """A session that only listens (control=False) on ``args.bus``."""
+def open_listening_session(args: argparse.Namespace, *, realtime_sim: bool = False) -> Any:
+    """A session that only listens (control=False) on ``args.bus``; with ``realtime_sim`` the
+    built-in simulated rig (``sim``) paces itself to the wall clock."""
     from rig.errors import ConfigError
     from rig.session import Session
 
@@ -47,7 +48,7 @@ def open_listening_session(args: argparse.Namespace) -> Any:
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("--duration", "--duration", "a number of seconds > 0", args.duration)
     return Session(spec, config=args.config, control=False, seed=args.seed,
-                   faults=tuple(args.fault))
+                   faults=tuple(args.fault), realtime=realtime_sim)
 
 
 class _RateMeter:

@@ -3,8 +3,8 @@
     rig monitor --bus socketcan:can0
     rig monitor --bus sim --duration 5 --json     # for scripts: the last snapshot as JSON
 
-With ``--bus sim`` the simulated rig is paced to the wall clock. The monitor never sends a
-command frame. Ctrl-C ends it.
+With ``--bus sim`` the built-in simulated rig runs in real time (paced to the wall clock in a
+thread). The monitor never sends a command frame. Ctrl-C ends it.
 """
 
 from __future__ import annotations
@@ -19,6 +19,8 @@ from typing import Any
 from rig.commands.check import add_session_arguments, open_listening_session
 
 _NOT_READINGS = {"t_s", "rx_time_s", "counter"}
+#: Raw device outputs and the status, left out of the table (they are in --json).
+_RAW_SUFFIXES = ("_V", "_mV", "status")
 
 
 def readings(sample: Any) -> dict[str, Any]:
@@ -69,14 +71,18 @@ def _format(value: Any) -> str:
 def render(snap: dict[str, Any]) -> Any:
     from rich.table import Table
 
-    table = Table(title=f"rig monitor {snap['bus_spec']}  t = {snap['now_s']:.3f} s")
+    now = snap["now_s"]
+    when = time.strftime("%H:%M:%S", time.localtime(now)) if now > 1e9 else f"t = {now:.3f} s"
+    table = Table(title=f"rig monitor {snap['bus_spec']}  {when}")
     table.add_column("device", no_wrap=True)
     table.add_column("readings", no_wrap=True, min_width=22)
     for column in ("Hz", "frames", "lost", "oor", "sat", "err", "state"):
-        table.add_column(column, justify="right")
+        table.add_column(column, justify="right", no_wrap=True)
     for name, d in snap["devices"].items():
-        text = "\n".join(f"{k} {_format(v)}" for k, v in d["readings"].items()) or "-"
-        state = "STALE" if d["stale"] else "ok"
+        text = "\n".join(f"{k} {_format(v)}" for k, v in d["readings"].items()
+                         if not k.endswith(_RAW_SUFFIXES)) or "-"
+        status = d["readings"].get("status", 0)
+        state = "STALE" if d["stale"] else ("ok" if not status else f"status {status}")
         table.add_row(name, text, f"{d['rate_hz']:.1f}", str(d["frames"]), str(d["lost"]),
                       str(d["out_of_range"]), str(d["saturated"]), str(d["decode_errors"]),
                       state, style="red" if d["stale"] else None)
@@ -94,8 +100,7 @@ def run(args: argparse.Namespace) -> int:
 
     period_s = 1.0 / max(0.5, min(args.refresh_hz, 30.0))
     console = Console()
-    with open_listening_session(args) as session:
-        accelerated = session.mode == "accelerated"
+    with open_listening_session(args, realtime_sim=True) as session:
         previous = {n: d.health.frames for n, d in session.drivers.drivers.items()}
         rates: dict[str, float] = {}
         wall_start = time.monotonic()
@@ -104,29 +109,25 @@ def run(args: argparse.Namespace) -> int:
         def tick() -> dict[str, Any]:
             t0 = session.now()
             session.sleep(period_s)
-            if accelerated:  # pace the simulated rig to the wall clock
-                remaining = period_s - (time.monotonic() - tick_wall[0])
-                if remaining > 0:
-                    time.sleep(remaining)
-            tick_wall[0] = time.monotonic()
             dt = session.now() - t0
             for n, d in session.drivers.drivers.items():
-                # samples per second of the data frames (dynamometer: one per sample pair)
+                # samples per second (the dynamometer sends two frames per sample)
                 frames = d.health.frames
-                per_sample = max(1, len(d.frames))
-                rates[n] = (frames - previous[n]) / per_sample / dt if dt > 0 else 0.0
+                rates[n] = (frames - previous[n]) / max(1, len(d.frames)) / dt if dt > 0 else 0.0
                 previous[n] = frames
             return snapshot(session, rates)
 
-        tick_wall = [time.monotonic()]
+        def running() -> bool:
+            return args.duration is None or time.monotonic() - wall_start < args.duration
+
         try:
             if args.json:
-                while args.duration is None or time.monotonic() - wall_start < args.duration:
+                while running():
                     last = tick()
             else:
                 with Live(render(snapshot(session, rates)), console=console,
                           refresh_per_second=max(1.0, args.refresh_hz)) as live:
-                    while args.duration is None or time.monotonic() - wall_start < args.duration:
+                    while running():
                         last = tick()
                         live.update(render(last))
         except KeyboardInterrupt:
