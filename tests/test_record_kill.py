@@ -80,3 +80,25 @@ def test_sigkill_loses_at_most_one_second(tmp_path: Path, capsys: pytest.Capture
     gaps = [(b.data[7] - a.data[7]) % 256 for a, b in zip(dyn, dyn[1:])]
     assert gaps and set(gaps) == {1}
     assert samples >= len(dyn) - 1
+
+
+@pytest.mark.slow
+def test_ctrl_c_finishes_the_file(tmp_path: Path) -> None:
+    require_simulated_rig()
+    path = tmp_path / "interrupted.mcap"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), *sys.path]))
+    child = subprocess.Popen([sys.executable, "-m", "rig.cli", "record", "--bus", "sim", "--out", str(path),
+                              "--duration", "100000"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 200_000):
+        time.sleep(0.1)
+    child.send_signal(signal.SIGINT)
+    out, err = child.communicate(timeout=60)
+    assert child.returncode == 130, err
+    assert "Traceback" not in err
+    with open_recording(path) as rec:  # finished: summary and indexes written
+        summary = rec.summary()
+        assert "recorder" in rec.metadata()
+    assert summary["frames"] > 1000 and summary["duration_s"] > 0.2
+    assert "interrupted" in out
