@@ -247,3 +247,25 @@ def test_fallback_model_where_too_few_steps_for_the_chosen_one() -> None:
     assert fits["stack_0"]["parameters"]["ws_rad_s"] == pytest.approx(1.0, rel=0.05)
     assert not fits["stack_1"]["success"] and "need 6" in fits["stack_1"]["message"]
     assert not fits["stack_2"]["fallback"] and fits["stack_2"]["model"] == "stribeck_viscous"
+
+
+def test_frame_collector_keeps_arrival_order_per_id() -> None:
+    import can
+
+    from rig.analysis.frames import FrameCollector
+    from rig.recording import frame_dtype
+
+    batch = np.zeros(4, dtype=frame_dtype())
+    batch["timestamp"] = [0.0, 0.1, 0.2, 0.3]
+    batch["arbitration_id"] = [0x101, 0x120, 0x101, 0x555]
+    batch["data"][:, 0] = [1, 2, 3, 4]
+    batch["flags"][3] = 0x04                          # an error frame: dropped
+    collector = FrameCollector(ids=[0x101, 0x120])
+    collector.add_batch(batch)
+    collector.add(can.Message(timestamp=0.4, arbitration_id=0x101, data=[9, 8], dlc=2,
+                              is_extended_id=False))
+    arrays = collector.arrays()
+    assert set(arrays) == {0x101, 0x120} and collector.count == 4
+    assert arrays[0x101].timestamp_s.tolist() == [0.0, 0.2, 0.4]
+    assert arrays[0x101].data[:, 0].tolist() == [1, 3, 9]
+    assert arrays[0x101].data[2].tolist() == [9, 8, 0, 0, 0, 0, 0, 0]

@@ -31,12 +31,15 @@ class FrameArrays:
 
 
 class FrameCollector:
-    """Accumulates ``can.Message`` objects into :class:`FrameArrays` per id."""
+    """Accumulates frames into :class:`FrameArrays` per id: structured batches from the
+    recording reader (numpy, no object per frame) or single ``can.Message`` objects."""
 
     def __init__(self, ids: Iterable[int] | None = None) -> None:
         self._wanted = set(ids) if ids is not None else None
-        self._times: dict[int, list[float]] = {}
-        self._data: dict[int, bytearray] = {}
+        self._times: dict[int, list[Array]] = {}
+        self._data: dict[int, list[NDArray[np.uint8]]] = {}
+        self._single_times: dict[int, list[float]] = {}
+        self._single_data: dict[int, bytearray] = {}
         self.count = 0
 
     def add_batch(self, batch: Any) -> None:
@@ -52,30 +55,33 @@ class FrameCollector:
             if self._wanted is not None and arb not in self._wanted:
                 continue
             sel = batch[ids == arb]
-            self._times.setdefault(arb, []).extend(sel["timestamp"].tolist())
-            self._data.setdefault(arb, bytearray()).extend(sel["data"].tobytes())
+            self._times.setdefault(arb, []).append(np.array(sel["timestamp"], dtype=float))
+            self._data.setdefault(arb, []).append(np.array(sel["data"], dtype=np.uint8))
             self.count += len(sel)
 
     def add(self, msg: Any) -> None:
+        """Add one ``can.Message``."""
         arb = msg.arbitration_id
         if self._wanted is not None and arb not in self._wanted:
             return
         if msg.is_error_frame or msg.is_remote_frame:
             return
-        times = self._times.get(arb)
-        if times is None:
-            times = self._times[arb] = []
-            self._data[arb] = bytearray()
-        times.append(msg.timestamp)
+        self._single_times.setdefault(arb, []).append(msg.timestamp)
         payload = bytes(msg.data[:8])
-        self._data[arb] += payload + bytes(8 - len(payload))
+        self._single_data.setdefault(arb, bytearray()).extend(payload + bytes(8 - len(payload)))
         self.count += 1
 
     def arrays(self) -> dict[int, FrameArrays]:
+        """The frames of each id in arrival order (batches first, then single messages)."""
         out = {}
-        for arb, times in self._times.items():
-            data = np.frombuffer(bytes(self._data[arb]), dtype=np.uint8).reshape(-1, 8)
-            out[arb] = FrameArrays(arb, np.asarray(times, dtype=float), data)
+        for arb in set(self._times) | set(self._single_times):
+            times = list(self._times.get(arb, []))
+            data = list(self._data.get(arb, []))
+            if arb in self._single_times:
+                times.append(np.asarray(self._single_times[arb], dtype=float))
+                data.append(np.frombuffer(bytes(self._single_data[arb]),
+                                          dtype=np.uint8).reshape(-1, 8))
+            out[arb] = FrameArrays(arb, np.concatenate(times), np.concatenate(data))
         return out
 
 
