@@ -169,7 +169,7 @@ class TerminalOperator(Operator):
         self.out.flush()
         if self._read_line is not None:
             return self._read_line(prompt)
-        if self.keyboard is not None and self.keyboard.active:
+        if self.keyboard is not None and getattr(self.keyboard, "active", False):
             self.keyboard.wait_for_enter(self.keep_alive)
             return ""
         return sys.stdin.readline()

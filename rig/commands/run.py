@@ -100,6 +100,9 @@ class TobRunOptions:
     seed: int = 0
     quiet: bool = True
     keyboard: bool = True  # pause/resume keys when stdin is a TTY
+    #: an object like rig.operator.KeyboardControl (pause_requested, stop_requested events)
+    #: to use instead of the terminal's keys (tests, other front ends)
+    controls: Any = None
     #: test hook: called with the runner's RigHandle and session before the plan starts
     before_run: Callable[[Any, Any], None] | None = None
 
@@ -250,8 +253,8 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
         if live is not None:
             stack.push(live)
             sinks.append(live)
-        keyboard = None
-        if options.keyboard:
+        keyboard = options.controls
+        if keyboard is None and options.keyboard:
             keyboard = stack.push(KeyboardControl().start())
             if not keyboard.active:
                 keyboard = None

@@ -1,0 +1,161 @@
+"""Interlocks, operators and keyboard controls of the TOB runner (no rig needed), and a pause
+from the controls on the simulated rig."""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from rig.interlocks import ForceTorqueLimits, MotorFault, SpindleTravel, StaleDevices
+from rig.operator import AutomaticOperator, KeyboardControl, TerminalOperator, describe_stack
+from rig.plans.config import RigLimits, StackSpec
+
+LIMITS = RigLimits()
+STACK = StackSpec(index=3, n_disks=3, wob_nominal_N=1352.5)
+
+
+def test_force_torque_limits() -> None:
+    lim = ForceTorqueLimits(LIMITS)
+    assert lim.check_dynamometer(1.0, 2000.0, 149.9, 10.0, -10.0) is None
+    assert lim.check_dynamometer(1.0, 2000.0, 10.0, math.nan, math.nan) is None  # no Fx/Fy yet
+    trip = lim.check_dynamometer(1.5, 2000.0, 150.1)
+    assert trip is not None and trip.signal == "tob_Nm" and trip.t_s == 1.5
+    assert trip.kind == "limit" and trip.action == "step" and trip.limit == 150.0
+    assert lim.check_dynamometer(1.0, 2000.0, -151.0).signal == "tob_Nm"
+    assert lim.check_dynamometer(1.0, 20001.0, 1.0).signal == "wob_N"
+    assert lim.check_dynamometer(1.0, -5001.0, 1.0).signal == "wob_N"
+    assert lim.check_dynamometer(1.0, 100.0, 1.0, 0.0, 5001.0).signal == "fy_N"
+    assert lim.check_motor_torque(1.0, 100.0) is None
+    assert lim.check_motor_torque(1.0, -151.0).signal == "motor_torque_Nm"
+    assert json.dumps(lim.check_dynamometer(1.0, 1.0, 200.0).to_event())
+
+
+def test_spindle_travel_margin() -> None:
+    sp = SpindleTravel(LIMITS)  # 0-220 mm, 5 mm margin
+    assert sp.check(0.0, 0.030) is None
+    assert sp.check(0.0, 0.2149) is None
+    trip = sp.check(2.0, 0.2151)
+    assert trip is not None and trip.kind == "spindle" and trip.limit == pytest.approx(0.215)
+    assert sp.check(2.0, 0.004).limit == pytest.approx(0.005)
+
+
+def test_stale_devices_and_motor_fault() -> None:
+    st = StaleDevices(["motor", "dynamometer"], timeout_s=3.0)
+    assert st.stale({"motor": False, "dynamometer": False, "lvdt": True}) == []
+    assert st.stale({"motor": False, "dynamometer": True}) == ["dynamometer"]
+    trip = st.trip(5.0, ["dynamometer"])
+    assert trip.action == "pause" and "dynamometer" in trip.message
+    assert MotorFault().check(1.0, 0) is None
+    assert MotorFault().check(1.0, 3).action == "abort"
+
+
+class FakeSimulatedRig:
+    def __init__(self) -> None:
+        self.stacks: list[int] = []
+
+    def set_disk_stack(self, n: int) -> None:
+        self.stacks.append(n)
+
+
+def test_automatic_operator() -> None:
+    sim = FakeSimulatedRig()
+    op = AutomaticOperator(sim)
+    op.change_stack(STACK)
+    assert sim.stacks == [3]
+    assert op.wob_check_failed(STACK, 1000.0) == "abort"
+    assert AutomaticOperator(sim, on_wob_fail="warn").wob_check_failed(STACK, 1.0) == "accept"
+    assert op.reset_spindle() is False  # a plant without a spindle reset
+
+
+def test_terminal_operator_prompts_with_stack_and_kN() -> None:
+    out = io.StringIO()
+    answers = iter(["", "r", "a", "x"])
+    op = TerminalOperator(out=out, read_line=lambda prompt: next(answers))
+    op.change_stack(STACK)
+    assert "3 disk(s)" in out.getvalue() and "1.353 kN" in out.getvalue()
+    assert op.wob_check_failed(STACK, 1200.0) == "retry"
+    assert op.wob_check_failed(STACK, 1200.0) == "accept"
+    assert op.wob_check_failed(STACK, 1200.0) == "abort"
+    assert "1.200 kN" in out.getvalue()
+    assert describe_stack(STACK).startswith("stack 4:")
+
+
+def test_keyboard_control_off_without_a_tty() -> None:
+    kb = KeyboardControl(io.StringIO()).start()
+    assert kb.active is False
+    kb.close()
+
+
+def test_keyboard_control_reads_keys_from_a_terminal() -> None:
+    master, slave = os.openpty()
+    stream = os.fdopen(slave, "r")
+    try:
+        kb = KeyboardControl(stream).start()
+        assert kb.active
+        os.write(master, b"p")
+        assert _wait_for(kb.pause_requested.is_set)
+        os.write(master, b"r")
+        assert _wait_for(lambda: not kb.pause_requested.is_set())
+        os.write(master, b"q")
+        assert _wait_for(kb.stop_requested.is_set)
+        kb.close()
+        kb.close()  # idempotent
+    finally:
+        stream.close()
+        os.close(master)
+
+
+def _wait_for(cond: Any, timeout: float = 2.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return False
+
+
+class FakeControls:
+    """Stands in for the keyboard: pause requested from the start."""
+
+    def __init__(self) -> None:
+        self.pause_requested = threading.Event()
+        self.stop_requested = threading.Event()
+        self.pause_requested.set()
+
+
+def test_pause_at_a_checkpoint_holds_the_motor_at_zero(tmp_path: Path) -> None:
+    from tests.test_runner_faults import _decoded, _events, _protocol, assert_motor_ended_at_zero
+
+    from rig.commands.run import TobRunOptions, run_tob
+
+    controls = FakeControls()
+
+    def resume_later(handle: Any, session: Any) -> None:
+        def tick(now: float) -> None:
+            if now >= 2.0:
+                controls.pause_requested.clear()
+
+        session.on_tick(tick)
+
+    out = run_tob(TobRunOptions(
+        protocol=str(_protocol(tmp_path, stacks={"n_disks": [2]})), out=str(tmp_path / "r"),
+        live=False, quiet=True, controls=controls, before_run=resume_later,
+    ))
+    assert out.status == "finished" and out.summary.steps == 2
+    events = _events(out.recording)
+    kinds = [e["kind"] for e in events]
+    paused = events[kinds.index("paused")]
+    resumed = events[kinds.index("resumed")]
+    assert paused["reason"] == "operator" and resumed["t_s"] >= 2.0
+    speeds = [d["Motor_ActualSpeed"] for t, d in _decoded(out.recording, 0x081)
+              if paused["t_s"] <= t <= resumed["t_s"]]
+    assert speeds and max(abs(s) for s in speeds) < 0.5
+    assert_motor_ended_at_zero(out.recording)
