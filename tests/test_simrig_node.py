@@ -146,3 +146,17 @@ def test_rig_sim_cli(capsys: pytest.CaptureFixture[str]) -> None:
     assert rig_main(["sim", "--bus", f"virtual:{channel}", "--duration", "0.1", "--stack", "99"]) == 2
     assert rig_main(["sim", "--bus", f"virtual:{channel}", "--duration", "0.2", "--realtime"]) == 0
     assert "p99" in capsys.readouterr().out
+
+
+def test_frames_do_not_depend_on_how_time_is_chunked(db: Any, rig_raw: dict[str, Any]) -> None:
+    runs = []
+    for chunk_s, n in ((0.005, 300), (0.0125, 120), (0.5, 3)):
+        with SimRigHost(db, rig_raw, seed=9, stack=3) as host:
+            host.commanding = False
+            host.rig.advance(0.0)
+            for _ in range(n):
+                host.rig.advance(chunk_s)
+                host._drain()
+            runs.append([(m.timestamp, m.arbitration_id, bytes(m.data)) for m in host.frames])
+    assert runs[0] == runs[1] == runs[2]
+    assert len(runs[0]) == 3870 * 1.5

@@ -64,6 +64,7 @@ COMMAND_SIGNALS = (
 )
 SEND_RETRIES = 200  # a full socketcan transmit queue (errno 105): retry every 0.5 ms for 0.1 s
 SEND_RETRY_SLEEP_S = 0.0005
+NOISE_BLOCK_TICKS = 2000  # noise rows drawn at once (2 s of ticks)
 MAX_CHUNK_TICKS = 10  # the kernel is called for at most 10 ms of simulated time at once
 STATE_NAMES = {0: "DISABLED", 1: "READY", 2: "RUNNING", 3: "QUICK_STOP", 4: "FAULT"}
 FAULT_CODE_NAMES = {0: "NONE", 1: "HEARTBEAT_LOST", 2: "OVERCURRENT", 3: "OVERSPEED", 4: "BUS_OFF"}
@@ -145,6 +146,8 @@ class SimulatedRig:
         self._h = self.params.substep_s
         self._spt = self.params.substeps_per_tick
         self._rng = np.random.default_rng(seed)
+        self._noise = np.zeros((0, K.N_NOISE))
+        self._noise_next = 0
         self._fault_rng = np.random.default_rng([seed, 1])
         self._init_state()
         self._disk_stack = -1
@@ -552,6 +555,17 @@ class SimulatedRig:
                         if dev == d:
                             self._counters[m] = 0
 
+    def _noise_rows(self, n_ticks: int) -> np.ndarray:
+        """The next ``n_ticks`` rows of the noise stream (one row per tick, whatever the chunking)."""
+        start = self._noise_next
+        if start + n_ticks > self._noise.shape[0]:
+            rest = self._noise[start:]
+            fresh = self._rng.standard_normal((NOISE_BLOCK_TICKS, K.N_NOISE))
+            self._noise = np.concatenate((rest, fresh))
+            start = 0
+        self._noise_next = start + n_ticks
+        return self._noise[start : start + n_ticks]
+
     def _run(self, n_sub: int) -> tuple[int, bool]:
         """Run the kernel for ``n_sub`` substeps; returns (frames packed, frame faults active)."""
         sub0 = int(self._Q[K.Q_SUB])
@@ -561,7 +575,7 @@ class SimulatedRig:
             self._bus_off_transitions(t0)
         cmds = self._commands_until(t1 - self._h)
         n_ticks = (sub0 + n_sub) // self._spt - sub0 // self._spt
-        noise = self._rng.standard_normal((max(n_ticks, 1), K.N_NOISE))
+        noise = self._noise_rows(n_ticks)
         F = self._fault_table(t0, t1) if self.faults else self._F_idle
         n_out = K.run_chunk(
             n_sub, self._S, self._Q, self._P, self._geo,
