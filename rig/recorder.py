@@ -255,6 +255,25 @@ def _time_or_none(t: Any) -> float | None:
     return float(t) if isinstance(t, (int, float)) and math.isfinite(t) else None
 
 
+def _fast_message_index_class() -> type:
+    """``mcap.records.MessageIndex`` whose ``write`` packs all entries with one ``struct`` call
+    (the stock one makes two calls per message); same bytes."""
+    import itertools
+
+    from mcap.opcode import Opcode
+    from mcap.records import MessageIndex
+
+    class FastMessageIndex(MessageIndex):  # type: ignore[misc]
+        def write(self, stream: Any) -> None:
+            stream.start_record(Opcode.MESSAGE_INDEX)
+            stream.write2(self.channel_id)
+            stream.write4(len(self.records) * 16)
+            stream.write(struct.pack(f"<{2 * len(self.records)}Q", *itertools.chain.from_iterable(self.records)))
+            stream.finish_record()
+
+    return FastMessageIndex
+
+
 class _ChunkAppender:
     """Appends Message records to the open chunk of an ``mcap`` ``Writer``, fast.
 
@@ -270,15 +289,13 @@ class _ChunkAppender:
     def __init__(self, writer: Any) -> None:
         self._writer = writer
         try:
-            from mcap.records import MessageIndex
-
             self._builder = writer._Writer__chunk_builder
             self._stats = writer._Writer__statistics
             self._chunk_size = int(writer._Writer__chunk_size)
             self._finalize = writer._Writer__maybe_finalize_chunk
             self._records = self._builder.record_writer
             _ = self._records._buffer
-            self._index_type = MessageIndex
+            self._index_type = _fast_message_index_class()
             from mcap.writer import IndexType
 
             self._index_messages = bool(writer._Writer__index_types & IndexType.MESSAGE)
