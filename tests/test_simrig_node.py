@@ -160,3 +160,30 @@ def test_frames_do_not_depend_on_how_time_is_chunked(db: Any, rig_raw: dict[str,
             runs.append([(m.timestamp, m.arbitration_id, bytes(m.data)) for m in host.frames])
     assert runs[0] == runs[1] == runs[2]
     assert len(runs[0]) == 3870 * 1.5
+
+
+def test_rig_sim_stops_cleanly_on_ctrl_c() -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "sim", "--bus", f"virtual:ctrlc-{os.getpid()}", "--realtime"],
+        cwd=root, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        assert proc.stderr is not None
+        line = proc.stderr.readline()  # printed once the node runs and Ctrl-C is handled
+        assert "Ctrl-C stops" in line, line
+        time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert "rig sim: realtime on virtual:" in out and "p99" in out
+    assert "Traceback" not in err

@@ -121,11 +121,16 @@ def run(args: argparse.Namespace) -> int:
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGINT, lambda *_: stop.set())
+    def started(rig: Any) -> None:
+        mode = "real time" if args.realtime else "accelerated"
+        print(f"rig sim: running on {args.bus} ({mode}, stack {rig.disk_stack}); Ctrl-C stops",
+              file=sys.stderr, flush=True)
+
     try:
         summary = run_sim(
             args.bus, duration_s=args.duration, realtime=args.realtime, faults=args.fault,
             seed=args.seed, stack=args.stack, rig_path=args.rig, plant_path=args.plant,
-            stop_event=stop,
+            stop_event=stop, on_started=started,
         )
     finally:
         if previous is not None:
