@@ -274,26 +274,31 @@ class _Series:
         self.a.clear()
         self.b.clear()
 
+    def _length(self) -> int:
+        """Rows complete in every column (a callback may be appending on another thread)."""
+        return min(len(self.t), len(self.a), len(self.b))
+
     def tail(self, since_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Columns of the samples with ``t >= since_s`` (searched from the end)."""
         t = self.t
-        n = len(t)
+        n = self._length()
         i = n
         while i > 0 and t[i - 1] >= since_s:
             i = max(i - 256, 0)
-        ta = np.asarray(t[i:], dtype=float)
+        ta = np.asarray(t[i:n], dtype=float)
         lo = int(np.searchsorted(ta, since_s, side="left"))
         return (
             ta[lo:],
-            np.asarray(self.a[i + lo :], dtype=float),
-            np.asarray(self.b[i + lo :], dtype=float),
+            np.asarray(self.a[i + lo : n], dtype=float),
+            np.asarray(self.b[i + lo : n], dtype=float),
         )
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        n = self._length()
         return (
-            np.asarray(self.t, dtype=float),
-            np.asarray(self.a, dtype=float),
-            np.asarray(self.b, dtype=float),
+            np.asarray(self.t[:n], dtype=float),
+            np.asarray(self.a[:n], dtype=float),
+            np.asarray(self.b[:n], dtype=float),
         )
 
 
@@ -347,7 +352,7 @@ class TobRunner:
         self._pending_trip: Trip | None = None
         self._stale_since: float | None = None
         self._stopping = False
-        # buffers: dyn (t, mz, fz), top (t, rpm, angle), bottom (t, rpm, angle), lvdt (t, pos, 0)
+        # buffers: dyn (t, mz, fz), top/bottom (t, rpm, angle), lvdt (t, position, rx time)
         self.dyn = _Series()
         self.top = _Series()
         self.bottom = _Series()
@@ -418,12 +423,13 @@ class TobRunner:
 
             return on_encoder
 
-        lv_t, lv_a = self.lvdt.t.append, self.lvdt.a.append
+        lv_t, lv_a, lv_b = self.lvdt.t.append, self.lvdt.a.append, self.lvdt.b.append
         spindle = self.spindle
 
         def on_lvdt(s: Any) -> None:
             lv_t(s.t_s)
             lv_a(s.position_m)
+            lv_b(s.rx_time_s)
             if not spindle.low_m <= s.position_m <= spindle.high_m:
                 trip = spindle.check(s.t_s, s.position_m)
                 if trip is not None:
