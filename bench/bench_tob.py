@@ -5,13 +5,16 @@
 Runs the protocol (default: the full default protocol, config/protocols/tob.yaml) exactly as
 ``rig run tob`` does (every device at its nominal rate, MCAP recording, results, plot, and the
 .rrd live view unless --no-live) and prints simulated duration, wall time and their ratio
-(the issue asks for >= 20x real time on a 2-core machine), plus frames per wall second.
+(the issue asks for >= 20x real time on a 2-core machine), plus frames per wall second, and
+the CPU time of the process (all threads) with its ratio: on a machine shared with other
+work the wall time says little, the load average is printed beside it.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -33,10 +36,12 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench_tob_") as tmp:
         out = Path(args.keep) if args.keep else Path(tmp)
         wall0 = time.perf_counter()
+        cpu0 = time.process_time()
         outcome = run_tob(TobRunOptions(protocol=args.protocol, out=str(out), quiet=True,
                                         live=False if args.no_live else None,
                                         keyboard=False))
         wall = time.perf_counter() - wall0
+        cpu = time.process_time() - cpu0  # every thread of this process (recorder included)
         with open_recording(outcome.recording) as rec:
             frames = rec.frame_count()
         size = outcome.recording.stat().st_size
@@ -50,6 +55,9 @@ def main() -> int:
             "wall_s": round(wall, 1),
             "runner_wall_s": round(outcome.summary.wall_s, 1),
             "ratio_realtime": round(sim_s / wall, 1),
+            "cpu_s": round(cpu, 1),
+            "ratio_cpu": round(sim_s / cpu, 1),
+            "load_average_1min": round(os.getloadavg()[0], 1),
             "frames": frames,
             "frames_per_wall_s": round(frames / wall),
             "recording_MB": round(size / 1e6, 1),
