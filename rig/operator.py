@@ -71,6 +71,30 @@ class AutomaticOperator(Operator):
         self.notes.append(text)
 
 
+class UnattendedOperator(Operator):
+    """Nobody at the rig (e.g. a simulated rig in another process, whose disks this process
+    cannot change): disk changes are only logged; the static WOB check decides, per the
+    protocol's ``wob_check.on_fail``."""
+
+    name = "unattended"
+
+    def __init__(self, on_wob_fail: str = "abort", out: TextIO | None = None) -> None:
+        self.on_wob_fail = on_wob_fail
+        self.out = out
+        self.notes: list[str] = []
+
+    def change_stack(self, stack: StackSpec) -> None:
+        self.notify(f"unattended: {describe_stack(stack)} expected on the BHA")
+
+    def wob_check_failed(self, stack: StackSpec, measured_N: float) -> str:
+        return "accept" if self.on_wob_fail == "warn" else "abort"
+
+    def notify(self, text: str) -> None:
+        self.notes.append(text)
+        if self.out is not None:
+            self.out.write(f"[operator] {text}\n")
+
+
 class KeyboardControl:
     """Single keys from a terminal: ``p`` pause, ``r`` resume, ``q`` stop safely.
 

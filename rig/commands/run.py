@@ -39,6 +39,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "<recording folder>/<session>.rrd)")
     parser.add_argument("--fault", metavar="SPEC", action="append", default=[],
                         help="simulated rig fault NAME@T (repeatable), e.g. torque_spike@30")
+    parser.add_argument("--operator", choices=["auto", "terminal", "unattended"], default=None,
+                        help="who changes the disk stacks: auto (the built-in simulated rig, its "
+                        "default), terminal (prompts; the default on any other bus), unattended "
+                        "(nobody: only logged, the WOB check decides)")
     parser.add_argument("--seed", type=int, default=0, help="simulated rig seed (default 0)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -61,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
         rrd=args.rrd,
         faults=list(args.fault),
         seed=args.seed,
+        operator=args.operator,
         quiet=args.quiet or args.json,
     )
     outcome = run_tob(options)
@@ -98,6 +103,7 @@ class TobRunOptions:
     rrd: str | None = None
     faults: list[str] = field(default_factory=list)
     seed: int = 0
+    operator: str | None = None  # auto | terminal | unattended (None: auto with the sim)
     quiet: bool = True
     keyboard: bool = True  # pause/resume keys when stdin is a TTY
     #: an object like rig.operator.KeyboardControl (pause_requested, stop_requested events)
@@ -200,7 +206,7 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     import yaml
 
     from rig.config import load_rig_config
-    from rig.operator import AutomaticOperator, KeyboardControl, TerminalOperator
+    from rig.operator import KeyboardControl
     from rig.plans.config import (
         DEFAULT_PROTOCOL,
         load_tob_plan_config,
@@ -258,11 +264,7 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
             keyboard = stack.push(KeyboardControl().start())
             if not keyboard.active:
                 keyboard = None
-        sim = getattr(session, "sim", None)
-        if sim is not None:
-            operator = AutomaticOperator(sim, on_wob_fail=cfg.wob_check.on_fail)
-        else:
-            operator = TerminalOperator(keyboard, keep_alive=lambda: session.sleep(0.05))
+        operator = _operator(options.operator, session, cfg, keyboard)
         progress = None if options.quiet else stack.push(RichProgress(cfg, remaining, previous))
         handle = _rig_handle(session)
         runner = TobRunner(
@@ -294,6 +296,22 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     assert summary is not None
     return TobRunOutcome(session_id, summary.status, summary.reason, rec_dir, recording,
                          results_csv, results_json, plot, rrd_path, summary)
+
+
+def _operator(kind: str | None, session: Any, cfg: Any, keyboard: Any) -> Any:
+    from rig.errors import ConfigError
+    from rig.operator import AutomaticOperator, TerminalOperator, UnattendedOperator
+
+    sim = getattr(session, "sim", None)
+    kind = kind or ("auto" if sim is not None else "terminal")
+    if kind == "auto":
+        if sim is None:
+            raise ConfigError("--operator", "auto", "the built-in simulated rig (--bus sim)",
+                              getattr(session, "spec", "another bus"))
+        return AutomaticOperator(sim, on_wob_fail=cfg.wob_check.on_fail)
+    if kind == "unattended":
+        return UnattendedOperator(on_wob_fail=cfg.wob_check.on_fail, out=sys.stderr)
+    return TerminalOperator(keyboard, keep_alive=lambda: session.sleep(0.05))
 
 
 def _plain(obj: Any) -> Any:
