@@ -446,11 +446,10 @@ class SimulatedRig:
 
     @staticmethod
     def _sleep_until(due: float) -> None:
+        """Sleep (no busy wait: the host may share this process and its GIL) until ``due``."""
         remaining = due - time.perf_counter()
-        if remaining > 0.0003:
-            time.sleep(remaining - 0.0002)
-        while time.perf_counter() < due:
-            pass
+        if remaining > 0.0:
+            time.sleep(remaining)
 
     def _receive_commands(self, t_start: float, t_end: float) -> None:
         """Drain the bus (non-blocking) and queue the MOTOR_CMD frames at their timestamps."""
