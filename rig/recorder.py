@@ -515,6 +515,7 @@ class Recorder(can.Listener):
         self._frames: collections.deque[can.Message] = collections.deque()
         self._items: collections.deque[tuple[Any, ...]] = collections.deque()
         self._encoders: dict[tuple[str, type], SampleEncoder] = {}
+        self._sample_queues: dict[str, collections.deque[Any]] = {}
         self._device_channels: dict[str, int] = {}
         self._last_time_s = 0.0
         self._failure: BaseException | None = None
@@ -590,18 +591,20 @@ class Recorder(can.Listener):
         self.stats.listener_errors += 1
         log.warning("recorder %s: bus error: %s", self.path, exc)
 
+    def _sample_queue(self, device: str) -> collections.deque[Any]:
+        queue = self._sample_queues.get(device)
+        if queue is None:
+            queue = self._sample_queues.setdefault(device, collections.deque())
+        return queue
+
     def sample(self, device: str, sample: Any) -> None:
         """Queue one decoded sample of ``device`` (a dataclass with SI fields, or a mapping)."""
-        self._items.append(("s", device, sample))
+        self._sample_queue(device).append(sample)
 
     def sample_callback(self, device: str) -> Callable[[Any], None]:
-        """A callback for ``driver.subscribe(...)`` that records ``device``'s samples."""
-        append = self._items.append
-
-        def record_sample(sample: Any) -> None:
-            append(("s", device, sample))
-
-        return record_sample
+        """A callback for ``driver.subscribe(...)`` that records ``device``'s samples: the
+        bound ``append`` of the device's queue, so a sample costs the driver one C call."""
+        return self._sample_queue(device).append
 
     def subscribe_drivers(self, drivers: Mapping[str, Any]) -> None:
         """Record the samples of every driver (``{device: driver}``, each with ``subscribe``)."""
@@ -708,13 +711,12 @@ class Recorder(can.Listener):
         if backlog > self.stats.backlog_max:
             self.stats.backlog_max = backlog
         self._write_frames(backlog)
+        self._write_samples()
         items = self._items
         for _ in range(len(items)):
             item = items.popleft()
             tag = item[0]
-            if tag == "s":
-                self._write_sample(item[1], item[2])
-            elif tag == "e":
+            if tag == "e":
                 self._write_event(item[1], item[2], item[3])
             elif tag == "r":
                 self._write_json(self._steps_channel, item[1], self._result_time_ns(item[1]))
@@ -723,6 +725,7 @@ class Recorder(can.Listener):
                 self._writer.add_metadata(item[1], {str(k): _metadata_value(v) for k, v in item[2].items()})
             elif tag == "f":
                 self._write_frames(len(self._frames))
+                self._write_samples()
                 self._writer.flush()
                 self.stats.flushes += 1
                 item[1].set()
@@ -761,7 +764,7 @@ class Recorder(can.Listener):
             add(self._raw_channel, _ns(first), bytes(buf[:offset]) if offset < len(buf) else bytes(buf),
                 _ns(last), self.stats.frame_batches)
 
-    def _write_sample(self, device: str, sample: Any) -> None:
+    def _encoder(self, device: str, sample: Any) -> tuple[int, SampleEncoder]:
         key = (device, type(sample))
         encoder = self._encoders.get(key)
         if encoder is None:
@@ -771,10 +774,32 @@ class Recorder(can.Listener):
                 self._device_channels[device] = self._json_channel(
                     DEVICE_TOPIC_PREFIX + device, encoder.schema_name, encoder.schema
                 )
-        data, t = encoder.encode(sample)
-        t_ns = int(t * 1e9 + 0.5) if t is not None and t > 0 else (0 if t is not None else _ns(self._last_time_s))
-        self._append(self._device_channels[device], t_ns, data, t_ns)
-        self.stats.samples += 1
+        return self._device_channels[device], encoder
+
+    def _write_samples(self) -> None:
+        """Everything queued in the per-device sample queues (one loop per device)."""
+        append = self._append
+        for device, queue in list(self._sample_queues.items()):
+            n = len(queue)
+            if not n:
+                continue
+            popleft = queue.popleft
+            sample = popleft()
+            cls = type(sample)
+            channel, encoder = self._encoder(device, sample)
+            encode = encoder.encode
+            last_ns = _ns(self._last_time_s)
+            for i in range(n):
+                if i:
+                    sample = popleft()
+                    if type(sample) is not cls:
+                        cls = type(sample)
+                        channel, encoder = self._encoder(device, sample)
+                        encode = encoder.encode
+                data, t = encode(sample)
+                t_ns = last_ns if t is None else (int(t * 1e9 + 0.5) if t > 0 else 0)
+                append(channel, t_ns, data, t_ns)
+            self.stats.samples += n
 
     def _write_event(self, kind: str, t_s: float | None, fields: Mapping[str, Any]) -> None:
         when = self._last_time_s if t_s is None else float(t_s)
