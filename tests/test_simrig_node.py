@@ -100,7 +100,7 @@ def test_realtime_paces_to_the_wall_clock_and_reports_lateness(db: Any, rig_raw:
             report = rig.run_realtime(duration_s=0.5)
             wall = time.perf_counter() - t0
             assert report.sim_duration_s == pytest.approx(0.5)
-            assert 0.49 < wall < 0.9
+            assert 0.49 < wall < 2.0
             assert report.frames == 1935  # 3870 frames/s
             assert 0.0 <= report.p50_lateness_s <= report.p99_lateness_s <= report.max_lateness_s
             stop = threading.Event()

@@ -407,6 +407,8 @@ class SimulatedRig:
                     break
                 sub0 = int(self._Q[K.Q_SUB])
                 n = self._spt - (sub0 % self._spt)
+                if self.faults:
+                    n = self._split_at_transitions(sub0, n)
                 due = wall0 + (sub0 + n - start_sub) * self._h
                 self._receive_commands(self.time_s, self.time_s)
                 frames = self._run(n)
@@ -414,7 +416,8 @@ class SimulatedRig:
                 self._emit(*frames, realtime=True, schedule_wall0=wall0, start_sub=start_sub,
                            lateness=lateness)
                 self._flush_late(self.time_s, realtime=True)
-                done += 1
+                if int(self._Q[K.Q_SUB]) % self._spt == 0:
+                    done += 1
         finally:
             self._realtime_epoch = None
         wall = time.perf_counter() - wall0
