@@ -118,6 +118,9 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         self.frames_sent = 0
         self._suspended = False
         self._last_poll_s: float | None = None
+        #: Accelerated mode: the clock's ``now`` (set by the session), so that a frame sent at
+        #: once (quick stop) carries the simulated time it was sent at.
+        self.time_source: Callable[[], float] | None = None
 
     def _find_cmd_signals(self) -> list[str]:
         from drivers.base import find_signals
@@ -198,8 +201,9 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
             self.command = replace(self.command, **fields)
             if self.mode == "realtime" or (urgent and self.mode in (None, "suspended")):
                 self._send_command(None)
-            elif urgent:  # accelerated: stamped with the last poll's sim time
-                self._send_command(self._last_poll_s)
+            elif urgent:  # accelerated: stamped with the clock's time (sim time)
+                source = self.time_source
+                self._send_command(source() if source is not None else self._last_poll_s)
             else:
                 self._dirty = True  # accelerated: goes out at the next poll()
 

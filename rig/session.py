@@ -103,6 +103,8 @@ class Session:
             if self.mode == "accelerated":
                 pollers = [self.drivers.motor.poll] if control and "motor" in self.drivers else []
                 self.clock = AcceleratedClock(self.sim, self.bus, self._listeners, pollers)
+                if "motor" in self.drivers:
+                    self.drivers.motor.time_source = self.clock.now
             else:
                 self.notifier = can.Notifier(self.bus, list(self._listeners), timeout=0.05)
                 self.clock = WallClock(self._check_notifier)

@@ -234,3 +234,24 @@ def test_realtime_simulated_rig_in_a_thread(rig_config):
         thread = s._sim_thread
     assert not thread.is_alive() and s.sim_error is None
     assert set(can_virtual.channels) == before
+
+
+def test_quick_stop_in_accelerated_mode_carries_the_time_it_was_sent(rig_config):
+    with fake_session(rig_config) as s:
+        reader = can.BufferedReader()
+        s.add_listener(reader)
+        s.motor.enable()
+        s.motor.set_speed_rpm(30.0)
+
+        def trip(now_s: float) -> None:
+            if now_s >= 0.0375 and not s.motor.command.quick_stop:
+                s.motor.quick_stop()
+
+        s.on_tick(trip)
+        s.sleep(0.06)
+        stops = []
+        while (m := reader.get_message(0)) is not None:
+            if m.arbitration_id == 0x080 and m.data[2] & 0x02:
+                stops.append(m.timestamp)
+        assert stops[0] == pytest.approx(0.04)  # the tick at 40 ms sent it at once
+        assert s.sim.quick_stopped
