@@ -232,19 +232,28 @@ def replay_to_view(
 
 def _by_id(frames: np.ndarray) -> dict[int, Any]:
     """Frames grouped by id as ``rig.analysis.frames.FrameArrays`` (data frames only), in one
-    stable sort rather than a pass per id."""
+    stable sort (radix sort for 11-bit ids) rather than a pass per id."""
     from rig.analysis.frames import FrameArrays
     from rig.recording import FRAME_FLAGS
 
     bad = FRAME_FLAGS["is_error_frame"] | FRAME_FLAGS["is_remote_frame"]
-    frames = frames[(frames["flags"] & bad) == 0]
-    order = np.argsort(frames["arbitration_id"], kind="stable")
-    frames = frames[order]
-    ids, starts = np.unique(frames["arbitration_id"], return_index=True)
-    out = {}
-    for arb, part in zip(ids.tolist(), np.split(frames, starts[1:])):
-        out[arb] = FrameArrays(arb, part["timestamp"].astype(float), np.ascontiguousarray(part["data"]))
-    return out
+    flagged = (frames["flags"] & bad) != 0
+    if flagged.any():
+        frames = frames[~flagged]
+    ids = frames["arbitration_id"]
+    if len(ids) == 0:
+        return {}
+    keys = ids.astype(np.uint16) if int(ids.max()) < 65536 else ids
+    order = np.argsort(keys, kind="stable")
+    ids_sorted = ids[order]
+    timestamps = frames["timestamp"][order]
+    data = frames["data"][order]
+    uniq, starts = np.unique(ids_sorted, return_index=True)
+    ends = [*starts[1:].tolist(), len(ids_sorted)]
+    return {
+        arb: FrameArrays(arb, timestamps[a:b], data[a:b])
+        for arb, a, b in zip(uniq.tolist(), starts.tolist(), ends)
+    }
 
 
 def _slices(group: list[np.ndarray], dt_s: float) -> list[list[np.ndarray]]:
