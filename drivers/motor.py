@@ -199,11 +199,14 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
             raise DriverError(f"{self.name}: driver is closed")
         with self._lock:
             self.command = replace(self.command, **fields)
-            if self.mode == "realtime" or (urgent and self.mode in (None, "suspended")):
+            if self.mode == "realtime":
                 self._send_command(None)
-            elif urgent:  # accelerated: stamped with the clock's time (sim time)
+            elif urgent:  # at once; in accelerated mode stamped with the clock's sim time
                 source = self.time_source
-                self._send_command(source() if source is not None else self._last_poll_s)
+                if source is not None:
+                    self._send_command(source())
+                else:
+                    self._send_command(self._last_poll_s if self.mode == "accelerated" else None)
             else:
                 self._dirty = True  # accelerated: goes out at the next poll()
 
