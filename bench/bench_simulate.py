@@ -6,7 +6,8 @@ Case: the seed's smooth point (omega0, v) = (7.336, 0.6417), Table 1 parameters,
 blades, steady drilling with the bit speed kicked to omega0 (1 + 0.01).
 
 (a) Long run, T = 20000, whole process with start-up included: ``rig simulate`` run as a
-    user runs it (a subprocess, wall time; the numba cache warm, as from the second run on)
+    user runs it (a subprocess, wall time; the kernel compiled, as from the second run on;
+    the first run, which compiles it, is shown too)
     against a jitcdde script in a subprocess (symbolic set-up, C compilation, integration),
     and against jitcdde loading a module compiled beforehand (its best case).
 (b) Rig loop: advanced in steps of 1 ms of rig time (dimensionless 1e-3 omega_t), the top
@@ -26,6 +27,7 @@ import argparse
 import json
 import math
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -141,21 +143,33 @@ def reference_long(model, duration: float, dt: float) -> np.ndarray:  # type: ig
     return r.phid
 
 
-def run_rig_simulate(duration: float, dt: float, out: str) -> float:
-    """``rig simulate`` as a subprocess; returns wall seconds."""
+def _timed(cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
+    """Run a command; (wall seconds, CPU seconds of it and its children)."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t0 = time.perf_counter()
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   env=env)
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return wall, cpu
+
+
+def best_of(repeats: int, cmd: list[str], env: dict[str, str] | None = None) -> tuple[float, float]:
+    """Fastest of ``repeats`` runs (the machine is shared: take the least disturbed)."""
+    return min(_timed(cmd, env) for _ in range(repeats))
+
+
+def rig_simulate_cmd(duration: float, dt: float, out: str) -> list[str]:
+    """``rig simulate`` as a user types it."""
     rig = str(Path(sys.executable).with_name("rig"))
-    cmd = [rig, "simulate", "--omega0", str(OMEGA0), "--v", str(V), "--duration", str(duration),
-           "--dt", str(dt), "--perturb", str(PERTURB), "--sample-dt", str(SAMPLE_DT),
-           "--out", out, "--json"]
-    t0 = time.perf_counter()
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-    return time.perf_counter() - t0
+    return [rig, "simulate", "--omega0", str(OMEGA0), "--v", str(V), "--duration", str(duration),
+            "--dt", str(dt), "--perturb", str(PERTURB), "--sample-dt", str(SAMPLE_DT),
+            "--out", out, "--json"]
 
 
-def run_child(args: list[str]) -> float:
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, __file__, *args], check=True)
-    return time.perf_counter() - t0
+def child_cmd(args: list[str]) -> list[str]:
+    return [sys.executable, __file__, *args]
 
 
 def _err(phid: np.ndarray, ref: np.ndarray) -> float:
@@ -175,30 +189,34 @@ def stepped_ours(model, nsteps: int, step: float, dt: float):  # type: ignore[no
     sim = DrillStringSimulator(model, OMEGA0, V, dt=dt, perturb=PERTURB)
     sim.advance(step, top_speed=top_speed_input(0, 1000))  # first call outside the clock
     out = np.empty(nsteps)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(1, nsteps + 1):
         out[k - 1] = sim.advance(step, top_speed=top_speed_input(k, 1000))[3]
-    return time.perf_counter() - t0, out
+    return time.perf_counter() - t0, time.process_time() - c0, out
 
 
-def stepped_jitcdde(model, nsteps: int, step: float, module: str, atol: float,
-                    rtol: float):  # type: ignore[no-untyped-def]
+def stepped_jitcdde(model, nsteps: int, step: float, module: str, atol: float, rtol: float,
+                    max_step: float | None = None):  # type: ignore[no-untyped-def]
     dde = jitcdde_integrator(model, OMEGA0, V, module=module, atol=atol, rtol=rtol)
+    if max_step is not None:
+        dde.set_integration_parameters(atol=atol, rtol=rtol, first_step=max_step,
+                                       max_step=max_step)
     load, v0 = model.steady_load(V), V * OMEGA0
     dde.set_parameters(top_speed_input(0, 1000), load, v0)
     dde.integrate(step)
     out = np.empty(nsteps)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(1, nsteps + 1):
         dde.set_parameters(top_speed_input(k, 1000), load, v0)
         out[k - 1] = dde.integrate((k + 1) * step)[3]
-    return time.perf_counter() - t0, out
+    return time.perf_counter() - t0, time.process_time() - c0, out
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--long-duration", type=float, default=20000.0)
     parser.add_argument("--rig-seconds", type=float, default=20.0)
+    parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--child", nargs="*", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child is not None:
@@ -212,55 +230,63 @@ def main() -> int:
     physical = load_model()
     model = physical.dimensionless()
     T = args.long_duration
-    rows: list[tuple[str, str, float, float]] = []
+    reps = args.repeats
+    rows: list[tuple[str, str, float, float, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         print(f"case (omega0, v) = ({OMEGA0}, {V}), kick {PERTURB}, T = {T:g}", flush=True)
         t0 = time.perf_counter()
         ref = reference_long(model, T, 0.0005)
         print(f"reference: ours at dt = 0.0005 ({time.perf_counter() - t0:.1f} s)", flush=True)
-        # check the reference against jitcdde at tight tolerance
         tight = os.path.join(tmp, "tight.npy")
-        run_child(["--child", str(min(T, 2000.0)), "-", tight, "1e-12", "1e-10"])
+        _timed(child_cmd(["--child", str(min(T, 2000.0)), "-", tight, "1e-12", "1e-10"]))
         ref_check = _err(np.load(tight), ref)
-        print(f"reference vs jitcdde(atol 1e-12, rtol 1e-10) over T <= 2000: {ref_check:.2e}")
+        print(f"reference vs jitcdde (atol 1e-12, rtol 1e-10) over T <= 2000: {ref_check:.2e}",
+              flush=True)
 
         # (a) long run, whole process
         csv = os.path.join(tmp, "ours.csv")
-        run_rig_simulate(10.0, 0.02, csv)  # warm the numba cache (as any second run)
-        for dt in (0.02, 0.01):
-            wall = run_rig_simulate(T, dt, csv)
+        cold_env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba-cold"))
+        wall, cpu = _timed(rig_simulate_cmd(T, 0.025, csv), env=cold_env)
+        rows.append(("(a) long run", "rig simulate --dt 0.025, first run (compiles)", wall, cpu,
+                     _err(np.loadtxt(csv, delimiter=",", skiprows=1, usecols=4), ref)))
+        _timed(rig_simulate_cmd(10.0, 0.02, csv))  # warm the numba cache (as any second run)
+        for dt in (0.1, 0.025):
+            wall, cpu = best_of(reps, rig_simulate_cmd(T, dt, csv))
             phid = np.loadtxt(csv, delimiter=",", skiprows=1, usecols=4)
-            rows.append(("(a) long run", f"rig simulate --dt {dt}", wall, _err(phid, ref)))
-        for atol, rtol in (("1e-10", "1e-5"), ("1e-10", "1e-7"), ("1e-12", "1e-10")):
-            out = os.path.join(tmp, "j.npy")
-            wall = run_child(["--child", str(T), "-", out, atol, rtol])
+            rows.append(("(a) long run", f"rig simulate --dt {dt}", wall, cpu, _err(phid, ref)))
+        out = os.path.join(tmp, "j.npy")
+        for atol, rtol in (("1e-10", "1e-5"), ("1e-12", "1e-10")):
+            wall, cpu = best_of(reps, child_cmd(["--child", str(T), "-", out, atol, rtol]))
             rows.append(("(a) long run", f"jitcdde compile+run atol {atol} rtol {rtol}", wall,
-                         _err(np.load(out), ref)))
+                         cpu, _err(np.load(out), ref)))
         module = build_jitcdde_module(model, tmp)
-        for atol, rtol in (("1e-10", "1e-5"), ("1e-10", "1e-7"), ("1e-12", "1e-10")):
-            out = os.path.join(tmp, "j.npy")
-            wall = run_child(["--child", str(T), module, out, atol, rtol])
+        for atol, rtol in (("1e-10", "1e-5"), ("1e-12", "1e-10")):
+            wall, cpu = best_of(reps, child_cmd(["--child", str(T), module, out, atol, rtol]))
             rows.append(("(a) long run", f"jitcdde precompiled atol {atol} rtol {rtol}", wall,
-                         _err(np.load(out), ref)))
+                         cpu, _err(np.load(out), ref)))
 
         # (b) rig loop
         step = 1e-3 * physical.omega_t
         nsteps = int(round(args.rig_seconds * 1000))
-        _, ref_b = stepped_ours(model, nsteps, step, step / 20)
-        for dt in (0.005,):
-            wall, out_b = stepped_ours(model, nsteps, step, dt)
-            rows.append(("(b) 1 ms steps", f"DrillStringSimulator dt<={dt}", wall,
-                         _err(out_b, ref_b)))
-        for atol, rtol in ((1e-10, 1e-5), (1e-10, 1e-7), (1e-12, 1e-10)):
-            wall, out_b = stepped_jitcdde(model, nsteps, step, module, atol, rtol)
-            rows.append(("(b) 1 ms steps", f"jitcdde atol {atol:g} rtol {rtol:g}", wall,
-                         _err(out_b, ref_b)))
+        _, _, ref_b = stepped_ours(model, nsteps, step, step / 20)
+        runs_b = [("DrillStringSimulator (1 RK4 step per call)",
+                   lambda: stepped_ours(model, nsteps, step, 0.005))]
+        for atol, rtol in ((1e-10, 1e-5), (1e-12, 1e-10)):
+            runs_b.append((f"jitcdde atol {atol:g} rtol {rtol:g}",
+                           lambda a=atol, r=rtol: stepped_jitcdde(model, nsteps, step, module, a, r)))
+        runs_b.append(("jitcdde atol 1e-12 rtol 1e-10 max_step 1 ms",
+                       lambda: stepped_jitcdde(model, nsteps, step, module, 1e-12, 1e-10, step)))
+        for name, fn in runs_b:
+            best = min((fn() for _ in range(reps)), key=lambda r: r[0])
+            rows.append(("(b) 1 ms steps", name, best[0], best[1], _err(best[2], ref_b)))
 
-    print(f"\n(b): {nsteps} steps of 1 ms rig time = {step:.5f} dimensionless, "
-          f"top speed changed before every step; reference ours at step/20")
-    print(f"{'part':16} {'run':48} {'wall s':>9} {'max err phi_dot/omega0':>24}")
-    for part, name, wall, err in rows:
-        print(f"{part:16} {name:48} {wall:9.3f} {err:24.2e}")
+    print(f"\n(a): whole process (start-up included), best of {reps}; "
+          f"CPU = user + system of the process and its children")
+    print(f"(b): {nsteps} steps of 1 ms rig time = {step:.5f} dimensionless, top speed changed "
+          f"before every step; reference ours at step/20; in-process, best of {reps}")
+    print(f"{'part':15} {'run':46} {'wall s':>8} {'CPU s':>8} {'max err phi_dot/omega0':>23}")
+    for part, name, wall, cpu, err in rows:
+        print(f"{part:15} {name:46} {wall:8.3f} {cpu:8.3f} {err:23.2e}")
     print(json.dumps({"rows": rows, "reference_check": ref_check}))
     return 0
 

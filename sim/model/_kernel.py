@@ -135,19 +135,6 @@ def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dy, diag):  # type: i
     diag[D_TOB] = tob
 
 
-@njit(cache=True, inline="always", error_model="numpy")
-def _hermite(a, b, da, db, s):  # type: ignore[no-untyped-def]
-    s2 = s * s
-    s3 = s2 * s
-    return (2.0 * s3 - 3.0 * s2 + 1.0) * a + (s3 - 2.0 * s2 + s) * da + (3.0 * s2 - 2.0 * s3) * b + (s3 - s2) * db
-
-
-@njit(cache=True, inline="always", error_model="numpy")
-def _hermite_ds(a, b, da, db, s):  # type: ignore[no-untyped-def]
-    s2 = s * s
-    return (6.0 * s2 - 6.0 * s) * a + (3.0 * s2 - 4.0 * s + 1.0) * da + (6.0 * s - 6.0 * s2) * b + (3.0 * s2 - 2.0 * s) * db
-
-
 @njit(cache=True, error_model="numpy")
 def update_profile(phi_a, phi_b, dphi_a, dphi_b, x_a, x_b, dx_a, dx_b,
                    theta, kidx, old_v, old_s, prof_v, prof_s, h):  # type: ignore[no-untyped-def]
@@ -158,25 +145,31 @@ def update_profile(phi_a, phi_b, dphi_a, dphi_b, x_a, x_b, dx_a, dx_b,
     deepest cut: a blade above the surface leaves it as it was.
     """
     mask = prof_v.shape[0] - 1  # the grid size is a power of two
+    inv_h = 1.0 / h
+    # the Hermite cubics of phi(s) and x(s), s in [0, 1], as polynomials (same for all blades)
+    p1 = dphi_a
+    p2 = 3.0 * (phi_b - phi_a) - 2.0 * dphi_a - dphi_b
+    p3 = 2.0 * (phi_a - phi_b) + dphi_a + dphi_b
+    q1 = dx_a
+    q2 = 3.0 * (x_b - x_a) - 2.0 * dx_a - dx_b
+    q3 = 2.0 * (x_a - x_b) + dx_a + dx_b
+    span = phi_b - phi_a
+    inv_span = 1.0 / span if span != 0.0 else 0.0
     for j in range(theta.shape[0]):
-        pb = phi_b + theta[j]
-        mb = int(math.floor(pb / h))
+        mb = int(math.floor((phi_b + theta[j]) * inv_h))
         k = kidx[j]
         while k < mb:
             g = k + 1
-            target = g * h - theta[j]
-            # crossing parameter: linear guess, then Newton on the Hermite angle
-            span = phi_b - phi_a
-            s = (target - phi_a) / span if span != 0.0 else 1.0
-            s = min(max(s, 0.0), 1.0)
-            for _ in range(1):
-                f = _hermite(phi_a, phi_b, dphi_a, dphi_b, s) - target
-                fp = _hermite_ds(phi_a, phi_b, dphi_a, dphi_b, s)
-                if fp > 0.0:
-                    s = min(max(s - f / fp, 0.0), 1.0)
-            xc = _hermite(x_a, x_b, dx_a, dx_b, s)
-            dphi = _hermite_ds(phi_a, phi_b, dphi_a, dphi_b, s)
-            slope = _hermite_ds(x_a, x_b, dx_a, dx_b, s) / dphi if dphi > 0.0 else 0.0
+            # crossing parameter: phi(s) = g h - theta_j; linear guess, one Newton step
+            rel = g * h - theta[j] - phi_a
+            s = min(max(rel * inv_span, 0.0), 1.0) if span != 0.0 else 1.0
+            fp = p1 + s * (2.0 * p2 + 3.0 * p3 * s)
+            if fp > 0.0:
+                f = s * (p1 + s * (p2 + s * p3)) - rel
+                s = min(max(s - f / fp, 0.0), 1.0)
+                fp = p1 + s * (2.0 * p2 + 3.0 * p3 * s)
+            xc = x_a + s * (q1 + s * (q2 + s * q3))
+            slope = (q1 + s * (2.0 * q2 + 3.0 * q3 * s)) / fp if fp > 0.0 else 0.0
             gi = g & mask
             old_v[j] = prof_v[gi]
             old_s[j] = prof_s[gi]
@@ -323,7 +316,7 @@ def steady_profile(x_now, phi_now, v, theta, kidx, old_v, old_s, prof_v, prof_s,
         prof_s[g] = v
     for j in range(nb):
         pb = phi_now + theta[j]
-        k = int(math.floor(pb / h))
+        k = int(math.floor(pb * (1.0 / h)))
         kidx[j] = k
         ang = k * h
         best = 1e300

@@ -235,7 +235,7 @@ class DrillStringSimulator:
         """
         mask = self._prof_v.shape[0] - 1
         for j in range(self.model.n):
-            k_new = math.floor((self._y[2] + self._theta[j]) / self._h)
+            k_new = math.floor((self._y[2] + self._theta[j]) * (1.0 / self._h))
             if k_new != self._kidx[j]:
                 self._kidx[j] = k_new
                 self._old_v[j] = self._prof_v[k_new & mask]
