@@ -37,6 +37,7 @@ import logging
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -215,20 +216,44 @@ class LiveView:
             raise ValueError(f"unknown live-view sink {sink!r} (expected auto, spawn, rrd, serve, none)")
 
     def _start_server(self, grpc_port: int, web_port: int) -> str:
-        exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
-        if not Path(exe).exists():
-            raise RuntimeError("the rerun command (rerun-sdk) was not found")
+        """A ``rerun --serve-web --bind 127.0.0.1`` server in its own process group (the
+        ``rerun`` script is a wrapper that starts the real binary: the group is stopped
+        whole), once its gRPC port accepts connections."""
+        exe = _rerun_executable()
         self._server = subprocess.Popen(
             [exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
              "--web-viewer-port", str(web_port), "--server-memory-limit", "1GiB"],
             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            start_new_session=True,
         )
-        time.sleep(1.0)
-        if self._server.poll() is not None:
-            raise RuntimeError(f"the rerun server exited at once (code {self._server.returncode}); "
-                               f"is port {grpc_port} or {web_port} in use?")
+        deadline = time.monotonic() + 20.0
+        while not _port_open(grpc_port):
+            if self._server.poll() is not None:
+                raise RuntimeError(f"the rerun server exited at once (code {self._server.returncode}); "
+                                   f"is port {grpc_port} or {web_port} in use?")
+            if time.monotonic() > deadline:
+                self._stop_server()
+                raise RuntimeError(f"the rerun server did not listen on 127.0.0.1:{grpc_port} within 20 s")
+            time.sleep(0.1)
         self.web_url = f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
         return f"rerun+http://127.0.0.1:{grpc_port}/proxy"
+
+    def _stop_server(self) -> None:
+        server, self._server = self._server, None
+        if server is None:
+            return
+        try:
+            os.killpg(server.pid, signal.SIGTERM)
+        except (ProcessLookupError, PermissionError):
+            pass
+        try:
+            server.wait(5)
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(server.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+            server.wait(5)
 
     def _log_static(self) -> None:
         rr, rec = self._rr, self._rec
@@ -418,19 +443,36 @@ class LiveView:
             self._fail(err)
         finally:
             self.enabled = False
-            if self._server is not None:
-                self._server.terminate()
-                try:
-                    self._server.wait(5)
-                except subprocess.TimeoutExpired:
-                    self._server.kill()
-                self._server = None
+            self._stop_server()
 
     def __enter__(self) -> "LiveView":
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _rerun_executable() -> str:
+    """The rerun binary of rerun-sdk (else the ``rerun`` command on PATH)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.origin:
+        binary = Path(spec.origin).with_name("rerun")
+        if binary.exists():
+            return str(binary)
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    if not Path(exe).exists():
+        raise RuntimeError("the rerun command (rerun-sdk) was not found")
+    return exe
+
+
+def _port_open(port: int) -> bool:
+    import socket
+
+    with socket.socket() as sock:
+        sock.settimeout(0.2)
+        return sock.connect_ex(("127.0.0.1", port)) == 0
 
 
 def _short(value: Any) -> str:

@@ -128,8 +128,12 @@ def test_served_view_listens_on_localhost_only() -> None:
         view.sample("top_encoder", _Sample(0.0, 1.0))
         view.send()
         listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
-        mine = [line.split()[3] for line in listening.splitlines()
-                if line.split()[3].endswith((f":{grpc_port}", f":{web_port}"))]
-        assert mine and all(addr.startswith("127.0.0.1:") for addr in mine), mine
+        mine = {line.split()[3] for line in listening.splitlines()
+                if line.split()[3].endswith((f":{grpc_port}", f":{web_port}"))}
+        assert mine == {f"127.0.0.1:{grpc_port}", f"127.0.0.1:{web_port}"}, mine
     finally:
         view.close()
+    # the server (the rerun binary under its wrapper) is gone with the view
+    time.sleep(0.5)
+    left = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
+    assert not [line for line in left.splitlines() if line.split()[3].endswith(f":{grpc_port}")]
