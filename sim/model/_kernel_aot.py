@@ -120,6 +120,9 @@ def build() -> ModuleType | None:
                 cc.compile()
                 built = next(Path(tmp).glob(name + "*"))
                 os.replace(built, target)
+        for stale in target.parent.glob("_drill_kernel_*"):  # builds of older sources
+            if stale.name != target.name and stale.is_file():
+                stale.unlink(missing_ok=True)
     except Exception:  # no compiler, read-only tree, ...: the jit path still works
         return None
     return load()
