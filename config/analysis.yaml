@@ -55,9 +55,18 @@ regenerative:
   # larger of the WOB (Fz) and TOB (Mz) spectra. A step shows the effect when it exceeds
   # threshold_dB; it is not computed (null) when the spectrum cannot resolve n f_rot.
   threshold_dB: 10.0
+  # ... and above the index that noise alone exceeds with this probability for the step's
+  # estimate (a Welch value of K segments scatters like chi2(2K)/2K: with one segment, noise
+  # passes 10 dB in about 1 % of the spectra). 0: the threshold alone.
+  false_alarm: 1.0e-3
   line_halfwidth_rel: 0.04
   floor_band_rel: 0.5
   min_floor_bins: 6
+  # A window too short for Welch averaging (the TOB runner averages over whole revolutions,
+  # often 1-2): one periodogram over the window instead, whose bins are the harmonics of
+  # f_rot; the index is then the n-th harmonic over the median of its neighbours (method
+  # "harmonic" in the report).
+  harmonic_fallback: true
 
 stick_slip:
   # severity = (max - min) / mean of the bottom speed over the step's window

@@ -269,3 +269,52 @@ def test_frame_collector_keeps_arrival_order_per_id() -> None:
     assert arrays[0x101].timestamp_s.tolist() == [0.0, 0.2, 0.4]
     assert arrays[0x101].data[:, 0].tolist() == [1, 3, 9]
     assert arrays[0x101].data[2].tolist() == [9, 8, 0, 0, 0, 0, 0, 0]
+
+
+def test_harmonic_fallback_on_one_revolution() -> None:
+    """One turn: the periodogram's bins are the harmonics of f_rot; the index is the 5th
+    harmonic's power over the median of harmonics 3, 4, 6 and 7 (Welch cannot resolve it)."""
+    from rig.analysis.spectra import revolution_spectrum
+
+    f_rot = 0.9
+    t = np.arange(int(round(FS / f_rot))) / FS
+    rng = np.random.default_rng(8)
+    amps = {k: 1.0 + 0.2 * rng.standard_normal() for k in range(1, 12)}
+    plain = sum(a * np.sin(2 * np.pi * k * f_rot * t + k) for k, a in amps.items())
+    strong = plain + 8.0 * np.sin(2 * np.pi * 5 * f_rot * t)
+    assert regenerative_check(welch_spectrum(strong, FS, f_rot, SPECTRAL),
+                              welch_spectrum(strong, FS, f_rot, SPECTRAL), f_rot, 5,
+                              REGEN).index_dB is None
+    floor = np.median([amps[k] ** 2 for k in (3, 4, 6, 7)])
+    for x, a5, flagged in ((strong, np.hypot(8 + amps[5] * np.cos(5), amps[5] * np.sin(5)),
+                            True), (plain, amps[5], False)):
+        spec = revolution_spectrum(x, FS)
+        check = regenerative_check(spec, spec, f_rot, 5, REGEN, harmonic=True)
+        assert check.method == "harmonic" and check.flagged is flagged
+        assert check.index_dB == pytest.approx(10 * np.log10(a5 ** 2 / floor), abs=0.5)
+
+
+def test_harmonic_fallback_on_two_revolutions_in_noise() -> None:
+    from rig.analysis.spectra import revolution_spectrum
+
+    f_rot = 0.9
+    duration = 2 / f_rot
+    line = _signal(f_rot, duration, {5 * f_rot: 5.0}, noise=1.0, seed=9)
+    rotation = _signal(f_rot, duration, {f_rot: 20.0}, noise=1.0, seed=10)
+    for x, flagged in ((line, True), (rotation, False)):
+        spec = revolution_spectrum(x, FS)
+        assert spec.resolution_Hz == pytest.approx(f_rot / 2, rel=1e-3)
+        check = regenerative_check(spec, spec, f_rot, 5, REGEN, harmonic=True)
+        assert check.flagged is flagged, check.index_dB
+
+
+def test_noise_quantile_matches_the_exponential_closed_form() -> None:
+    """One bin of 2 dof is Exp(1); the median of many such bins is ln 2, so noise passes
+    r = -ln(alpha) / ln 2 with probability alpha (9.97 = 10.0 dB for alpha = 1e-3)."""
+    from rig.analysis.spectra import noise_index_quantile_dB
+
+    expected = 10 * np.log10(-np.log(1e-3) / np.log(2))
+    assert noise_index_quantile_dB(2, 1, 401, 1e-3) == pytest.approx(expected, abs=0.3)
+    # more segments, less scatter; more peak bins, higher maxima
+    assert noise_index_quantile_dB(20, 1, 40, 1e-3) < noise_index_quantile_dB(2, 1, 40, 1e-3)
+    assert noise_index_quantile_dB(2, 3, 40, 1e-3) > noise_index_quantile_dB(2, 1, 40, 1e-3)

@@ -201,11 +201,14 @@ def test_only_the_step_with_the_5_frot_line_is_flagged(analysed) -> None:
     assert reg["max_index"] == report.steps[REGEN_STEP]["regenerative_index_dB"] > 15
     others = [s for s in report.steps if s["step"] != REGEN_STEP]
     resolved = [s for s in others if s["regenerative_index_dB"] is not None]
-    # a window resolves f_rot when its resolution 1/T is finer than f_rot / 2: T > 2 revolutions
-    assert [s["step"] for s in resolved] == [s["step"] for s in others
-                                             if s["revolutions"] > 2.01]
-    assert all(s["regenerative_index_dB"] < 8 for s in resolved)
-    # the f_rot line (0.8 N m in every step) is there but does not count
+    assert len(resolved) == len(others)
+    # noise only: below the threshold that noise passes once in 1000 for the estimate
+    assert all(s["regenerative_index_dB"] < s["regenerative"]["threshold_dB"] for s in resolved)
+    assert all(s["regenerative"]["threshold_dB"] >= 10.0 for s in report.steps)
+    # Welch needs the window to resolve f_rot (1/T < f_rot / 2: more than 2 revolutions);
+    # shorter windows of whole turns fall back to one periodogram over the harmonics
+    for s in report.steps:
+        assert s["regenerative_method"] == ("welch" if s["revolutions"] > 2.01 else "harmonic")
     long = [s for s in resolved if s["revolutions"] > 6]
     assert long and all(s["regenerative"]["mz_at_f_rot"]["index_dB"] > 10 for s in long)
 

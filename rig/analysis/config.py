@@ -52,6 +52,8 @@ class RegenerativeSettings:
     line_halfwidth_rel: float = 0.04
     floor_band_rel: float = 0.5
     min_floor_bins: int = 6
+    harmonic_fallback: bool = True
+    false_alarm: float = 1e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -102,6 +104,13 @@ def _number(section: Mapping[str, Any], key: str, path: str, file: str, default:
     if positive and not value > 0:
         raise ConfigError(file, f"{path}.{key}", "a number > 0", value)
     return float(value)
+
+
+def _flag(section: Mapping[str, Any], key: str, path: str, file: str, default: bool) -> bool:
+    value = section.get(key, default)
+    if not isinstance(value, bool):
+        raise ConfigError(file, f"{path}.{key}", "true or false", value)
+    return value
 
 
 def _parameters(raw: Any, path: str, file: str) -> tuple[ParameterSpec, ...]:
@@ -213,7 +222,12 @@ def parse_analysis_config(doc: Any, file: str = "<analysis config>") -> Analysis
                                    True),
         floor_band_rel=_number(regen, "floor_band_rel", "regenerative", file, 0.5, True),
         min_floor_bins=min_floor_bins,
+        harmonic_fallback=_flag(regen, "harmonic_fallback", "regenerative", file, True),
+        false_alarm=_number(regen, "false_alarm", "regenerative", file, 1e-3),
     )
+    if not 0.0 <= regenerative.false_alarm < 0.5:
+        raise ConfigError(file, "regenerative.false_alarm", "a probability in [0, 0.5)",
+                          regenerative.false_alarm)
     if regenerative.floor_band_rel >= 1.0 or \
             regenerative.line_halfwidth_rel >= regenerative.floor_band_rel:
         raise ConfigError(file, "regenerative", "line_halfwidth_rel < floor_band_rel < 1",

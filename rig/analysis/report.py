@@ -319,6 +319,7 @@ def analyze_recording(path: str | Path, out_dir: str | Path | None = None,
         "blade_angles_deg": list(bit.blade_angles_deg) if bit.blade_angles_deg else None,
         "n_blades_source": bit.source,
         "threshold_dB": config.regenerative.threshold_dB,
+        "false_alarm": config.regenerative.false_alarm,
         "max_index": max(indices) if indices else None,
         "median_index": float(np.median(indices)) if indices else None,
         "steps_resolved": sum(1 for s in steps if s["regenerative_index_dB"] is not None),
@@ -397,7 +398,8 @@ def summary_lines(report: AnalysisReport) -> Iterable[str]:
             yield f"fit {key}: none ({f.get('message')})"
     yield (f"regenerative check ({reg['n_blades']} blades from {reg['n_blades_source']}): "
            f"max index {_fmt(reg['max_index'], 0, 1).strip()} dB, threshold "
-           f"{reg['threshold_dB']} dB, flagged steps: {reg['steps_flagged'] or 'none'}")
+           f"{reg['threshold_dB']} dB (or the noise level of the step's estimate, false alarm "
+           f"{reg['false_alarm']:g}), flagged steps: {reg['steps_flagged'] or 'none'}")
     if report.figures:
         yield f"figures: {len(report.figures)} in {Path(report.figures[0]).parent}"
 

@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 from rig.analysis.config import AnalysisConfig
 from rig.analysis.dynamics import stick_slip_severity, whirl_indicators
 from rig.analysis.frames import Channels, window
-from rig.analysis.spectra import Spectrum, regenerative_check, welch_spectrum
+from rig.analysis.spectra import (Spectrum, regenerative_check, revolution_spectrum,
+                                  welch_spectrum)
 
 Array = NDArray[np.float64]
 RAD_S_PER_RPM = 2 * np.pi / 60.0
@@ -163,6 +164,12 @@ def analyze_step(win: StepWindow, ch: Channels, n_blades: int,
     mz_spec = welch_spectrum(mz, fs_dyn, f_rot, config.spectra) if mz.size else \
         welch_spectrum(np.zeros(0), 1.0, f_rot, config.spectra)
     regen = regenerative_check(fz_spec, mz_spec, f_rot, n_blades, config.regenerative)
+    if regen.index_dB is None and config.regenerative.harmonic_fallback and revolutions \
+            and revolutions >= 0.95 and fz.size and mz.size:
+        # too short for Welch averaging: one periodogram over the whole turns of the window
+        fz_spec, mz_spec = revolution_spectrum(fz, fs_dyn), revolution_spectrum(mz, fs_dyn)
+        regen = regenerative_check(fz_spec, mz_spec, f_rot, n_blades, config.regenerative,
+                                   harmonic=True)
     stick = stick_slip_severity(w_bot, _rate(t_bot), config.stick_slip.smoothing_s,
                                 config.stick_slip.threshold)
     whirl = whirl_indicators(ex, ey, _rate(t_ed), bot_mean or 0.0, config.whirl.min_radius_m,
@@ -194,6 +201,7 @@ def analyze_step(win: StepWindow, ch: Channels, n_blades: int,
         "regenerative": regen.to_dict(),
         "regenerative_index_dB": regen.index_dB,
         "regenerative_flagged": regen.flagged,
+        "regenerative_method": regen.method,
         "stick_slip_severity": stick.severity,
         "stick_slip": stick.stick_slip,
         "whirl": whirl.to_dict(),
