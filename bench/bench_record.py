@@ -73,7 +73,9 @@ def _value(name: str, t: float, rng: random.Random, sig: Any) -> float:
     return 0
 
 
-def rig_frames(db: Any, n_frames: int, rate_hz: float = TARGET_FRAMES_PER_S, seed: int = 0) -> list[can.Message]:
+def rig_frames(
+    db: Any, n_frames: int, rate_hz: float = TARGET_FRAMES_PER_S, seed: int = 0
+) -> list[can.Message]:
     """``n_frames`` frames of the rig's schedule, stamped at ``rate_hz`` frames per second."""
     rng = random.Random(seed)
     periodic = [m for m in db.messages if m.cycle_time]
@@ -96,8 +98,13 @@ def rig_frames(db: Any, n_frames: int, rate_hz: float = TARGET_FRAMES_PER_S, see
                     hi = sig.maximum if sig.maximum is not None else v
                     values[sig.name] = min(max(v, lo), hi)
             counters[m.frame_id] += 1
-            frames.append(can.Message(arbitration_id=m.frame_id, is_extended_id=False,
-                                      data=m.encode(values, strict=False)))
+            frames.append(
+                can.Message(
+                    arbitration_id=m.frame_id,
+                    is_extended_id=False,
+                    data=m.encode(values, strict=False),
+                )
+            )
     frames = frames[:n_frames]
     for i, msg in enumerate(frames):
         msg.timestamp = 1_700_000_000.0 + i / rate_hz
@@ -106,7 +113,9 @@ def rig_frames(db: Any, n_frames: int, rate_hz: float = TARGET_FRAMES_PER_S, see
 
 def _count_frames(path: Path) -> tuple[int, int]:
     with open_recording(path) as rec:
-        samples = sum(ch.messages for topic, ch in rec.channels.items() if topic.startswith("/devices/"))
+        samples = sum(
+            ch.messages for topic, ch in rec.channels.items() if topic.startswith("/devices/")
+        )
         return rec.frame_count(), samples
 
 
@@ -122,9 +131,17 @@ def bench_raw(frames: list[can.Message], path: Path) -> dict[str, Any]:
     dt = time.perf_counter() - t0
     cpu = time.process_time() - c0
     written, _ = _count_frames(path)
-    return {"frames": len(frames), "written": written, "lost": len(frames) - written, "s": dt,
-            "frames_per_s": len(frames) / dt, "cpu_s": cpu, "frames_per_cpu_s": len(frames) / cpu,
-            "feed_s": t_fed - t0, "bytes": path.stat().st_size}
+    return {
+        "frames": len(frames),
+        "written": written,
+        "lost": len(frames) - written,
+        "s": dt,
+        "frames_per_s": len(frames) / dt,
+        "cpu_s": cpu,
+        "frames_per_cpu_s": len(frames) / cpu,
+        "feed_s": t_fed - t0,
+        "bytes": path.stat().st_size,
+    }
 
 
 def _decoding_recorder(path: Path, db: Any, rig_raw: dict[str, Any]) -> tuple[Recorder, DriverSet]:
@@ -134,7 +151,9 @@ def _decoding_recorder(path: Path, db: Any, rig_raw: dict[str, Any]) -> tuple[Re
     return rec, drivers
 
 
-def bench_decoded(frames: list[can.Message], path: Path, db: Any, rig_raw: dict[str, Any]) -> dict[str, Any]:
+def bench_decoded(
+    frames: list[can.Message], path: Path, db: Any, rig_raw: dict[str, Any]
+) -> dict[str, Any]:
     c0 = time.process_time()
     t0 = time.perf_counter()
     rec, drivers = _decoding_recorder(path, db, rig_raw)
@@ -147,13 +166,24 @@ def bench_decoded(frames: list[can.Message], path: Path, db: Any, rig_raw: dict[
     dt = time.perf_counter() - t0
     cpu = time.process_time() - c0
     written, samples = _count_frames(path)
-    return {"frames": len(frames), "written": written, "lost": len(frames) - written,
-            "samples": samples, "samples_published": rec.stats.samples, "s": dt,
-            "frames_per_s": len(frames) / dt, "cpu_s": cpu, "frames_per_cpu_s": len(frames) / cpu,
-            "feed_s": t_fed - t0, "bytes": path.stat().st_size}
+    return {
+        "frames": len(frames),
+        "written": written,
+        "lost": len(frames) - written,
+        "samples": samples,
+        "samples_published": rec.stats.samples,
+        "s": dt,
+        "frames_per_s": len(frames) / dt,
+        "cpu_s": cpu,
+        "frames_per_cpu_s": len(frames) / cpu,
+        "feed_s": t_fed - t0,
+        "bytes": path.stat().st_size,
+    }
 
 
-def bench_drivers_only(frames: list[can.Message], db: Any, rig_raw: dict[str, Any]) -> tuple[float, float]:
+def bench_drivers_only(
+    frames: list[can.Message], db: Any, rig_raw: dict[str, Any]
+) -> tuple[float, float]:
     drivers = DriverSet.from_config(None, db, rig_raw)
     on = drivers.on_message_received
     c0 = time.process_time()
@@ -163,8 +193,13 @@ def bench_drivers_only(frames: list[can.Message], db: Any, rig_raw: dict[str, An
     return time.perf_counter() - t0, time.process_time() - c0
 
 
-def bench_paced(frames: list[can.Message], path: Path, db: Any, rig_raw: dict[str, Any],
-                rate_hz: float = TARGET_FRAMES_PER_S) -> dict[str, Any]:
+def bench_paced(
+    frames: list[can.Message],
+    path: Path,
+    db: Any,
+    rig_raw: dict[str, Any],
+    rate_hz: float = TARGET_FRAMES_PER_S,
+) -> dict[str, Any]:
     """Frames handed over on the wall-clock schedule of ``rate_hz`` (in 1 ms slices)."""
     rec, drivers = _decoding_recorder(path, db, rig_raw)
     to_drivers, to_recorder = drivers.on_message_received, rec.on_message_received
@@ -185,10 +220,17 @@ def bench_paced(frames: list[can.Message], path: Path, db: Any, rig_raw: dict[st
     rec.close()
     total = time.perf_counter() - start
     written, samples = _count_frames(path)
-    return {"frames": len(frames), "written": written, "lost": len(frames) - written,
-            "samples": samples, "schedule_s": len(frames) / rate_hz, "fed_s": fed,
-            "worst_lag_s": worst_lag, "close_s": total - fed,
-            "backlog_max_frames": rec.stats.backlog_max}
+    return {
+        "frames": len(frames),
+        "written": written,
+        "lost": len(frames) - written,
+        "samples": samples,
+        "schedule_s": len(frames) / rate_hz,
+        "fed_s": fed,
+        "worst_lag_s": worst_lag,
+        "close_s": total - fed,
+        "backlog_max_frames": rec.stats.backlog_max,
+    }
 
 
 def bench_blf(frames: list[can.Message], path: Path) -> dict[str, Any]:
@@ -201,8 +243,14 @@ def bench_blf(frames: list[can.Message], path: Path) -> dict[str, Any]:
     logger.stop()
     dt = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    return {"frames": len(frames), "s": dt, "frames_per_s": len(frames) / dt, "cpu_s": cpu,
-            "frames_per_cpu_s": len(frames) / cpu, "bytes": path.stat().st_size}
+    return {
+        "frames": len(frames),
+        "s": dt,
+        "frames_per_s": len(frames) / dt,
+        "cpu_s": cpu,
+        "frames_per_cpu_s": len(frames) / cpu,
+        "bytes": path.stat().st_size,
+    }
 
 
 def candump_bytes(frames: list[can.Message], path: Path) -> int:
@@ -230,38 +278,75 @@ def main(argv: list[str] | None = None) -> int:
         raw = bench_raw(frames, d / "raw.mcap")
         decoded = bench_decoded(frames, d / "decoded.mcap", db, cfg.raw)
         drivers_s, drivers_cpu = bench_drivers_only(frames, db, cfg.raw)
-        paced = bench_paced(frames[: int(args.paced_s * TARGET_FRAMES_PER_S)], d / "paced.mcap", db, cfg.raw)
+        paced = bench_paced(
+            frames[: int(args.paced_s * TARGET_FRAMES_PER_S)], d / "paced.mcap", db, cfg.raw
+        )
         blf = bench_blf(frames, d / "frames.blf")
         log_bytes = candump_bytes(frames, d / "frames.log")
     n = len(frames)
     result = {
-        "frames": n, "generation_s": gen_s, "target_frames_per_s": TARGET_FRAMES_PER_S,
-        "recorder_raw": raw, "recorder_raw_decoded": decoded,
-        "drivers_only_frames_per_s": n / drivers_s, "drivers_only_frames_per_cpu_s": n / drivers_cpu,
-        "load_average_1min": os.getloadavg()[0], "paced_90k": paced, "can_logger_blf": blf,
-        "bytes_per_frame": {"mcap_raw": raw["bytes"] / n, "mcap_raw_decoded": decoded["bytes"] / n,
-                            "blf": blf["bytes"] / n, "candump_log": log_bytes / n},
+        "frames": n,
+        "generation_s": gen_s,
+        "target_frames_per_s": TARGET_FRAMES_PER_S,
+        "recorder_raw": raw,
+        "recorder_raw_decoded": decoded,
+        "drivers_only_frames_per_s": n / drivers_s,
+        "drivers_only_frames_per_cpu_s": n / drivers_cpu,
+        "load_average_1min": os.getloadavg()[0],
+        "paced_90k": paced,
+        "can_logger_blf": blf,
+        "bytes_per_frame": {
+            "mcap_raw": raw["bytes"] / n,
+            "mcap_raw_decoded": decoded["bytes"] / n,
+            "blf": blf["bytes"] / n,
+            "candump_log": log_bytes / n,
+        },
     }
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         bpf = result["bytes_per_frame"]
+        load = result["load_average_1min"]
+
+        def rate(label: str, r: dict[str, Any], extra: str = "") -> None:
+            print(
+                f"  {label:<24}{r['frames_per_s']:>10,.0f} frames/s "
+                f"{r['frames_per_cpu_s']:>10,.0f} /CPU s  ({r['s']:.2f} s{extra})"
+            )
+
         print(f"{n} rig frames (bus mix, noisy signals), target {TARGET_FRAMES_PER_S} frames/s")
-        print(f"(load average {result['load_average_1min']:.1f} on {os.cpu_count()} cores; frames per wall s, "
-              "and per CPU s of this process)")
-        print(f"  recorder, raw only        {raw['frames_per_s']:>10,.0f} frames/s  {raw['frames_per_cpu_s']:>10,.0f} /CPU s  "
-              f"({raw['s']:.2f} s, lost {raw['lost']})")
-        print(f"  recorder, raw + decoded   {decoded['frames_per_s']:>10,.0f} frames/s  {decoded['frames_per_cpu_s']:>10,.0f} /CPU s  "
-              f"({decoded['s']:.2f} s, lost {decoded['lost']}, {decoded['samples']} samples)")
-        print(f"    drivers alone           {result['drivers_only_frames_per_s']:>10,.0f} frames/s  "
-              f"{result['drivers_only_frames_per_cpu_s']:>10,.0f} /CPU s")
-        print(f"  paced at 90k frames/s     {paced['frames']} frames in {paced['fed_s']:.2f} s for a {paced['schedule_s']:.2f} s schedule, "
-              f"worst lag {paced['worst_lag_s'] * 1e3:.1f} ms, backlog max {paced['backlog_max_frames']}, lost {paced['lost']}")
-        print(f"  can.Logger -> BLF         {blf['frames_per_s']:>10,.0f} frames/s  {blf['frames_per_cpu_s']:>10,.0f} /CPU s  ({blf['s']:.2f} s)")
-        print(f"  bytes/frame: MCAP raw {bpf['mcap_raw']:.2f}, MCAP raw+decoded {bpf['mcap_raw_decoded']:.2f}, "
-              f"BLF {bpf['blf']:.2f}, candump .log {bpf['candump_log']:.2f}")
-    ok = (raw["lost"] == 0 and decoded["lost"] == 0 and paced["lost"] == 0
-          and max(decoded["frames_per_s"], decoded["frames_per_cpu_s"]) >= TARGET_FRAMES_PER_S)
+        print(
+            f"(load average {load:.1f} on {os.cpu_count()} cores; frames per wall s and per "
+            "CPU s of this process)"
+        )
+        rate("recorder, raw only", raw, f", lost {raw['lost']}")
+        rate(
+            "recorder, raw + decoded",
+            decoded,
+            f", lost {decoded['lost']}, {decoded['samples']} samples",
+        )
+        print(
+            f"  {'  drivers alone':<24}{result['drivers_only_frames_per_s']:>10,.0f} frames/s "
+            f"{result['drivers_only_frames_per_cpu_s']:>10,.0f} /CPU s"
+        )
+        rate("can.Logger -> BLF", blf)
+        print(
+            f"  paced at 90k frames/s: {paced['frames']} frames fed in {paced['fed_s']:.2f} s "
+            f"for a {paced['schedule_s']:.2f} s schedule, worst lag "
+            f"{paced['worst_lag_s'] * 1e3:.1f} ms, backlog max {paced['backlog_max_frames']}, "
+            f"lost {paced['lost']}"
+        )
+        print(
+            f"  bytes/frame: MCAP raw {bpf['mcap_raw']:.2f}, MCAP raw+decoded "
+            f"{bpf['mcap_raw_decoded']:.2f}, BLF {bpf['blf']:.2f}, "
+            f"candump .log {bpf['candump_log']:.2f}"
+        )
+    ok = (
+        raw["lost"] == 0
+        and decoded["lost"] == 0
+        and paced["lost"] == 0
+        and max(decoded["frames_per_s"], decoded["frames_per_cpu_s"]) >= TARGET_FRAMES_PER_S
+    )
     return 0 if ok else 1
 
 

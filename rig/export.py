@@ -80,7 +80,7 @@ def export_csv(
             if missing:
                 raise RecordingError(
                     f"{path}: no channel {', '.join(missing)} (devices: "
-                    f"{', '.join(t[len(DEVICE_TOPIC_PREFIX):] for t in topics) or 'none'})"
+                    f"{', '.join(t[len(DEVICE_TOPIC_PREFIX) :] for t in topics) or 'none'})"
                 )
             topics = wanted
         if not topics:
@@ -97,11 +97,15 @@ def export_csv(
             writer = csv.writer(f)
             writer.writerow(["device", "log_time_s", *columns])
             for topic in topics:
-                device = topic[len(DEVICE_TOPIC_PREFIX):]
+                device = topic[len(DEVICE_TOPIC_PREFIX) :]
                 n = 0
                 for times, batch in rec.message_batches(topic):
                     rows = [
-                        [device, repr(t / 1e9), *("" if (v := m.get(c)) is None else v for c in columns)]
+                        [
+                            device,
+                            repr(t / 1e9),
+                            *("" if (v := m.get(c)) is None else v for c in columns),
+                        ]
                         for t, m in zip(times, batch)
                     ]
                     writer.writerows(rows)

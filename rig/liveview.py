@@ -58,7 +58,10 @@ TIMELINE = "time"
 SERIES: dict[str, tuple[tuple[str, str, float], ...]] = {
     "top_encoder": (("speed/top", "speed_rad_s", RPM_PER_RAD_S),),
     "bottom_encoder": (("speed/bottom", "speed_rad_s", RPM_PER_RAD_S),),
-    "motor": (("speed/motor", "speed_rad_s", RPM_PER_RAD_S), ("load/motor_torque", "torque_Nm", 1.0)),
+    "motor": (
+        ("speed/motor", "speed_rad_s", RPM_PER_RAD_S),
+        ("load/motor_torque", "torque_Nm", 1.0),
+    ),
     "dynamometer": (("load/tob", "mz_Nm", 1.0), ("load/wob", "fz_N", 1e-3)),
     "lvdt": (("spindle/position", "position_m", 1e3),),
 }
@@ -81,8 +84,18 @@ _STYLE: dict[str, tuple[str, tuple[int, int, int]]] = {
     "spindle/rop": ("ROP (m/h)", (255, 127, 14)),
     "speed/command": ("commanded speed (rpm)", (0, 0, 0)),
 }
-_STACK_COLOURS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-                  (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+_STACK_COLOURS = [
+    (31, 119, 180),
+    (255, 127, 14),
+    (44, 160, 44),
+    (214, 39, 40),
+    (148, 103, 189),
+    (140, 86, 75),
+    (227, 119, 194),
+    (127, 127, 127),
+    (188, 189, 34),
+    (23, 190, 207),
+]
 
 
 def has_display() -> bool:
@@ -112,11 +125,14 @@ def blueprint() -> Any:
             rrb.Horizontal(
                 rrb.TimeSeriesView(name="Spindle position (mm)", origin="/spindle/position"),
                 rrb.TimeSeriesView(name="ROP (m/h)", origin="/spindle/rop"),
-                rrb.Spatial2DView(name="BHA orbit x-y (mm), last 2 s", origin="/orbit",
-                                  time_ranges=orbit_range),
+                rrb.Spatial2DView(
+                    name="BHA orbit x-y (mm), last 2 s", origin="/orbit", time_ranges=orbit_range
+                ),
             ),
             rrb.Horizontal(
-                rrb.Spatial2DView(name="TOB (N m, up) vs bottom speed (rpm)", origin=f"/{CURVES_ORIGIN}"),
+                rrb.Spatial2DView(
+                    name="TOB (N m, up) vs bottom speed (rpm)", origin=f"/{CURVES_ORIGIN}"
+                ),
                 rrb.TextLogView(name="Events", origin=f"/{EVENTS_ENTITY}"),
             ),
         ),
@@ -188,7 +204,9 @@ class LiveView:
 
             self._rr = rr
             self._rec = rr.RecordingStream(application_id, recording_id=str(uuid.uuid4()))
-            self._rec.send_recording_name(name) if hasattr(self._rec, "send_recording_name") else None
+            self._rec.send_recording_name(name) if hasattr(
+                self._rec, "send_recording_name"
+            ) else None
             self._open_sink(sink, rrd_path, grpc_port, web_port)
             self._log_static()
         except Exception as err:  # noqa: BLE001 - a view failure never stops a run
@@ -213,7 +231,9 @@ class LiveView:
         elif sink == "none":
             self.enabled = False
         else:
-            raise ValueError(f"unknown live-view sink {sink!r} (expected auto, spawn, rrd, serve, none)")
+            raise ValueError(
+                f"unknown live-view sink {sink!r} (expected auto, spawn, rrd, serve, none)"
+            )
 
     def _start_server(self, grpc_port: int, web_port: int) -> str:
         """A ``rerun --serve-web --bind 127.0.0.1`` server in its own process group (the
@@ -221,21 +241,39 @@ class LiveView:
         whole), once its gRPC port accepts connections."""
         exe = _rerun_executable()
         self._server = subprocess.Popen(
-            [exe, "--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port),
-             "--web-viewer-port", str(web_port), "--server-memory-limit", "1GiB"],
-            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+            [
+                exe,
+                "--serve-web",
+                "--bind",
+                "127.0.0.1",
+                "--port",
+                str(grpc_port),
+                "--web-viewer-port",
+                str(web_port),
+                "--server-memory-limit",
+                "1GiB",
+            ],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
             start_new_session=True,
         )
         deadline = time.monotonic() + 20.0
         while not _port_open(grpc_port):
             if self._server.poll() is not None:
-                raise RuntimeError(f"the rerun server exited at once (code {self._server.returncode}); "
-                                   f"is port {grpc_port} or {web_port} in use?")
+                raise RuntimeError(
+                    f"the rerun server exited at once (code {self._server.returncode}); "
+                    f"is port {grpc_port} or {web_port} in use?"
+                )
             if time.monotonic() > deadline:
                 self._stop_server()
-                raise RuntimeError(f"the rerun server did not listen on 127.0.0.1:{grpc_port} within 20 s")
+                raise RuntimeError(
+                    f"the rerun server did not listen on 127.0.0.1:{grpc_port} within 20 s"
+                )
             time.sleep(0.1)
-        self.web_url = f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+        self.web_url = (
+            f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc_port}%2Fproxy"
+        )
         return f"rerun+http://127.0.0.1:{grpc_port}/proxy"
 
     def _stop_server(self) -> None:
@@ -322,7 +360,11 @@ class LiveView:
         hist.append((t, position_m))
         while hist and hist[0][0] < t - ROP_WINDOW_S:
             hist.popleft()
-        if t >= self._rop_next_t and len(hist) > 1 and hist[-1][0] - hist[0][0] > 0.5 * ROP_WINDOW_S:
+        if (
+            t >= self._rop_next_t
+            and len(hist) > 1
+            and hist[-1][0] - hist[0][0] > 0.5 * ROP_WINDOW_S
+        ):
             self._rop_next_t = t + max(self._min_dt, 0.05)
             (t0, p0), (t1, p1) = hist[0], hist[-1]
             series = self._series.get(ROP_ENTITY)
@@ -349,7 +391,12 @@ class LiveView:
     flush = send  # the runner's sink API: flush() at step boundaries
 
     # -- columns (live and replay) -----------------------------------------------------------
-    def columns(self, entity: str, times_s: Sequence[float] | np.ndarray, values: Sequence[float] | np.ndarray) -> None:
+    def columns(
+        self,
+        entity: str,
+        times_s: Sequence[float] | np.ndarray,
+        values: Sequence[float] | np.ndarray,
+    ) -> None:
         """A scalar series as one ``send_columns`` call (display units)."""
         if not self.enabled or len(times_s) == 0:
             return
@@ -364,18 +411,26 @@ class LiveView:
         except Exception as err:  # noqa: BLE001
             self._fail(err)
 
-    def orbit(self, times_s: Sequence[float] | np.ndarray, x_mm: Sequence[float] | np.ndarray,
-              y_mm: Sequence[float] | np.ndarray) -> None:
+    def orbit(
+        self,
+        times_s: Sequence[float] | np.ndarray,
+        x_mm: Sequence[float] | np.ndarray,
+        y_mm: Sequence[float] | np.ndarray,
+    ) -> None:
         """BHA lateral positions (mm), one point per time."""
         if not self.enabled or len(times_s) == 0:
             return
         rr = self._rr
         try:
-            xy = np.column_stack([np.asarray(x_mm, dtype=np.float32), np.asarray(y_mm, dtype=np.float32)])
+            xy = np.column_stack(
+                [np.asarray(x_mm, dtype=np.float32), np.asarray(y_mm, dtype=np.float32)]
+            )
             rr.send_columns(
                 ORBIT_ENTITY,
                 indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(times_s, dtype=np.float64))],
-                columns=rr.Points2D.columns(positions=xy, radii=np.full(len(xy), 0.01, dtype=np.float32)),
+                columns=rr.Points2D.columns(
+                    positions=xy, radii=np.full(len(xy), 0.01, dtype=np.float32)
+                ),
                 recording=self._rec,
             )
         except Exception as err:  # noqa: BLE001
@@ -427,10 +482,18 @@ class LiveView:
         index = list(self._curves).index(stack)
         colour = _STACK_COLOURS[index % len(_STACK_COLOURS)]
         entity = f"{CURVES_ORIGIN}/stack_{stack}"
-        label = f"stack {stack}" + (f" ({wob / 1e3:.2f} kN)" if isinstance(wob, (int, float)) else "")
-        self._rec.log(entity, rr.LineStrips2D([points], colors=[colour], labels=[label], radii=[0.05]))
-        self._rec.log(f"{entity}/points", rr.Points2D(points, colors=[colour], radii=[0.3],
-                                                      labels=[f"{-y:.1f}" for _, y in points]))
+        label = f"stack {stack}" + (
+            f" ({wob / 1e3:.2f} kN)" if isinstance(wob, (int, float)) else ""
+        )
+        self._rec.log(
+            entity, rr.LineStrips2D([points], colors=[colour], labels=[label], radii=[0.05])
+        )
+        self._rec.log(
+            f"{entity}/points",
+            rr.Points2D(
+                points, colors=[colour], radii=[0.3], labels=[f"{-y:.1f}" for _, y in points]
+            ),
+        )
 
     def close(self) -> None:
         """Send what is left and close the sink (the serve sink's server stops). Idempotent."""

@@ -106,7 +106,11 @@ _FLOAT_TYPE = ["number", "null"]  # null: a non-finite value (JSON has no NaN)
 
 
 def _json_type_of_annotation(annotation: Any) -> str:
-    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", str(annotation))
+    text = (
+        annotation
+        if isinstance(annotation, str)
+        else getattr(annotation, "__name__", str(annotation))
+    )
     text = text.replace(" ", "")
     base = text.replace("|None", "").replace("Optional[", "").rstrip("]")
     return {"float": "float", "int": "int", "bool": "bool", "str": "str"}.get(base, "any")
@@ -130,7 +134,6 @@ _SCHEMA_TYPES: dict[str, Any] = {
     "bool": "boolean",
     "str": "string",
 }
-
 
 
 def _plain(value: Any) -> Any:
@@ -161,10 +164,10 @@ class SampleEncoder:
     Dataclass samples get a precompiled ``%``-format over their fields: times (``t_s``,
     ``*_time_s``) with ``%.9f`` (ns), other floats with ``%.12g`` (12 significant digits:
     a relative rounding below 1e-12, far finer than any sensor, and no float noise digits to
-    spoil compression), ints with ``%d``, bools mapped to ``true``/``false``. One sum over the float fields checks
-    they are all finite; anything the fast path cannot express exactly (NaN, None, enums,
-    strings) falls back to ``json.dumps`` for that sample. Mapping samples always take
-    ``json.dumps``.
+    spoil compression), ints with ``%d``, bools mapped to ``true``/``false``. One sum over
+    the float fields checks they are all finite; anything the fast path cannot express
+    exactly (NaN, None, enums, strings) falls back to ``json.dumps`` for that sample.
+    Mapping samples always take ``json.dumps``.
     """
 
     def __init__(self, device: str, first: Any) -> None:
@@ -197,20 +200,28 @@ class SampleEncoder:
         if float_fields:
             picker = operator.itemgetter(*float_fields)
             self._floats = picker if len(float_fields) > 1 else (lambda v, p=picker: (p(v),))
-        self._time_index = next((self.names.index(n) for n in ("rx_time_s", "t_s") if n in self.names), None)
+        self._time_index = next(
+            (self.names.index(n) for n in ("rx_time_s", "t_s") if n in self.names), None
+        )
         specs = []
         for name, kind in zip(self.names, kinds):
             if kind == "float":
-                specs.append("%.9f" if name in _TIME_FIELDS or name.endswith("_time_s") else FLOAT_FORMAT)
+                specs.append(
+                    "%.9f" if name in _TIME_FIELDS or name.endswith("_time_s") else FLOAT_FORMAT
+                )
             else:
                 specs.append({"int": "%d", "bool": "%s"}.get(kind, "%s"))
         self._fast = self._getter is not None and all(k in ("float", "int", "bool") for k in kinds)
-        self._format = "{" + ",".join(f"{json.dumps(n)}:{spec}" for n, spec in zip(self.names, specs)) + "}"
+        self._format = (
+            "{" + ",".join(f"{json.dumps(n)}:{spec}" for n, spec in zip(self.names, specs)) + "}"
+        )
         cls_name = type(first).__name__
         self.schema: dict[str, Any] = {
             "$schema": "https://json-schema.org/draft/2020-12/schema",
             "title": f"{device} sample ({cls_name})",
-            "description": f"decoded samples of device {device}; SI units, each key carries its unit",
+            "description": (
+                f"decoded samples of device {device}; SI units, each key carries its unit"
+            ),
             "type": "object",
             "properties": {
                 n: _property(n, _SCHEMA_TYPES.get(k, {}) if k != "any" else None)
@@ -245,7 +256,9 @@ class SampleEncoder:
                     return (self._format % values).encode(), t
             except (TypeError, ValueError):
                 pass
-            return json.dumps(self.to_dict(sample), separators=(",", ":")).encode(), _time_or_none(t)
+            return json.dumps(self.to_dict(sample), separators=(",", ":")).encode(), _time_or_none(
+                t
+            )
         plain = self.to_dict(sample)
         t = plain.get("rx_time_s", plain.get("t_s"))
         return json.dumps(plain, separators=(",", ":")).encode(), _time_or_none(t)
@@ -268,7 +281,11 @@ def _fast_message_index_class() -> type:
             stream.start_record(Opcode.MESSAGE_INDEX)
             stream.write2(self.channel_id)
             stream.write4(len(self.records) * 16)
-            stream.write(struct.pack(f"<{2 * len(self.records)}Q", *itertools.chain.from_iterable(self.records)))
+            stream.write(
+                struct.pack(
+                    f"<{2 * len(self.records)}Q", *itertools.chain.from_iterable(self.records)
+                )
+            )
             stream.finish_record()
 
     return FastMessageIndex
@@ -299,13 +316,19 @@ class _ChunkAppender:
             from mcap.writer import IndexType
 
             self._index_messages = bool(writer._Writer__index_types & IndexType.MESSAGE)
-            _ = (self._builder.message_indices, self._builder.num_messages,
-                 self._stats.channel_message_counts, self._stats.message_count)
+            _ = (
+                self._builder.message_indices,
+                self._builder.num_messages,
+                self._stats.channel_message_counts,
+                self._stats.message_count,
+            )
             self.fast = self._builder is not None
         except (AttributeError, ImportError, TypeError):
             self.fast = False
 
-    def add(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0) -> None:
+    def add(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+    ) -> None:
         if not self.fast:
             self._writer.add_message(channel_id, log_time, data, publish_time, sequence)
             return
@@ -330,10 +353,14 @@ class _ChunkAppender:
         if self._index_messages:
             index = builder.message_indices.get(channel_id)
             if not index:
-                index = builder.message_indices[channel_id] = self._index_type(channel_id=channel_id, records=[])
+                index = builder.message_indices[channel_id] = self._index_type(
+                    channel_id=channel_id, records=[]
+                )
             index.records.append((log_time, offset))
         builder.num_messages += 1
-        buffer.write(self._HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time))
+        buffer.write(
+            self._HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time)
+        )
         buffer.write(data)
         if offset + 31 + len(data) > self._chunk_size:
             self._finalize()
@@ -397,7 +424,10 @@ def git_commit(path: str | os.PathLike[str] | None = None) -> str:
             return "unknown"
         dirty = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=where, capture_output=True, text=True, timeout=5,
+            cwd=where,
+            capture_output=True,
+            text=True,
+            timeout=5,
         )
         return commit.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
     except (OSError, subprocess.SubprocessError):
@@ -410,8 +440,12 @@ def software_metadata() -> dict[str, str]:
 
     from rig import __version__
 
-    out = {"package": "aberdeen-rig", "version": __version__, "git_commit": git_commit(),
-           "python": platform.python_version()}
+    out = {
+        "package": "aberdeen-rig",
+        "version": __version__,
+        "git_commit": git_commit(),
+        "python": platform.python_version(),
+    }
     for dist in ("python-can", "cantools", "mcap", "rerun-sdk", "numpy"):
         try:
             out[dist] = version(dist)
@@ -452,8 +486,13 @@ def _metadata_value(value: Any) -> str:
     return json.dumps(_plain(value))
 
 
-_MEDIA_TYPES = {".yaml": "application/yaml", ".yml": "application/yaml", ".dbc": "text/plain",
-                ".json": "application/json", ".txt": "text/plain"}
+_MEDIA_TYPES = {
+    ".yaml": "application/yaml",
+    ".yml": "application/yaml",
+    ".dbc": "text/plain",
+    ".json": "application/json",
+    ".txt": "text/plain",
+}
 
 _open_recorders: "weakref.WeakSet[Recorder]" = weakref.WeakSet()
 
@@ -503,7 +542,9 @@ class Recorder(can.Listener):
         path: str | os.PathLike[str],
         *,
         metadata: Mapping[str, Mapping[str, Any]] | None = None,
-        attachments: Mapping[str, str | os.PathLike[str] | bytes] | Iterable[str | os.PathLike[str]] | None = None,
+        attachments: Mapping[str, str | os.PathLike[str] | bytes]
+        | Iterable[str | os.PathLike[str]]
+        | None = None,
         flush_interval_s: float = 1.0,
         chunk_size: int = 2 * 1024 * 1024,
     ) -> None:
@@ -527,12 +568,18 @@ class Recorder(can.Listener):
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._file = open(self.path, "wb")
         except OSError as err:
-            raise RecordingError(f"{self.path}: cannot create the recording ({err.strerror})") from err
+            raise RecordingError(
+                f"{self.path}: cannot create the recording ({err.strerror})"
+            ) from err
         # All the MCAP indexes, message indexes included (16 bytes a message, uncompressed,
         # about a third of the file): readers then seek to one channel's messages (the raw
         # frames for replay and analysis) without walking the decoded samples.
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD,
-                              index_types=IndexType.ALL)
+        self._writer = Writer(
+            self._file,
+            chunk_size=chunk_size,
+            compression=CompressionType.ZSTD,
+            index_types=IndexType.ALL,
+        )
         self._writer.start(profile="", library="aberdeen-rig recorder")
         self._append = _ChunkAppender(self._writer).add
         meta = {name: dict(values) for name, values in (metadata or {}).items()}
@@ -547,13 +594,17 @@ class Recorder(can.Listener):
             RAW_SCHEMA_NAME, RAW_SCHEMA_ENCODING, json.dumps(RAW_SCHEMA, indent=1).encode()
         )
         self._raw_channel = self._writer.register_channel(
-            RAW_TOPIC, RAW_MESSAGE_ENCODING, raw_schema,
+            RAW_TOPIC,
+            RAW_MESSAGE_ENCODING,
+            raw_schema,
             {"struct": FRAME_STRUCT.format, "record_size": str(FRAME_SIZE)},
         )
         self._events_channel = self._json_channel(EVENTS_TOPIC, "aberdeen.RunEvent", EVENT_SCHEMA)
         self._steps_channel = self._json_channel(STEPS_TOPIC, "aberdeen.StepResult", STEP_SCHEMA)
         self._writer.flush()
-        self._thread = threading.Thread(target=self._run, name=f"recorder {self.path.name}", daemon=True)
+        self._thread = threading.Thread(
+            target=self._run, name=f"recorder {self.path.name}", daemon=True
+        )
         self._thread.start()
         _open_recorders.add(self)
 
@@ -561,8 +612,10 @@ class Recorder(can.Listener):
     def _attachment_items(attachments: Any) -> list[tuple[str, bytes]]:
         if not attachments:
             return []
-        items = attachments.items() if isinstance(attachments, Mapping) else (
-            (Path(p).name, p) for p in attachments
+        items = (
+            attachments.items()
+            if isinstance(attachments, Mapping)
+            else ((Path(p).name, p) for p in attachments)
         )
         out = []
         for name, source in items:
@@ -572,7 +625,9 @@ class Recorder(can.Listener):
             try:
                 out.append((str(name), Path(source).read_bytes()))
             except OSError as err:
-                raise RecordingError(f"{source}: cannot attach to the recording ({err.strerror})") from err
+                raise RecordingError(
+                    f"{source}: cannot attach to the recording ({err.strerror})"
+                ) from err
         return out
 
     def _json_channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
@@ -612,7 +667,8 @@ class Recorder(can.Listener):
             driver.subscribe(self.sample_callback(device))
 
     def event(self, kind: str, t_s: float | None = None, **fields: Any) -> None:
-        """Queue one run event ``{"kind", "t_s", ...}`` (``t_s`` defaults to the latest frame time)."""
+        """Queue one run event ``{"kind", "t_s", ...}`` (``t_s``: the latest frame's time if
+        not given)."""
         self._check_alive()
         self._items.append(("e", kind, t_s, fields))
         if kind in ("step_done", "run_ended", "interlock_tripped", "checkpoint"):
@@ -638,7 +694,9 @@ class Recorder(can.Listener):
         self._wake.set()
         if not done.wait(timeout_s):
             self._check_alive()
-            raise RecordingError(f"{self.path}: flushing the recording took longer than {timeout_s} s")
+            raise RecordingError(
+                f"{self.path}: flushing the recording took longer than {timeout_s} s"
+            )
         self._check_alive()
 
     @property
@@ -648,7 +706,9 @@ class Recorder(can.Listener):
 
     def _check_alive(self) -> None:
         if self._failure is not None:
-            raise RecordingError(f"{self.path}: the recorder stopped: {self._failure}") from self._failure
+            raise RecordingError(
+                f"{self.path}: the recorder stopped: {self._failure}"
+            ) from self._failure
         if self._closed:
             raise RecordingError(f"{self.path}: the recording is already closed")
 
@@ -663,7 +723,9 @@ class Recorder(can.Listener):
         self._thread.join()
         _open_recorders.discard(self)
         if self._failure is not None:
-            raise RecordingError(f"{self.path}: the recorder failed: {self._failure}") from self._failure
+            raise RecordingError(
+                f"{self.path}: the recorder failed: {self._failure}"
+            ) from self._failure
 
     stop = close  # can.Listener API
 
@@ -722,7 +784,9 @@ class Recorder(can.Listener):
                 self._write_json(self._steps_channel, item[1], self._result_time_ns(item[1]))
                 self.stats.steps += 1
             elif tag == "m":
-                self._writer.add_metadata(item[1], {str(k): _metadata_value(v) for k, v in item[2].items()})
+                self._writer.add_metadata(
+                    item[1], {str(k): _metadata_value(v) for k, v in item[2].items()}
+                )
             elif tag == "f":
                 self._write_frames(len(self._frames))
                 self._write_samples()
@@ -747,7 +811,12 @@ class Recorder(can.Listener):
                 if len(data) > 8:
                     self.stats.unsupported_frames += 1
                     continue
-                flags = m.is_extended_id | (m.is_remote_frame << 1) | (m.is_error_frame << 2) | (m.is_rx << 6)
+                flags = (
+                    m.is_extended_id
+                    | (m.is_remote_frame << 1)
+                    | (m.is_error_frame << 2)
+                    | (m.is_rx << 6)
+                )
                 if m.is_fd:
                     flags |= fd_flag | (m.bitrate_switch << 4) | (m.error_state_indicator << 5)
                 pack_into(buf, offset, m.timestamp, m.arbitration_id, flags, m.dlc, data)
@@ -761,8 +830,13 @@ class Recorder(can.Listener):
             written = offset // FRAME_SIZE
             self.stats.frames += written
             self.stats.frame_batches += 1
-            add(self._raw_channel, _ns(first), bytes(buf[:offset]) if offset < len(buf) else bytes(buf),
-                _ns(last), self.stats.frame_batches)
+            add(
+                self._raw_channel,
+                _ns(first),
+                bytes(buf[:offset]) if offset < len(buf) else bytes(buf),
+                _ns(last),
+                self.stats.frame_batches,
+            )
 
     def _encoder(self, device: str, sample: Any) -> tuple[int, SampleEncoder]:
         key = (device, type(sample))
@@ -856,14 +930,17 @@ def record_session(
             "mode": getattr(session, "mode", ""),
             "devices": list(config.devices),
         },
-        "session": session_metadata(bus=session.spec, operator_name=operator_name, bit=bit,
-                                    rock=rock, notes=notes),
+        "session": session_metadata(
+            bus=session.spec, operator_name=operator_name, bit=bit, rock=rock, notes=notes
+        ),
         "software": software_metadata(),
     }
     if protocol is not None:
         metadata["protocol"] = protocol
-    files: dict[str, str | os.PathLike[str]] = {Path(config.path).name: config.path,
-                                               Path(config.dbc_path).name: config.dbc_path}
+    files: dict[str, str | os.PathLike[str]] = {
+        Path(config.path).name: config.path,
+        Path(config.dbc_path).name: config.dbc_path,
+    }
     for extra in attachments:
         files.setdefault(Path(extra).name, extra)
     recorder = Recorder(path, metadata=metadata, attachments=files, **recorder_kwargs)

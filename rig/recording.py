@@ -180,8 +180,7 @@ class RecordingReader:
             head = self._file.read(8)
             if head != b"\x89MCAP0\r\n":
                 raise RecordingError(
-                    f"{self.path}: not an MCAP file (expected the MCAP magic, "
-                    f"found {head[:8]!r})"
+                    f"{self.path}: not an MCAP file (expected the MCAP magic, found {head[:8]!r})"
                 )
             self._file.seek(0)
             self._reader = SeekingReader(self._file)
@@ -233,7 +232,8 @@ class RecordingReader:
             return self.channels[topic]
         except KeyError:
             raise RecordingError(
-                f"{self.path}: no channel {topic!r} (channels: {', '.join(sorted(self.channels)) or 'none'})"
+                f"{self.path}: no channel {topic!r} "
+                f"(channels: {', '.join(sorted(self.channels)) or 'none'})"
             ) from None
 
     def _read_chunk_data(self, chunk_index: Any) -> bytes:
@@ -243,13 +243,17 @@ class RecordingReader:
         stream.seek(chunk_index.chunk_start_offset + 9)
         head = stream.read(8 + 8 + 8 + 4 + 4)
         if len(head) < 32:
-            raise RecordingError(f"{self.path}: chunk at {chunk_index.chunk_start_offset} is cut short")
+            raise RecordingError(
+                f"{self.path}: chunk at {chunk_index.chunk_start_offset} is cut short"
+            )
         _, _, uncompressed_size, _, comp_len = struct.unpack("<QQQII", head)
         compression = stream.read(comp_len).decode()
         (data_len,) = struct.unpack("<Q", stream.read(8))
         data = stream.read(data_len)
         if len(data) != data_len:
-            raise RecordingError(f"{self.path}: chunk at {chunk_index.chunk_start_offset} is cut short")
+            raise RecordingError(
+                f"{self.path}: chunk at {chunk_index.chunk_start_offset} is cut short"
+            )
         if compression == "zstd":
             return zstandard.ZstdDecompressor().decompress(data, max_output_size=uncompressed_size)
         if compression == "":
@@ -275,7 +279,9 @@ class RecordingReader:
         pairs = struct.unpack_from(f"<{records_len // 8}Q", body, 6)
         return sorted(pairs[1::2])
 
-    def _chunk_messages(self, chunk_index: Any, channel_ids: frozenset[int]) -> Iterator[tuple[int, int, int, bytes]]:
+    def _chunk_messages(
+        self, chunk_index: Any, channel_ids: frozenset[int]
+    ) -> Iterator[tuple[int, int, int, bytes]]:
         """``(channel_id, log_time, publish_time, payload)`` of the wanted channels in one chunk,
         in record order.
 
@@ -284,7 +290,9 @@ class RecordingReader:
         """
         unpack = _MESSAGE_HEADER.unpack_from
         if chunk_index.message_index_offsets:
-            offsets = sorted(o for cid in channel_ids for o in self._message_offsets(chunk_index, cid))
+            offsets = sorted(
+                o for cid in channel_ids for o in self._message_offsets(chunk_index, cid)
+            )
             if not offsets:
                 return
             data = self._read_chunk_data(chunk_index)
@@ -307,7 +315,9 @@ class RecordingReader:
         except struct.error:
             off = -1
         if off != end:
-            raise RecordingError(f"{self.path}: chunk at byte {chunk_index.chunk_start_offset} is damaged")
+            raise RecordingError(
+                f"{self.path}: chunk at byte {chunk_index.chunk_start_offset} is damaged"
+            )
 
     def iter_topics(
         self, topics: Iterable[str], start_ns: int | None = None, end_ns: int | None = None
@@ -322,7 +332,9 @@ class RecordingReader:
         by_id = {self._channel(t).id: t for t in topics}
         ids = frozenset(by_id)
         for chunk_index in self._chunks:
-            if chunk_index.message_index_offsets and ids.isdisjoint(chunk_index.message_index_offsets):
+            if chunk_index.message_index_offsets and ids.isdisjoint(
+                chunk_index.message_index_offsets
+            ):
                 continue
             if end_ns is not None and chunk_index.message_start_time > end_ns:
                 continue
@@ -334,14 +346,18 @@ class RecordingReader:
     def iter_raw(
         self, topic: str, start_ns: int | None = None, end_ns: int | None = None
     ) -> Iterator[tuple[int, int, bytes]]:
-        """``(log_time_ns, publish_time_ns, payload)`` of every message on ``topic``, in file order."""
+        """``(log_time_ns, publish_time_ns, payload)`` of every message on ``topic``, in file
+        order."""
         for _topic, log_time, publish_time, payload in self.iter_topics((topic,), start_ns, end_ns):
             yield log_time, publish_time, payload
 
     # -- frames ---------------------------------------------------------------------------
     def _check_raw_channel(self) -> ChannelInfo:
         channel = self._channel(RAW_TOPIC)
-        if channel.schema_name != RAW_SCHEMA_NAME or channel.message_encoding != RAW_MESSAGE_ENCODING:
+        if (
+            channel.schema_name != RAW_SCHEMA_NAME
+            or channel.message_encoding != RAW_MESSAGE_ENCODING
+        ):
             raise RecordingError(
                 f"{self.path}: channel {RAW_TOPIC}: expected schema {RAW_SCHEMA_NAME!r} with "
                 f"encoding {RAW_MESSAGE_ENCODING!r}, found {channel.schema_name!r} "
@@ -454,7 +470,9 @@ class RecordingReader:
         for log_time, _pub, payload in self.iter_raw(topic):
             yield log_time, self._json(topic, log_time, payload)
 
-    def message_batches(self, topic: str, batch_size: int = 4096) -> Iterator[tuple[list[int], list[dict[str, Any]]]]:
+    def message_batches(
+        self, topic: str, batch_size: int = 4096
+    ) -> Iterator[tuple[list[int], list[dict[str, Any]]]]:
         """JSON messages of ``topic`` in lists of at most ``batch_size``: (log times, dicts).
 
         Parses a whole list with one ``json.loads`` call, several times faster than
@@ -565,13 +583,23 @@ def open_recording(path: str | os.PathLike[str]) -> RecordingReader:
     return RecordingReader(path)
 
 
-
 # -- recovery of truncated files ----------------------------------------------------------
 _OPCODES = {
-    0x01: "header", 0x02: "footer", 0x03: "schema", 0x04: "channel", 0x05: "message",
-    0x06: "chunk", 0x07: "message_index", 0x08: "chunk_index", 0x09: "attachment",
-    0x0A: "attachment_index", 0x0B: "statistics", 0x0C: "metadata", 0x0D: "metadata_index",
-    0x0E: "summary_offset", 0x0F: "data_end",
+    0x01: "header",
+    0x02: "footer",
+    0x03: "schema",
+    0x04: "channel",
+    0x05: "message",
+    0x06: "chunk",
+    0x07: "message_index",
+    0x08: "chunk_index",
+    0x09: "attachment",
+    0x0A: "attachment_index",
+    0x0B: "statistics",
+    0x0C: "metadata",
+    0x0D: "metadata_index",
+    0x0E: "summary_offset",
+    0x0F: "data_end",
 }
 
 
@@ -599,13 +627,24 @@ def recover_recording(
     except OSError as err:
         raise RecordingError(f"{source}: cannot read ({err.strerror})") from err
     if data[:8] != b"\x89MCAP0\r\n":
-        raise RecordingError(f"{source}: not an MCAP file (expected the MCAP magic, found {data[:8]!r})")
+        raise RecordingError(
+            f"{source}: not an MCAP file (expected the MCAP magic, found {data[:8]!r})"
+        )
 
     report: dict[str, Any] = {
-        "source": str(source), "output": str(output), "complete": False,
-        "file_bytes": len(data), "recovered_bytes": 8, "stopped": "", "chunks": 0,
-        "frames": 0, "messages": {}, "metadata": [], "attachments": [],
-        "start_s": None, "end_s": None,
+        "source": str(source),
+        "output": str(output),
+        "complete": False,
+        "file_bytes": len(data),
+        "recovered_bytes": 8,
+        "stopped": "",
+        "chunks": 0,
+        "frames": 0,
+        "messages": {},
+        "metadata": [],
+        "attachments": [],
+        "start_s": None,
+        "end_s": None,
     }
     schemas: dict[int, int] = {}
     schema_records: dict[int, Any] = {}
@@ -640,7 +679,9 @@ def recover_recording(
             nonlocal t_first, t_last
             if rec.channel_id not in channels:
                 return
-            writer.add_message(channels[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence)
+            writer.add_message(
+                channels[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence
+            )
             topic = channel_topics[rec.channel_id]
             report["messages"][topic] = report["messages"].get(topic, 0) + 1
             if topic == RAW_TOPIC:
@@ -652,7 +693,11 @@ def recover_recording(
         offset = 8
         while True:
             if offset + 9 > len(data):
-                report["stopped"] = f"file ends at byte {len(data)} inside a record header" if offset < len(data) else f"file ends at byte {len(data)} without a footer"
+                report["stopped"] = (
+                    f"file ends at byte {len(data)} inside a record header"
+                    if offset < len(data)
+                    else f"file ends at byte {len(data)} without a footer"
+                )
                 break
             opcode, length = _RECORD_HEADER.unpack_from(data, offset)
             end = offset + 9 + length
@@ -688,7 +733,9 @@ def recover_recording(
                     report["metadata"].append(rec.name)
                 elif opcode == 0x09:
                     rec = Attachment.read(body)
-                    writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
+                    writer.add_attachment(
+                        rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data
+                    )
                     report["attachments"].append(rec.name)
                 elif opcode in (0x0F, 0x02):
                     report["complete"] = True
@@ -696,7 +743,9 @@ def recover_recording(
                     offset = end
                     break
             except Exception as err:  # noqa: BLE001 - any damage ends the recovery here
-                report["stopped"] = f"{name} record at byte {offset} is damaged ({err or type(err).__name__})"
+                report["stopped"] = (
+                    f"{name} record at byte {offset} is damaged ({err or type(err).__name__})"
+                )
                 break
             for cid, rec in list(pending_channels.items()):
                 if rec.schema_id in schemas:

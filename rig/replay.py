@@ -91,7 +91,9 @@ def recording_config(rec: RecordingReader) -> tuple[Any, Any]:
                     raw["dbc"] = str(dbc_path)
                     raw = parse_rig_config(raw, f"{rec.path}:{yaml_name}", check_dbc=False).raw
             except Exception as err:  # noqa: BLE001 - fall back to the project's config
-                log.warning("%s: attached %s unusable (%s); using config/rig.yaml", rec.path, yaml_name, err)
+                log.warning(
+                    "%s: attached %s unusable (%s); using config/rig.yaml", rec.path, yaml_name, err
+                )
                 raw = load_rig_config().raw
         else:
             raw = default.raw
@@ -113,7 +115,9 @@ def _rate(t: np.ndarray) -> float:
     return 1.0 / float(np.median(np.diff(t))) if t.size > 2 else math.inf
 
 
-def _rop_m_per_h(t: np.ndarray, position_m: np.ndarray, window_s: float) -> tuple[np.ndarray, np.ndarray]:
+def _rop_m_per_h(
+    t: np.ndarray, position_m: np.ndarray, window_s: float
+) -> tuple[np.ndarray, np.ndarray]:
     if t.size < 3:
         return t[:0], t[:0]
     n = max(1, int(round(window_s * _rate(t))))
@@ -150,8 +154,9 @@ def _send_channels(view: Any, ch: Any, display_hz: float | None, report: ReplayR
         report.points[ORBIT_ENTITY] = report.points.get(ORBIT_ENTITY, 0) + len(ch.eddy_t_s[sel])
 
 
-def _windows(rec: RecordingReader, lo: float | None, hi: float | None,
-             messages: dict[str, list[Any]]) -> Iterator[list[np.ndarray]]:
+def _windows(
+    rec: RecordingReader, lo: float | None, hi: float | None, messages: dict[str, list[Any]]
+) -> Iterator[list[np.ndarray]]:
     """Frame batches grouped into windows of about WINDOW_S seconds of recording; the JSON
     messages of the topics in ``messages`` are collected on the way (one pass over the file)."""
     from rig.recording import RAW_TOPIC
@@ -172,7 +177,9 @@ def _windows(rec: RecordingReader, lo: float | None, hi: float | None,
         yield group
 
 
-def _time_bounds(rec: RecordingReader, start_s: float | None, end_s: float | None) -> tuple[float, float | None, float | None]:
+def _time_bounds(
+    rec: RecordingReader, start_s: float | None, end_s: float | None
+) -> tuple[float, float | None, float | None]:
     t0 = rec.time_range_ns()[0] / 1e9
     lo = None if start_s is None else t0 + start_s
     hi = None if end_s is None else t0 + end_s
@@ -217,7 +224,9 @@ def replay_to_view(
                     report.frames += len(frames)
                     if speed is not None:
                         _pace(wall0, float(frames["timestamp"][0]) - first_t, speed)
-                    channels = frames_to_channels(_by_id(frames), db, raw, file=f"{path}: rig config")
+                    channels = frames_to_channels(
+                        _by_id(frames), db, raw, file=f"{path}: rig config"
+                    )
                     _send_channels(view, channels, display_rate_hz, report)
         else:
             first_t, last_t = _replay_device_channels(rec, view, lo, hi, display_rate_hz, report)
@@ -273,15 +282,21 @@ def _pace(wall0: float, recording_elapsed_s: float, speed: float) -> None:
         time.sleep(delay)
 
 
-def _replay_device_channels(rec: RecordingReader, view: Any, lo: float | None, hi: float | None,
-                            display_hz: float | None, report: ReplayReport) -> tuple[float | None, float | None]:
+def _replay_device_channels(
+    rec: RecordingReader,
+    view: Any,
+    lo: float | None,
+    hi: float | None,
+    display_hz: float | None,
+    report: ReplayReport,
+) -> tuple[float | None, float | None]:
     """No raw frames: show the decoded ``/devices/*`` channels (slower, JSON)."""
     from rig.liveview import ORBIT_DEVICE, ORBIT_ENTITY, SERIES
 
     first: float | None = None
     last: float | None = None
     for topic in rec.device_topics():
-        device = topic[len(DEVICE_TOPIC_PREFIX):]
+        device = topic[len(DEVICE_TOPIC_PREFIX) :]
         wanted = SERIES.get(device, ())
         if not wanted and device != ORBIT_DEVICE:
             continue
@@ -300,8 +315,10 @@ def _replay_device_channels(rec: RecordingReader, view: Any, lo: float | None, h
         sel = _decimate(t.size, _rate(t), display_hz)
         kept_rows = [r for r, k in zip(rows, keep) if k]
 
-        def column(name: str) -> np.ndarray:
-            return np.array([math.nan if r.get(name) is None else r[name] for r in kept_rows], dtype=float)
+        def column(name: str, kept_rows: list[dict[str, Any]] = kept_rows) -> np.ndarray:
+            return np.array(
+                [math.nan if r.get(name) is None else r[name] for r in kept_rows], dtype=float
+            )
 
         for entity, name, scale in wanted:
             view.columns(entity, t[sel], column(name)[sel] * scale)
@@ -312,8 +329,13 @@ def _replay_device_channels(rec: RecordingReader, view: Any, lo: float | None, h
     return first, last
 
 
-def _replay_events(messages: dict[str, list[dict[str, Any]]], view: Any, lo: float | None,
-                   hi: float | None, report: ReplayReport) -> None:
+def _replay_events(
+    messages: dict[str, list[dict[str, Any]]],
+    view: Any,
+    lo: float | None,
+    hi: float | None,
+    report: ReplayReport,
+) -> None:
     def inside(t: Any) -> bool:
         if not isinstance(t, (int, float)):
             return True
@@ -356,7 +378,9 @@ def replay_to_bus(
     wall0 = time.monotonic()
     with open_recording(path) as rec:
         if not rec.has_frames():
-            raise RecordingError(f"{rec.path}: no raw frames to replay (channel /can/raw is missing)")
+            raise RecordingError(
+                f"{rec.path}: no raw frames to replay (channel /can/raw is missing)"
+            )
         if db is None:
             _, db = recording_config(rec)
         refused = set() if allow_actuation else actuator_ids(db)
@@ -365,7 +389,9 @@ def replay_to_bus(
         last = 0.0
         for batch in rec.frame_batches(lo, hi):
             if refused:
-                mask = np.isin(batch["arbitration_id"], list(refused)) & ((batch["flags"] & 0x01) == 0)
+                mask = np.isin(batch["arbitration_id"], list(refused)) & (
+                    (batch["flags"] & 0x01) == 0
+                )
                 report.refused_actuator_frames += int(mask.sum())
                 batch = batch[~mask]
                 if not len(batch):
@@ -378,10 +404,11 @@ def replay_to_bus(
                 try:
                     bus.send(msg)
                 except can.CanError as err:
-                    raise RecordingError(f"replay: sending frame {report.frames + 1} "
-                                         f"(0x{msg.arbitration_id:X}) failed: {err}") from err
+                    raise RecordingError(
+                        f"replay: sending frame {report.frames + 1} "
+                        f"(0x{msg.arbitration_id:X}) failed: {err}"
+                    ) from err
                 report.frames += 1
         report.recording_s = 0.0 if first is None else last - first
     report.wall_s = time.monotonic() - wall0
     return report
-

@@ -45,8 +45,9 @@ def require_simulated_rig() -> None:
         pytest.skip("sim.rig.SimulatedRig is not available")
 
 
-def record_sim(path: Path, duration_s: float = 3.0, speeds_rpm: tuple[float, ...] = (20.0, 40.0),
-               seed: int = 1) -> RecordedSession:
+def record_sim(
+    path: Path, duration_s: float = 3.0, speeds_rpm: tuple[float, ...] = (20.0, 40.0), seed: int = 1
+) -> RecordedSession:
     """Record the simulated rig stepping through ``speeds_rpm``, with events and step results."""
     from rig.recorder import record_session
     from rig.session import Session
@@ -57,7 +58,9 @@ def record_sim(path: Path, duration_s: float = 3.0, speeds_rpm: tuple[float, ...
     events: list[dict[str, Any]] = []
     steps: list[dict[str, Any]] = []
     with Session("sim", seed=seed) as session:
-        recorder = record_session(session, path, notes="test recording", bit="test bit", rock="test rock")
+        recorder = record_session(
+            session, path, notes="test recording", bit="test bit", rock="test rock"
+        )
         session.add_listener(collector)
         for device, driver in session.drivers.drivers.items():
             samples[device] = 0
@@ -78,11 +81,20 @@ def record_sim(path: Path, duration_s: float = 3.0, speeds_rpm: tuple[float, ...
             bottom = session.drivers.bottom_encoder.latest
             dyn = session.drivers.dynamometer.latest
             result = {
-                "session": path.stem, "stack_index": 0, "n_disks": 0, "wob_nominal_N": 850.0,
-                "wob_mean_N": dyn.fz_N if dyn else math.nan, "speed_cmd_rpm": rpm,
-                "bottom_speed_mean_rpm": bottom.speed_rad_s * 60 / (2 * math.pi) if bottom else math.nan,
-                "tob_mean_Nm": dyn.mz_Nm if dyn else math.nan, "settled": True,
-                "window_start_s": t0, "window_end_s": session.now(), "tripped": False,
+                "session": path.stem,
+                "stack_index": 0,
+                "n_disks": 0,
+                "wob_nominal_N": 850.0,
+                "wob_mean_N": dyn.fz_N if dyn else math.nan,
+                "speed_cmd_rpm": rpm,
+                "bottom_speed_mean_rpm": bottom.speed_rad_s * 60 / (2 * math.pi)
+                if bottom
+                else math.nan,
+                "tob_mean_Nm": dyn.mz_Nm if dyn else math.nan,
+                "settled": True,
+                "window_start_s": t0,
+                "window_end_s": session.now(),
+                "tripped": False,
                 "stick_slip": False,
             }
             recorder.step_result(result)

@@ -60,9 +60,18 @@ def test_fast_json_equals_json_dumps(sample: FakeSample) -> None:
     data, t = encoder.encode(sample)
     assert t == sample.rx_time_s
     decoded = json.loads(data)
-    expected = json.loads(json.dumps({
-        "t_s": sample.t_s, "rx_time_s": sample.rx_time_s, "counter": sample.counter,
-        "fz_N": sample.fz_N, "mz_Nm": sample.mz_Nm, "saturated": sample.saturated}))
+    expected = json.loads(
+        json.dumps(
+            {
+                "t_s": sample.t_s,
+                "rx_time_s": sample.rx_time_s,
+                "counter": sample.counter,
+                "fz_N": sample.fz_N,
+                "mz_Nm": sample.mz_Nm,
+                "saturated": sample.saturated,
+            }
+        )
+    )
     assert decoded.keys() == expected.keys()
     for key in ("counter", "fz_N", "mz_Nm", "saturated"):
         assert decoded[key] == pytest.approx(expected[key], rel=1e-11, abs=0)  # 12 digits
@@ -90,6 +99,18 @@ def test_schema_carries_units_and_types() -> None:
     props = encoder.schema["properties"]
     assert props["fz_N"]["unit"] == "N" and props["mz_Nm"]["unit"] == "N m"
     assert props["counter"]["type"] == "integer" and props["saturated"]["type"] == "boolean"
-    assert encoder.schema["required"] == ["t_s", "rx_time_s", "counter", "fz_N", "mz_Nm", "saturated"]
-    assert [unit_of(n) for n in ("speed_rad_s", "position_m", "x_V", "signal_mV", "counter")] == \
-        ["rad/s", "m", "V", "mV", None]
+    assert encoder.schema["required"] == [
+        "t_s",
+        "rx_time_s",
+        "counter",
+        "fz_N",
+        "mz_Nm",
+        "saturated",
+    ]
+    assert [unit_of(n) for n in ("speed_rad_s", "position_m", "x_V", "signal_mV", "counter")] == [
+        "rad/s",
+        "m",
+        "V",
+        "mV",
+        None,
+    ]

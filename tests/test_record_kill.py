@@ -1,4 +1,5 @@
-"""A recording process killed with SIGKILL loses at most its last second; rig recover rebuilds it."""
+"""A recording process killed with SIGKILL loses at most its last second; rig recover rebuilds
+it. Ctrl-C finishes the file."""
 
 from __future__ import annotations
 
@@ -38,12 +39,19 @@ with Session("sim", seed=3) as s:
 
 
 @pytest.mark.slow
-def test_sigkill_loses_at_most_one_second(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_sigkill_loses_at_most_one_second(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     require_simulated_rig()
     path = tmp_path / "killed.mcap"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), *sys.path]))
-    child = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], cwd=ROOT, env=env,
-                             stdout=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        [sys.executable, "-c", CHILD, str(path)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     reached = 0.0
     try:
         assert child.stdout is not None
@@ -87,9 +95,25 @@ def test_ctrl_c_finishes_the_file(tmp_path: Path) -> None:
     require_simulated_rig()
     path = tmp_path / "interrupted.mcap"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), *sys.path]))
-    child = subprocess.Popen([sys.executable, "-m", "rig.cli", "record", "--bus", "sim", "--out", str(path),
-                              "--duration", "100000"], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "rig.cli",
+            "record",
+            "--bus",
+            "sim",
+            "--out",
+            str(path),
+            "--duration",
+            "100000",
+        ],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (not path.exists() or path.stat().st_size < 200_000):
         time.sleep(0.1)

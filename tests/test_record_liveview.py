@@ -38,7 +38,9 @@ def test_rig_record_sim(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert not any(f.arbitration_id == 0x080 for f in frames)  # no plan: no motor command sent
 
 
-def test_rig_record_sim_needs_a_duration(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_rig_record_sim_needs_a_duration(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     require_simulated_rig()
     assert main(["record", "--bus", "sim", "--out", str(tmp_path / "x.mcap")]) == 2
     assert "--duration" in capsys.readouterr().err
@@ -56,7 +58,9 @@ def test_rig_record_a_virtual_bus(tmp_path: Path) -> None:
         i = 0
         time.sleep(0.3)  # the recorder's bus is open by then
         while not stop.is_set() and i < 400:
-            msg = can.Message(arbitration_id=0x500 + i % 7, data=i.to_bytes(4, "little"), is_extended_id=False)
+            msg = can.Message(
+                arbitration_id=0x500 + i % 7, data=i.to_bytes(4, "little"), is_extended_id=False
+            )
             node.send(msg)
             sent.append(msg)
             i += 1
@@ -65,7 +69,10 @@ def test_rig_record_a_virtual_bus(tmp_path: Path) -> None:
     thread = threading.Thread(target=send)
     thread.start()
     try:
-        assert main(["record", "--bus", f"virtual:{channel}", "--out", str(out), "--duration", "1.5"]) == 0
+        assert (
+            main(["record", "--bus", f"virtual:{channel}", "--out", str(out), "--duration", "1.5"])
+            == 0
+        )
     finally:
         stop.set()
         thread.join()
@@ -73,7 +80,9 @@ def test_rig_record_a_virtual_bus(tmp_path: Path) -> None:
     with open_recording(out) as rec:
         got = list(rec.frames())
     assert len(sent) == 400
-    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(m.arbitration_id, bytes(m.data)) for m in sent]
+    assert [(m.arbitration_id, bytes(m.data)) for m in got] == [
+        (m.arbitration_id, bytes(m.data)) for m in sent
+    ]
 
 
 def test_live_view_failure_only_warns(tmp_path: Path) -> None:
@@ -99,8 +108,14 @@ class _Sample:
 
 
 def test_live_view_decimates_and_stays_bounded(tmp_path: Path) -> None:
-    view = LiveView("bounded", sink="rrd", rrd_path=tmp_path / "b.rrd", display_rate_hz=100.0,
-                    send_interval_s=1e9, max_buffered=500)
+    view = LiveView(
+        "bounded",
+        sink="rrd",
+        rrd_path=tmp_path / "b.rrd",
+        display_rate_hz=100.0,
+        send_interval_s=1e9,
+        max_buffered=500,
+    )
     for k in range(20_000):  # 20 s of a 1 kHz device, never sent
         view.sample("top_encoder", _Sample(k * 1e-3, 1.0))
     series = view._series["speed/top"]
@@ -128,8 +143,11 @@ def test_served_view_listens_on_localhost_only() -> None:
         view.sample("top_encoder", _Sample(0.0, 1.0))
         view.send()
         listening = subprocess.run(["ss", "-ltnH"], capture_output=True, text=True).stdout
-        mine = {line.split()[3] for line in listening.splitlines()
-                if line.split()[3].endswith((f":{grpc_port}", f":{web_port}"))}
+        mine = {
+            line.split()[3]
+            for line in listening.splitlines()
+            if line.split()[3].endswith((f":{grpc_port}", f":{web_port}"))
+        }
         assert mine == {f"127.0.0.1:{grpc_port}", f"127.0.0.1:{web_port}"}, mine
     finally:
         view.close()

@@ -30,13 +30,19 @@ def _cli_json(capsys: pytest.CaptureFixture[str], *argv: str) -> dict:
 
 
 def _same_frame(a: can.Message, b: can.Message) -> bool:
-    return (a.arbitration_id == b.arbitration_id and bytes(a.data) == bytes(b.data)
-            and a.dlc == b.dlc and a.is_extended_id == b.is_extended_id
-            and a.is_remote_frame == b.is_remote_frame and a.is_error_frame == b.is_error_frame)
+    return (
+        a.arbitration_id == b.arbitration_id
+        and bytes(a.data) == bytes(b.data)
+        and a.dlc == b.dlc
+        and a.is_extended_id == b.is_extended_id
+        and a.is_remote_frame == b.is_remote_frame
+        and a.is_error_frame == b.is_error_frame
+    )
 
 
-def test_info_counts_match_what_the_bus_carried(recorded: RecordedSession,
-                                                capsys: pytest.CaptureFixture[str]) -> None:
+def test_info_counts_match_what_the_bus_carried(
+    recorded: RecordedSession, capsys: pytest.CaptureFixture[str]
+) -> None:
     info = _cli_json(capsys, "info", str(recorded.path), "--json")
     assert set(info) >= {"duration_s", "frames", "channels", "metadata", "attachments"}
     assert info["frames"] == len(recorded.frames) == recorded.stats.frames > 1000
@@ -70,7 +76,9 @@ def test_frames_time_window(recorded: RecordedSession) -> None:
     assert all(_same_frame(a, b) for a, b in zip(expected, got))
 
 
-def test_export_candump_reads_back_with_logreader(recorded: RecordedSession, tmp_path: Path) -> None:
+def test_export_candump_reads_back_with_logreader(
+    recorded: RecordedSession, tmp_path: Path
+) -> None:
     out = tmp_path / "frames.log"
     assert main(["export", str(recorded.path), "--format", "candump", "-o", str(out)]) == 0
     back = list(can.LogReader(out))
@@ -81,8 +89,9 @@ def test_export_candump_reads_back_with_logreader(recorded: RecordedSession, tmp
 
 
 @pytest.mark.parametrize("fmt, suffix", [("blf", ".blf"), ("asc", ".asc")])
-def test_export_blf_and_asc_read_back(recorded: RecordedSession, tmp_path: Path, fmt: str,
-                                      suffix: str) -> None:
+def test_export_blf_and_asc_read_back(
+    recorded: RecordedSession, tmp_path: Path, fmt: str, suffix: str
+) -> None:
     out = tmp_path / f"frames{suffix}"
     assert main(["export", str(recorded.path), "--format", fmt, "-o", str(out)]) == 0
     back = [m for m in can.LogReader(out) if not m.is_error_frame]
@@ -124,7 +133,11 @@ def test_every_message_validates_against_its_channel_schema(recorded: RecordedSe
             if topic.startswith("/devices/"):
                 props = schema["properties"]
                 assert props["t_s"]["unit"] == "s"
-                assert all("unit" in p for name, p in props.items() if name.endswith(("_N", "_Nm", "_m", "_rad_s")))
+                assert all(
+                    "unit" in p
+                    for name, p in props.items()
+                    if name.endswith(("_N", "_Nm", "_m", "_rad_s"))
+                )
 
 
 def test_a_wrong_message_fails_validation(recorded: RecordedSession) -> None:
@@ -182,9 +195,12 @@ def _fails_cleanly(capsys: pytest.CaptureFixture[str], argv: list[str], *needles
 def test_not_an_mcap_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "notes.mcap"
     bad.write_text("operator notes, not a recording\n")
-    for argv in (["info", str(bad)], ["replay", str(bad), "--rrd", str(tmp_path / "x.rrd")],
-                 ["export", str(bad), "--format", "candump", "-o", str(tmp_path / "x.log")],
-                 ["recover", str(bad), "-o", str(tmp_path / "y.mcap")]):
+    for argv in (
+        ["info", str(bad)],
+        ["replay", str(bad), "--rrd", str(tmp_path / "x.rrd")],
+        ["export", str(bad), "--format", "candump", "-o", str(tmp_path / "x.log")],
+        ["recover", str(bad), "-o", str(tmp_path / "y.mcap")],
+    ):
         _fails_cleanly(capsys, argv, str(bad), "not an MCAP file")
     empty = tmp_path / "empty.mcap"
     empty.write_bytes(b"")
@@ -192,8 +208,9 @@ def test_not_an_mcap_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) ->
     _fails_cleanly(capsys, ["info", str(tmp_path / "missing.mcap")], "cannot open")
 
 
-def test_truncated_file_points_to_recover(recorded: RecordedSession, tmp_path: Path,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_truncated_file_points_to_recover(
+    recorded: RecordedSession, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     data = recorded.path.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
@@ -201,25 +218,43 @@ def test_truncated_file_points_to_recover(recorded: RecordedSession, tmp_path: P
     _fails_cleanly(capsys, ["replay", str(cut), "--rrd", str(tmp_path / "x.rrd")], "truncated")
 
 
-def test_missing_and_foreign_channels(recorded: RecordedSession, tmp_path: Path,
-                                      capsys: pytest.CaptureFixture[str]) -> None:
+def test_missing_and_foreign_channels(
+    recorded: RecordedSession, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     with open_recording(recorded.path) as rec:
         with pytest.raises(RecordingError, match="no channel '/devices/nope'"):
             list(rec.messages("/devices/nope"))
         with pytest.raises(RecordingError, match="expected 'json' messages"):
             list(rec.messages(RAW_TOPIC))
-    _fails_cleanly(capsys, ["export", str(recorded.path), "--format", "csv", "--device", "nope",
-                            "-o", str(tmp_path / "x.csv")], "no channel /devices/nope")
+    _fails_cleanly(
+        capsys,
+        [
+            "export",
+            str(recorded.path),
+            "--format",
+            "csv",
+            "--device",
+            "nope",
+            "-o",
+            str(tmp_path / "x.csv"),
+        ],
+        "no channel /devices/nope",
+    )
 
 
-def _foreign_mcap(path: Path, raw_struct: str = "<dIBB8s", raw_name: str = "aberdeen.CanFrameBatch.v1") -> None:
+def _foreign_mcap(
+    path: Path, raw_struct: str = "<dIBB8s", raw_name: str = "aberdeen.CanFrameBatch.v1"
+) -> None:
     from mcap.writer import Writer
 
     with open(path, "wb") as f:
         w = Writer(f)
         w.start()
-        schema = w.register_schema(raw_name, "x-aberdeen-struct",
-                                   json.dumps({"struct": raw_struct, "record_size": 22}).encode())
+        schema = w.register_schema(
+            raw_name,
+            "x-aberdeen-struct",
+            json.dumps({"struct": raw_struct, "record_size": 22}).encode(),
+        )
         ch = w.register_channel(RAW_TOPIC, "x-aberdeen-can-frames", schema)
         w.add_message(ch, 0, bytes(22 * 3), 0)
         other = w.register_schema("std_msgs/String", "ros2msg", b"string data")
@@ -228,16 +263,24 @@ def _foreign_mcap(path: Path, raw_struct: str = "<dIBB8s", raw_name: str = "aber
         w.finish()
 
 
-def test_schema_mismatch_is_one_clear_message(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_schema_mismatch_is_one_clear_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     odd = tmp_path / "odd.mcap"
     _foreign_mcap(odd, raw_struct="<dIBB64s")
-    _fails_cleanly(capsys, ["export", str(odd), "--format", "candump", "-o", str(tmp_path / "x.log")],
-                   "schema mismatch")
+    _fails_cleanly(
+        capsys,
+        ["export", str(odd), "--format", "candump", "-o", str(tmp_path / "x.log")],
+        "schema mismatch",
+    )
     _fails_cleanly(capsys, ["info", str(odd)], "schema mismatch")
     foreign = tmp_path / "foreign.mcap"
     _foreign_mcap(foreign, raw_name="someone.Else")
-    _fails_cleanly(capsys, ["replay", str(foreign), "--to-bus", "virtual:schema-test"],
-                   "expected schema 'aberdeen.CanFrameBatch.v1'")
+    _fails_cleanly(
+        capsys,
+        ["replay", str(foreign), "--to-bus", "virtual:schema-test"],
+        "expected schema 'aberdeen.CanFrameBatch.v1'",
+    )
     with open_recording(foreign) as rec:
         with pytest.raises(RecordingError, match="/chatter: expected 'json' messages"):
             list(rec.messages("/chatter"))
@@ -259,9 +302,13 @@ def test_flags_survive_the_round_trip(tmp_path: Path) -> None:
 
     frames = [
         can.Message(timestamp=1.0, arbitration_id=0x1ABCDE, is_extended_id=True, data=b"\x01\x02"),
-        can.Message(timestamp=1.5, arbitration_id=0x123, is_extended_id=False, is_remote_frame=True, dlc=4),
+        can.Message(
+            timestamp=1.5, arbitration_id=0x123, is_extended_id=False, is_remote_frame=True, dlc=4
+        ),
         can.Message(timestamp=2.0, arbitration_id=0x0, is_error_frame=True, data=b"\x00" * 8),
-        can.Message(timestamp=2.5, arbitration_id=0x7FF, is_extended_id=False, data=b"", is_rx=False),
+        can.Message(
+            timestamp=2.5, arbitration_id=0x7FF, is_extended_id=False, data=b"", is_rx=False
+        ),
     ]
     with Recorder(tmp_path / "flags.mcap") as rec:
         for m in frames:

@@ -4,6 +4,7 @@ and to an .rrd file that rerun verifies."""
 from __future__ import annotations
 
 import subprocess
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -59,16 +60,16 @@ def _key(m: can.Message) -> tuple:
     return (m.arbitration_id, m.is_extended_id, m.is_remote_frame, m.dlc, bytes(m.data))
 
 
-def _replay_in_thread(argv: list[str]) -> tuple[list[int], "threading.Thread"]:
-    import threading
-
+def _replay_in_thread(argv: list[str]) -> tuple[list[int], threading.Thread]:
     rc: list[int] = []
     thread = threading.Thread(target=lambda: rc.append(main(argv)))
     thread.start()
     return rc, thread
 
 
-def test_replay_to_bus_reproduces_frames_exactly(recorded: RecordedSession, receiver: _Receiver) -> None:
+def test_replay_to_bus_reproduces_frames_exactly(
+    recorded: RecordedSession, receiver: _Receiver
+) -> None:
     from rig.replay import replay_to_bus
 
     sender = can.Bus(interface="virtual", channel=receiver.channel, ignore_config=True)
@@ -81,13 +82,15 @@ def test_replay_to_bus_reproduces_frames_exactly(recorded: RecordedSession, rece
     assert [_key(m) for m in got] == [_key(m) for m in recorded.frames]
 
 
-def test_replay_refuses_motor_commands_without_the_flag(recorded: RecordedSession, receiver: _Receiver,
-                                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_replay_refuses_motor_commands_without_the_flag(
+    recorded: RecordedSession, receiver: _Receiver, capsys: pytest.CaptureFixture[str]
+) -> None:
     expected = [m for m in recorded.frames if m.arbitration_id != MOTOR_CMD]
     n_cmd = len(recorded.frames) - len(expected)
     assert n_cmd > 0, "the recording should hold the host's motor commands"
-    rc, thread = _replay_in_thread(["replay", str(recorded.path), "--to-bus",
-                                    f"virtual:{receiver.channel}", "--speed", "1000"])
+    rc, thread = _replay_in_thread(
+        ["replay", str(recorded.path), "--to-bus", f"virtual:{receiver.channel}", "--speed", "1000"]
+    )
     got = receiver.drain(len(expected))
     thread.join(30)
     assert rc == [0]
@@ -115,32 +118,51 @@ def test_replay_keeps_relative_timing(recorded: RecordedSession, receiver: _Rece
     assert span_replayed == pytest.approx(span_original / 2.0, rel=0.25)
     mid = len(got) // 2
     assert got[mid].timestamp - got[0].timestamp == pytest.approx(
-        (original[mid].timestamp - original[0].timestamp) / 2.0, abs=0.15)
+        (original[mid].timestamp - original[0].timestamp) / 2.0, abs=0.15
+    )
 
 
 def _entities(rrd: Path) -> set[str]:
-    out = subprocess.run([str(RERUN), "rrd", "stats", str(rrd)], capture_output=True, text=True,
-                         timeout=120, check=True).stdout
+    out = subprocess.run(
+        [str(RERUN), "rrd", "stats", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    ).stdout
     lines = out.split("Num chunks per entity", 1)[1].splitlines()
     return {line.split(":")[0].strip() for line in lines if line.startswith("/")}
 
 
 @pytest.mark.skipif(not RERUN.exists(), reason="the rerun CLI is not in .venv/bin")
-def test_replay_rrd_verifies_and_holds_the_entities(recorded: RecordedSession, tmp_path: Path,
-                                                    capsys: pytest.CaptureFixture[str]) -> None:
+def test_replay_rrd_verifies_and_holds_the_entities(
+    recorded: RecordedSession, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     rrd = tmp_path / "session.rrd"
     assert main(["replay", str(recorded.path), "--rrd", str(rrd)]) == 0
-    verify = subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True,
-                            timeout=120)
+    verify = subprocess.run(
+        [str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, text=True, timeout=120
+    )
     assert verify.returncode == 0, verify.stderr
     entities = _entities(rrd)
-    expected = {"/speed/top", "/speed/bottom", "/speed/command", "/load/tob", "/load/wob",
-                "/spindle/position", "/spindle/rop", "/orbit/bha", "/events",
-                "/tob_vs_speed/stack_0"}
+    expected = {
+        "/speed/top",
+        "/speed/bottom",
+        "/speed/command",
+        "/load/tob",
+        "/load/wob",
+        "/spindle/position",
+        "/spindle/rop",
+        "/orbit/bha",
+        "/events",
+        "/tob_vs_speed/stack_0",
+    }
     assert expected <= entities, expected - entities
 
 
-def test_replay_of_a_recording_without_our_metadata(tmp_path: Path, recorded: RecordedSession) -> None:
+def test_replay_of_a_recording_without_our_metadata(
+    tmp_path: Path, recorded: RecordedSession
+) -> None:
     """Only /can/raw, no metadata, no attachments: info and replay still work."""
     from mcap.writer import Writer
 
@@ -152,7 +174,9 @@ def test_replay_of_a_recording_without_our_metadata(tmp_path: Path, recorded: Re
         w.start()
         import json
 
-        sid = w.register_schema(RAW_SCHEMA_NAME, RAW_SCHEMA_ENCODING, json.dumps(RAW_SCHEMA).encode())
+        sid = w.register_schema(
+            RAW_SCHEMA_NAME, RAW_SCHEMA_ENCODING, json.dumps(RAW_SCHEMA).encode()
+        )
         cid = w.register_channel(RAW_TOPIC, RAW_MESSAGE_ENCODING, sid)
         for log_time, pub, payload in rec.iter_raw(RAW_TOPIC):
             w.add_message(cid, log_time, payload, pub)
@@ -173,5 +197,9 @@ def test_the_sample_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]
     rrd = tmp_path / "sample.rrd"
     assert main(["replay", str(SAMPLE), "--rrd", str(rrd)]) == 0
     if RERUN.exists():
-        assert subprocess.run([str(RERUN), "rrd", "verify", str(rrd)], capture_output=True,
-                              timeout=120).returncode == 0
+        assert (
+            subprocess.run(
+                [str(RERUN), "rrd", "verify", str(rrd)], capture_output=True, timeout=120
+            ).returncode
+            == 0
+        )

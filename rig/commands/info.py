@@ -21,7 +21,10 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary, indent=2))
         return 0
     print(f"{summary['path']}")
-    print(f"  duration   {summary['duration_s']:.3f} s  ({summary['start_s']:.6f} .. {summary['end_s']:.6f})")
+    print(
+        f"  duration   {summary['duration_s']:.3f} s  "
+        f"({summary['start_s']:.6f} .. {summary['end_s']:.6f})"
+    )
     print(f"  frames     {summary['frames']}")
     print("  channels")
     width = max((len(t) for t in summary["channels"]), default=0)

@@ -13,11 +13,19 @@ import time
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--bus", default=None, help="bus spec: sim, virtual:NAME, socketcan:can0, ... "
-                        "(default: the bus of the rig config)")
+    parser.add_argument(
+        "--bus",
+        default=None,
+        help="bus spec: sim, virtual:NAME, socketcan:can0, ... "
+        "(default: the bus of the rig config)",
+    )
     parser.add_argument("--out", "-o", required=True, help="the MCAP file to write")
-    parser.add_argument("--duration", type=float, default=None,
-                        help="seconds to record (default: until Ctrl-C; required for --bus sim)")
+    parser.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        help="seconds to record (default: until Ctrl-C; required for --bus sim)",
+    )
     parser.add_argument("--config", default=None, help="rig config (default config/rig.yaml)")
     parser.add_argument("--seed", type=int, default=0, help="simulated rig: random seed")
     parser.add_argument("--operator", default=None, help="operator name (default: the user)")
@@ -26,8 +34,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--notes", default="", help="free notes")
     parser.add_argument("--rrd", default=None, help="also write a live view to this .rrd file")
     parser.add_argument("--view", action="store_true", help="live view in the rerun viewer")
-    parser.add_argument("--serve", action="store_true",
-                        help="live view served on 127.0.0.1 (gRPC 9876, web viewer 9090)")
+    parser.add_argument(
+        "--serve",
+        action="store_true",
+        help="live view served on 127.0.0.1 (gRPC 9876, web viewer 9090)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -42,8 +53,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         if session.mode == "accelerated" and args.duration is None:
             raise RigError("--bus sim: give --duration S (simulated seconds)")
-        recorder = record_session(session, args.out, operator_name=args.operator, bit=args.bit,
-                                  rock=args.rock, notes=args.notes)
+        recorder = record_session(
+            session,
+            args.out,
+            operator_name=args.operator,
+            bit=args.bit,
+            rock=args.rock,
+            notes=args.notes,
+        )
         if args.rrd or args.view or args.serve:
             from rig.liveview import LiveView
 
@@ -61,13 +78,17 @@ def run(args: argparse.Namespace) -> int:
             else:
                 deadline = None if args.duration is None else start + args.duration
                 while deadline is None or time.monotonic() < deadline:
-                    session.sleep(0.2 if deadline is None else min(0.2, max(0.0, deadline - time.monotonic())))
+                    session.sleep(
+                        0.2 if deadline is None else min(0.2, max(0.0, deadline - time.monotonic()))
+                    )
         except KeyboardInterrupt:
             interrupted = True
         session.close()  # stops the recorder: the file is finished
         stats = recorder.stats
-        print(f"{args.out}: {stats.frames} frames, {stats.samples} samples in "
-              f"{time.monotonic() - start:.1f} s wall" + (" (interrupted)" if interrupted else ""))
+        print(
+            f"{args.out}: {stats.frames} frames, {stats.samples} samples in "
+            f"{time.monotonic() - start:.1f} s wall" + (" (interrupted)" if interrupted else "")
+        )
         return 130 if interrupted else 0
     finally:
         session.close()

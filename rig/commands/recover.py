@@ -20,13 +20,17 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=2))
         return 0
     print(f"{report['source']} -> {report['output']}")
-    print(f"  read {report['recovered_bytes']} of {report['file_bytes']} bytes: {report['stopped']}")
+    print(
+        f"  read {report['recovered_bytes']} of {report['file_bytes']} bytes: {report['stopped']}"
+    )
     span = ""
     if report["start_s"] is not None:
         span = f", {report['start_s']:.3f} .. {report['end_s']:.3f} s"
     print(f"  recovered {report['chunks']} chunks, {report['frames']} frames{span}")
     for topic, n in sorted(report["messages"].items()):
         print(f"    {topic}: {n} messages")
-    print(f"  metadata: {', '.join(report['metadata']) or 'none'}; "
-          f"attachments: {', '.join(report['attachments']) or 'none'}")
+    print(
+        f"  metadata: {', '.join(report['metadata']) or 'none'}; "
+        f"attachments: {', '.join(report['attachments']) or 'none'}"
+    )
     return 0

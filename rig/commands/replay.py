@@ -21,18 +21,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("path", help="the recording (.mcap)")
     where = parser.add_mutually_exclusive_group()
     where.add_argument("--rrd", metavar="OUT", help="write an .rrd file, as fast as possible")
-    where.add_argument("--serve", action="store_true",
-                       help="serve a web viewer on 127.0.0.1 (gRPC --grpc-port, web --web-port)")
-    where.add_argument("--to-bus", metavar="SPEC", help="re-emit the raw frames on a bus, like canplayer")
-    parser.add_argument("--speed", type=float, default=None,
-                        help="replay speed factor (default 1 to the viewer and a bus; "
-                        "--rrd runs as fast as possible)")
-    parser.add_argument("--from", dest="start_s", type=float, default=None, help="start, s from the beginning")
-    parser.add_argument("--to", dest="end_s", type=float, default=None, help="end, s from the beginning")
-    parser.add_argument("--allow-actuation", action="store_true",
-                        help="--to-bus: also send actuator frames (motor commands)")
-    parser.add_argument("--rate", type=float, default=500.0,
-                        help="viewer: at most this many points per second per series (0 = all)")
+    where.add_argument(
+        "--serve",
+        action="store_true",
+        help="serve a web viewer on 127.0.0.1 (gRPC --grpc-port, web --web-port)",
+    )
+    where.add_argument(
+        "--to-bus", metavar="SPEC", help="re-emit the raw frames on a bus, like canplayer"
+    )
+    parser.add_argument(
+        "--speed",
+        type=float,
+        default=None,
+        help="replay speed factor (default 1 to the viewer and a bus; "
+        "--rrd runs as fast as possible)",
+    )
+    parser.add_argument(
+        "--from", dest="start_s", type=float, default=None, help="start, s from the beginning"
+    )
+    parser.add_argument(
+        "--to", dest="end_s", type=float, default=None, help="end, s from the beginning"
+    )
+    parser.add_argument(
+        "--allow-actuation",
+        action="store_true",
+        help="--to-bus: also send actuator frames (motor commands)",
+    )
+    parser.add_argument(
+        "--rate",
+        type=float,
+        default=500.0,
+        help="viewer: at most this many points per second per series (0 = all)",
+    )
     parser.add_argument("--grpc-port", type=int, default=9876)
     parser.add_argument("--web-port", type=int, default=9090)
 
@@ -50,15 +70,26 @@ def run(args: argparse.Namespace) -> int:
 
         bus = open_bus(args.to_bus)
         try:
-            report = replay_to_bus(args.path, bus, start_s=args.start_s, end_s=args.end_s,
-                                   speed=args.speed or 1.0, allow_actuation=args.allow_actuation)
+            report = replay_to_bus(
+                args.path,
+                bus,
+                start_s=args.start_s,
+                end_s=args.end_s,
+                speed=args.speed or 1.0,
+                allow_actuation=args.allow_actuation,
+            )
         finally:
             bus.shutdown()
-        print(f"{args.to_bus}: sent {report.frames} frames of {report.recording_s:.3f} s in "
-              f"{report.wall_s:.3f} s")
+        print(
+            f"{args.to_bus}: sent {report.frames} frames of {report.recording_s:.3f} s in "
+            f"{report.wall_s:.3f} s"
+        )
         if report.refused_actuator_frames:
-            print(f"refused {report.refused_actuator_frames} actuator frames (motor commands); "
-                  "give --allow-actuation to send them", file=sys.stderr)
+            print(
+                f"refused {report.refused_actuator_frames} actuator frames (motor commands); "
+                "give --allow-actuation to send them",
+                file=sys.stderr,
+            )
         return 0
 
     from rig.liveview import LiveView
@@ -73,19 +104,34 @@ def run(args: argparse.Namespace) -> int:
         if not has_display():
             raise RigError("no display for the viewer: use --rrd OUT or --serve")
         sink, speed = "spawn", args.speed or 1.0
-    view = LiveView(str(args.path), sink=sink, rrd_path=args.rrd, grpc_port=args.grpc_port,
-                    web_port=args.web_port, display_rate_hz=None)
+    view = LiveView(
+        str(args.path),
+        sink=sink,
+        rrd_path=args.rrd,
+        grpc_port=args.grpc_port,
+        web_port=args.web_port,
+        display_rate_hz=None,
+    )
     if not view.enabled:
         raise RigError(view.warning or "the live view could not start")
     try:
         if sink == "serve":
             print(f"web viewer: {view.web_url}  (Ctrl-C to stop)", file=sys.stderr)
-        report = replay_to_view(args.path, view, start_s=args.start_s, end_s=args.end_s,
-                                speed=speed, display_rate_hz=args.rate or None)
+        report = replay_to_view(
+            args.path,
+            view,
+            start_s=args.start_s,
+            end_s=args.end_s,
+            speed=speed,
+            display_rate_hz=args.rate or None,
+        )
         points = sum(report.points.values())
-        print(f"{args.rrd or sink}: {report.frames} frames -> {points} points, {report.events} events, "
-              f"{report.steps} steps; {report.recording_s:.2f} s of recording in {report.wall_s:.2f} s"
-              + (f" ({report.speedup:.0f}x real time)" if math.isfinite(report.speedup) else ""))
+        print(
+            f"{args.rrd or sink}: {report.frames} frames -> {points} points, "
+            f"{report.events} events, {report.steps} steps; "
+            f"{report.recording_s:.2f} s of recording in {report.wall_s:.2f} s"
+            + (f" ({report.speedup:.0f}x real time)" if math.isfinite(report.speedup) else "")
+        )
         if sink == "serve":
             try:
                 while True:
