@@ -187,3 +187,32 @@ def test_rig_sim_stops_cleanly_on_ctrl_c() -> None:
     assert proc.returncode == 0, err
     assert "rig sim: realtime on virtual:" in out and "p99" in out
     assert "Traceback" not in err
+
+
+def test_every_receiver_gets_its_own_frames(db: Any, rig_raw: dict[str, Any]) -> None:
+    """One receiving bus or two: each receiver owns what it gets (copy semantics kept)."""
+    channel = f"simrig-rx-{uuid.uuid4().hex[:8]}"
+    sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True, preserve_timestamps=True)
+    first = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    try:
+        with SimulatedRig(sim_bus, db, rig_raw) as rig:
+            rig.advance(0.01)
+            alone = [first.recv(0) for _ in range(38)]
+            assert all(m is not None for m in alone) and first.recv(0) is None
+            second = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+            try:
+                rig.advance(0.01)
+                a = [first.recv(0) for _ in range(39)]
+                b = [second.recv(0) for _ in range(39)]
+                for x, y in zip(a, b):
+                    assert x is not y and x.data is not y.data
+                    assert (x.timestamp, x.arbitration_id, bytes(x.data)) == (y.timestamp, y.arbitration_id, bytes(y.data))
+                a[0].data[0] ^= 0xFF
+                assert a[0].data != b[0].data
+            finally:
+                second.shutdown()
+        # frames of different sends are different objects, with their own payloads
+        assert len({id(m) for m in alone}) == 38 and len({id(m.data) for m in alone}) == 38
+    finally:
+        sim_bus.shutdown()
+        first.shutdown()

@@ -34,7 +34,7 @@ from sim.rig import kernel as K
 from sim.rig.codec import build_layouts, layout_tables
 from sim.rig.config import GRAVITY_M_PER_S2, PlantParams, RigCalibration, load_plant_config
 from sim.rig.faults import DEVICE_NAMES, Fault, coerce_faults, faults_from_config
-from sim.rig.frames import FAST_PATH, make_frame
+from sim.rig.frames import FAST_PATH, make_frame, make_handed_over_frame
 
 # Messages in kernel order with their signal slots (data slots first, then status, counter).
 BINDINGS: tuple[tuple[str, tuple[str, ...]], ...] = (
@@ -611,6 +611,14 @@ class SimulatedRig:
         sent = 0
         if not frame_faults and not realtime:  # the hot path of accelerated mode
             reuse = self._reusable_frames
+            if reuse is not None and self._one_receiver():
+                # exactly one receiving bus: it gets each freshly built frame itself
+                for i in range(n_out):
+                    m = msgs[i]
+                    o = 8 * i
+                    send(make_handed_over_frame(subs[i] * h, ids[m], data[o : o + dlcs[m]]))
+                self.frames_sent += n_out
+                return n_out
             if reuse is not None:
                 # the virtual bus hands every receiver a deep copy: one frame object per message
                 for i in range(n_out):
@@ -652,6 +660,11 @@ class SimulatedRig:
             sent += send_counted(frame)
         self.frames_sent += sent
         return sent
+
+    def _one_receiver(self) -> bool:
+        """True if this virtual bus delivers to exactly one other bus (and not to itself)."""
+        bus = self._bus
+        return len(bus.channel) == 2 and not bus.receive_own_messages
 
     def _send_with_retry(self, frame: Any) -> int:
         """Send one frame; on a full transmit queue (ENOBUFS) retry for up to 0.1 s, then drop."""
