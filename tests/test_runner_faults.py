@@ -143,16 +143,22 @@ def test_torque_spike_stops_within_20ms_and_marks_the_step(tmp_path: Path, clean
     assert out.status == "finished"
     results = out.summary.results
     assert [r.tripped for r in results] == [False, True, False, False]
-    # independently: first dynamometer sample over the limit, first quick-stop command after
-    over = [t for t, d in _decoded(out.recording, 0x101)
-            if abs(d["Dyn_MzCharge"] / MZ_PC_PER_NM) > TOB_LIMIT_NM]
-    assert over, "the spike never went over the limit"
+    # independently: the first sample over a limit (dynamometer Mz or motor torque: the spike
+    # is physical, both see it) and the first quick-stop command after it
+    over_dyn = [t for t, d in _decoded(out.recording, 0x101)
+                if abs(d["Dyn_MzCharge"] / MZ_PC_PER_NM) > TOB_LIMIT_NM]
+    over_motor = [t for t, d in _decoded(out.recording, 0x081)
+                  if abs(d["Motor_Torque"]) > RIG["limits"]["motor_torque_Nm"]]
+    assert over_dyn, "the spike never went over the limit"
+    first = min(over_dyn[:1] + over_motor[:1])
+    assert first >= t_spike - 1e-9
     stops = [t for t, d in _decoded(out.recording, 0x080)
-             if d["MotorCmd_QuickStop"] == 1 and t >= over[0] - 1e-9]
-    assert stops and stops[0] - over[0] <= 0.020, (over[0], stops[:1])
+             if d["MotorCmd_QuickStop"] == 1 and t >= t_spike]
+    assert stops and first - 1e-9 <= stops[0] <= first + 0.020, (first, stops[:1])
     tripped = [e for e in _events(out.recording) if e["kind"] == "interlock_tripped"]
-    assert tripped and tripped[0]["signal"] == "tob_Nm"
-    assert abs(tripped[0]["t_s"] - over[0]) < 0.0015
+    assert tripped and tripped[0]["signal"] in ("tob_Nm", "motor_torque_Nm")
+    assert abs(tripped[0]["t_s"] - first) < 0.0015
+    assert tripped[0]["stop_commanded_t_s"] - tripped[0]["t_s"] <= 0.020
     assert_motor_ended_at_zero(out.recording)
 
 
