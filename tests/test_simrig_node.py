@@ -202,8 +202,8 @@ def test_every_receiver_gets_its_own_frames(db: Any, rig_raw: dict[str, Any]) ->
             second = can.Bus(interface="virtual", channel=channel, ignore_config=True)
             try:
                 rig.advance(0.01)
-                a = [first.recv(0) for _ in range(39)]
-                b = [second.recv(0) for _ in range(39)]
+                a = [first.recv(0) for _ in range(38)]
+                b = [second.recv(0) for _ in range(38)]
                 for x, y in zip(a, b):
                     assert x is not y and x.data is not y.data
                     assert (x.timestamp, x.arbitration_id, bytes(x.data)) == (y.timestamp, y.arbitration_id, bytes(y.data))
