@@ -259,7 +259,8 @@ class PlantParams:
             raise ConfigError(file, "bit.blade_spacing_deg", "a list of positive angles in deg", spacing)
         if abs(sum(spacing) - 360.0) > 1e-6:
             raise ConfigError(
-                file, "bit.blade_spacing_deg", "angles summing to 360 deg", f"sum {sum(spacing)}"
+                file, "bit.blade_spacing_deg", "angles summing to 360 deg",
+                f"{spacing} (sum {sum(spacing)})",
             )
         kind = r.choice("shaft.kind", SHAFT_KINDS)
         drift = r.node("sensors.dynamometer.drift_pC_per_s")
