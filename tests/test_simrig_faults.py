@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from sim.errors import ConfigError
-from sim.rig import Fault, faults_from_config, load_plant_config, parse_fault_spec
+from sim.rig import Fault, faults_from_config, load_faults, load_plant_config, parse_fault_spec
 from tests.test_simrig_host import SimRigHost
 
 
@@ -164,3 +164,15 @@ def test_bus_off_of_one_node(db: Any, rig_raw: dict[str, Any]) -> None:
         assert not host.by_name("LOADCELL", 0.5, 1.0)
         assert host.rig.plant_state().motor_state == "RUNNING"
         assert len(host.by_name("DYN_FZMZ", 0.5, 1.0)) == 500
+
+
+def test_faults_from_a_separate_yaml_file(tmp_path: Any) -> None:
+    path = tmp_path / "faults.yaml"
+    path.write_text("faults:\n  - {name: torque_spike, at_s: 3, amplitude_Nm: 180}\n")
+    (fault,) = load_faults(path)
+    assert (fault.name, fault.at_s, fault.params["amplitude_Nm"]) == ("torque_spike", 3.0, 180.0)
+    path.write_text("- bus_off@2\n")
+    assert load_faults(path)[0].device is None
+    path.write_text("other: 1\n")
+    with pytest.raises(ConfigError, match="faults: expected a list of faults"):
+        load_faults(path)

@@ -33,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="inject a fault: NAME@T[:DURATION][:DEVICE] (repeatable); names: "
                         "dropped_frames, stuck_sensor, noise_burst, torque_spike, silent_node, "
                         "late_frames, bus_off")
+    parser.add_argument("--faults", default=None, metavar="PATH",
+                        help="YAML file with a faults: list (as in config/sim.yaml)")
     parser.add_argument("--seed", type=int, default=0, help="noise seed (deterministic per seed)")
     parser.add_argument("--stack", type=int, default=None, metavar="N",
                         help="WOB disks on the BHA at start (default: initial_stack of sim.yaml)")
@@ -60,6 +62,7 @@ def run_sim(
     duration_s: float | None = None,
     realtime: bool = False,
     faults: Sequence[str] = (),
+    faults_path: str | None = None,
     seed: int = 0,
     stack: int | None = None,
     rig_path: str | None = None,
@@ -73,9 +76,11 @@ def run_sim(
     commands received, and in real time the lateness percentiles (ms).
     """
     from rig.config import load_rig_config
-    from sim.rig import SimulatedRig, load_plant_config, parse_fault_spec
+    from sim.rig import SimulatedRig, load_faults, load_plant_config, parse_fault_spec
 
     fault_list = [parse_fault_spec(spec) for spec in faults]
+    if faults_path is not None:
+        fault_list.extend(load_faults(faults_path))
     config = load_rig_config(rig_path)
     db = config.load_dbc()
     plant = load_plant_config(plant_path)
@@ -129,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = run_sim(
             args.bus, duration_s=args.duration, realtime=args.realtime, faults=args.fault,
-            seed=args.seed, stack=args.stack, rig_path=args.rig, plant_path=args.plant,
+            faults_path=args.faults, seed=args.seed, stack=args.stack, rig_path=args.rig, plant_path=args.plant,
             stop_event=stop, on_started=started,
         )
     finally:

@@ -6,7 +6,7 @@ Imports nothing of ``rig`` or ``drivers``; the frame codec is its own, built fro
 from __future__ import annotations
 
 from sim.rig.config import PlantParams, RigCalibration, load_plant_config
-from sim.rig.faults import FAULT_NAMES, Fault, faults_from_config, parse_fault_spec
+from sim.rig.faults import FAULT_NAMES, Fault, faults_from_config, load_faults, parse_fault_spec
 from sim.rig.node import PlantState, RealtimeReport, SimulatedRig
 
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "RigCalibration",
     "SimulatedRig",
     "faults_from_config",
+    "load_faults",
     "load_plant_config",
     "parse_fault_spec",
 ]
