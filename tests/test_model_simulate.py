@@ -263,6 +263,16 @@ def test_ahead_of_time_build_equals_the_jit_kernel(model: ModelParams) -> None:
     assert np.array_equal(samples, samples_jit)
 
 
+def test_snapshot_restore_replays_exactly(model: ModelParams) -> None:
+    sim = DrillStringSimulator(model, *VIOLENT, dt=0.005, perturb=0.01)
+    sim.advance(5.0)
+    snap = sim.snapshot()
+    first = sim.advance(10.0, top_speed=3.5).copy()
+    sim.restore(snap)
+    assert sim.time == pytest.approx(5.0)
+    assert np.array_equal(sim.advance(10.0, top_speed=3.5), first)
+
+
 def test_rig_loop_inputs_change_between_steps(model: ModelParams) -> None:
     """Stepping by 1 ms of rig time with a new top speed each step; the bit follows it."""
     physical = load_model()

@@ -287,6 +287,19 @@ class DrillStringSimulator:
         """Copy of the bottom-hole profile (deepest cut per grid angle)."""
         return self._prof_v.copy()
 
+    def snapshot(self) -> "SimulatorSnapshot":
+        """The whole explicit state (state, inputs, profile, time), to restore later."""
+        return SimulatorSnapshot(self._buf.copy(), self._ib.copy(), self._steps, self._odd_time)
+
+    def restore(self, snap: "SimulatorSnapshot") -> None:
+        """Return to a :meth:`snapshot` of this simulator (same blades and grid)."""
+        if snap.buf.shape != self._buf.shape or snap.ib.shape != self._ib.shape:
+            raise ValueError("snapshot of a simulator with other blades or profile grid")
+        self._buf[:] = snap.buf
+        self._ib[:] = snap.ib
+        self._steps = snap.steps
+        self._odd_time = snap.odd_time
+
     # --------------------------------------------------------------- driving
     def set_inputs(self, top_speed: float | None = None, hook_load: float | None = None,
                    top_axial_speed: float | None = None) -> None:
@@ -342,6 +355,16 @@ class DrillStringSimulator:
              first_end: int, last_start: int) -> int:
         return int(self._f.run_packed(self._buf, self._ib, step, nsteps, sample_every, samples,
                                       first_end, last_start))
+
+
+@dataclass(frozen=True)
+class SimulatorSnapshot:
+    """A copy of a :class:`DrillStringSimulator`'s packed state and clock."""
+
+    buf: np.ndarray
+    ib: np.ndarray
+    steps: int
+    odd_time: float
 
 
 @dataclass
