@@ -1,6 +1,23 @@
 """The simulated rig: a node that owns a rig plant and speaks ``config/aberdeen.dbc`` on a bus.
 
 Imports nothing of ``rig`` or ``drivers``; the frame codec is its own, built from the DBC.
+
+    import can, cantools, yaml
+    from sim.rig import SimulatedRig
+
+    db = cantools.database.load_file("config/aberdeen.dbc", database_format="dbc", strict=True)
+    rig_config = yaml.safe_load(open("config/rig.yaml"))
+    bus = can.Bus(interface="virtual", channel="demo", ignore_config=True,
+                  preserve_timestamps=True)
+    with SimulatedRig(bus, db, rig_config, seed=1, faults=["torque_spike@5"]) as sim:
+        sim.set_disk_stack(4)       # operator action on the plant, not a frame
+        sim.advance(0.005)          # accelerated: apply MOTOR_CMDs, step, send the frames
+        sim.run_realtime(2.0)       # or pace to the wall clock (report: p99 lateness)
+
+Modules: :mod:`~sim.rig.config` (``config/sim.yaml`` and the rig calibration),
+:mod:`~sim.rig.codec` (DBC layouts), :mod:`~sim.rig.kernel` (compiled plant, sensors and
+packing), :mod:`~sim.rig.faults` (fault injection), :mod:`~sim.rig.frames` (cheap
+``can.Message`` construction), :mod:`~sim.rig.node` (the node itself).
 """
 
 from __future__ import annotations
