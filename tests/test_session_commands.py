@@ -129,3 +129,13 @@ def test_check_cli_on_the_built_in_sim(capsys):
     code = main(["check", "--bus", "sim", "--duration", "1", "--json"])
     out = json.loads(capsys.readouterr().out)
     assert code == 0 and out["ok"], out
+
+
+@pytest.mark.skipif(not _simulated_rig_available(), reason="sim.rig.SimulatedRig not there yet")
+def test_check_cli_fails_on_an_injected_fault(capsys):
+    code = main(["check", "--bus", "sim", "--duration", "1.5", "--fault", "silent_node@0.5",
+                 "--json"])
+    out = json.loads(capsys.readouterr().out)
+    assert code == 1 and not out["ok"]
+    bad = [name for name, node in out["nodes"].items() if not node["ok"]]
+    assert bad and all(out["nodes"][name]["lost"] > 0 for name in bad)
