@@ -103,7 +103,7 @@ def _rate_term(w: float, P: np.ndarray) -> float:
     x = aw / P[P_WS]
     if P[P_DELTA] != 1.0:
         x = x ** P[P_DELTA]
-    return P[P_DMU] * math.exp(-x) + P[P_CVISC] * aw
+    return float(P[P_DMU] * math.exp(-x) + P[P_CVISC] * aw)
 
 
 @njit(cache=True)
@@ -203,7 +203,7 @@ def _motor_torque(S: np.ndarray, Q: np.ndarray, P: np.ndarray, h: float) -> floa
         tau = -P[P_TMAX]
     else:
         S[S_INTEG] += P[P_KI] * err * h
-    return tau
+    return float(tau)
 
 
 @njit(cache=True)
@@ -263,14 +263,14 @@ def _bit_step(
             return 0.0
         tob = t_static if drive > 0.0 else -t_static
         S[S_TOB] = tob
-        return w + h * (drive - tob) / J
+        return float(w + h * (drive - tob) / J)
     mag = cut_t + fric_t + P[P_GAMMA] * a * wc / 2.0 * _rate_term(w, P) + spike
     tob = mag if w > 0.0 else -mag
     S[S_TOB] = tob
     w_new = w + h * (drive - tob) / J
     if w_new * w < 0.0:
         w_new = 0.0
-    return w_new
+    return float(w_new)
 
 
 @njit(cache=True)
