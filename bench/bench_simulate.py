@@ -3,7 +3,8 @@
     .venv/bin/python bench/bench_simulate.py [--long-duration 20000] [--rig-seconds 20]
 
 Case: the seed's smooth point (omega0, v) = (7.336, 0.6417), Table 1 parameters, 4 uniform
-blades, steady drilling with the bit speed kicked to omega0 (1 + 0.01).
+blades, steady drilling with the string twisted by 0.0734 rad at tau = 0 (the top turned on by
+that angle; phi' then oscillates by about 1 % and decays).
 
 (a) Long run, T = 20000, whole process with start-up included: ``rig simulate`` run as a
     user runs it (a subprocess, wall time; the kernel compiled, as from the second run on;
@@ -39,7 +40,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-OMEGA0, V, PERTURB = 7.336, 0.6417, 0.01
+OMEGA0, V = 7.336, 0.6417
+TWIST = 0.0734  # rad: the top turned by this at tau = 0 (phi' then swings by about 1 %)
+PERTURB = (0.0, 0.0, 0.0, 0.0, TWIST)
 SAMPLE_DT = 0.5  # time between the samples compared (long run)
 
 
@@ -96,9 +99,8 @@ def jitcdde_integrator(model, omega0: float, v: float, module: str | None = None
     for tp in (-1.5, -1.0, -0.5, -1e-6):
         dde.add_past_point(tp, [x_s + v0 * tp, v0, phi_s + omega0 * tp, omega0, omega0 * tp,
                                 v0 * tp] + taus, [v0, 0.0, omega0, 0.0, omega0, v0] + [0.0] * n)
-    kick = omega0 * (1.0 + PERTURB)
-    dde.add_past_point(0.0, [x_s, v0, phi_s, kick, 0.0, 0.0] + taus,
-                       [v0, 0.0, kick, 0.0, omega0, v0] + [0.0] * n)
+    dde.add_past_point(0.0, [x_s, v0, phi_s, omega0, TWIST, 0.0] + taus,
+                       [v0, 0.0, omega0, 0.0, omega0, v0] + [0.0] * n)
     dde.set_parameters(omega0, model.steady_load(v), v0)
     dde.set_integration_parameters(atol=atol, rtol=rtol)
     dde.initial_discontinuities_handled = True  # the kick is resolved by the step control
@@ -112,7 +114,7 @@ def jitcdde_long_child(duration: float, module: str | None, out: str, atol: floa
     dde = jitcdde_integrator(model, OMEGA0, V, module=module, atol=atol, rtol=rtol)
     times = np.arange(0.0, duration + 1e-9, SAMPLE_DT)
     phid = np.empty(times.shape)
-    phid[0] = OMEGA0 * (1 + PERTURB)
+    phid[0] = OMEGA0
     for i in range(1, times.size):
         phid[i] = dde.integrate(times[i])[3]
     np.save(out, phid)
@@ -164,7 +166,7 @@ def rig_simulate_cmd(duration: float, dt: float, out: str) -> list[str]:
     """``rig simulate`` as a user types it."""
     rig = str(Path(sys.executable).with_name("rig"))
     return [rig, "simulate", "--omega0", str(OMEGA0), "--v", str(V), "--duration", str(duration),
-            "--dt", str(dt), "--perturb", str(PERTURB), "--sample-dt", str(SAMPLE_DT),
+            "--dt", str(dt), "--twist", str(TWIST), "--sample-dt", str(SAMPLE_DT),
             "--out", out, "--json"]
 
 
@@ -233,7 +235,7 @@ def main() -> int:
     reps = args.repeats
     rows: list[tuple[str, str, float, float, float]] = []
     with tempfile.TemporaryDirectory() as tmp:
-        print(f"case (omega0, v) = ({OMEGA0}, {V}), kick {PERTURB}, T = {T:g}", flush=True)
+        print(f"case (omega0, v) = ({OMEGA0}, {V}), twist {TWIST} rad, T = {T:g}", flush=True)
         t0 = time.perf_counter()
         ref = reference_long(model, T, 0.0005)
         print(f"reference: ours at dt = 0.0005 ({time.perf_counter() - t0:.1f} s)", flush=True)
@@ -246,11 +248,11 @@ def main() -> int:
         # (a) long run, whole process
         csv = os.path.join(tmp, "ours.csv")
         cold_env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba-cold"))
-        wall, cpu = _timed(rig_simulate_cmd(T, 0.025, csv), env=cold_env)
-        rows.append(("(a) long run", "rig simulate --dt 0.025, first run (compiles)", wall, cpu,
+        wall, cpu = _timed(rig_simulate_cmd(T, 0.04, csv), env=cold_env)
+        rows.append(("(a) long run", "rig simulate --dt 0.04, first run (compiles)", wall, cpu,
                      _err(np.loadtxt(csv, delimiter=",", skiprows=1, usecols=4), ref)))
         _timed(rig_simulate_cmd(10.0, 0.02, csv))  # warm the numba cache (as any second run)
-        for dt in (0.1, 0.025):
+        for dt in (0.1, 0.04):
             wall, cpu = best_of(reps, rig_simulate_cmd(T, dt, csv))
             phid = np.loadtxt(csv, delimiter=",", skiprows=1, usecols=4)
             rows.append(("(a) long run", f"rig simulate --dt {dt}", wall, cpu, _err(phid, ref)))

@@ -3,7 +3,8 @@
     rig simulate --omega0 W --v V --duration T [--model PATH] [--blades-deg A,B,...]
                  [--dt H] [--perturb P] [--out FILE.csv] [--json]
 
-Starts from steady drilling at (omega0, v) with the bit speed kicked to omega0 (1 + P), and
+Starts from steady drilling at (omega0, v) with the bit speed kicked to omega0 (1 + P) (or the
+string twisted by ``--twist``), and
 integrates the nonlinear model of ``sim.model.simulate`` (stick-slip and bit-bounce included).
 ``--json`` prints ``{"duration", "samples", "stick_fraction", "bounce_fraction",
 "amplitude_first", "amplitude_last"}``; the amplitudes are half the peak-to-peak of
@@ -41,8 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="blade angles in degrees, summing to 360 (default: the model's)")
     parser.add_argument("--dt", metavar="H", default=None,
                         help="fixed time step (default 0.005)")
-    parser.add_argument("--perturb", metavar="P", default="0.01",
-                        help="initial bit-speed kick: phi'(0) = omega0 (1 + P) (default 0.01)")
+    parser.add_argument("--perturb", metavar="P", default=None,
+                        help="initial bit-speed kick: phi'(0) = omega0 (1 + P) (default 0.01, "
+                        "or 0 with --twist)")
+    parser.add_argument("--twist", metavar="RAD", default=None,
+                        help="initial extra twist of the string: the top turned by RAD at "
+                        "tau = 0 (a smooth start: the bit's speed stays continuous)")
     parser.add_argument("--sample-dt", metavar="S", default=None,
                         help="time between CSV samples (default: every step, at most 200000)")
     parser.add_argument("--out", metavar="FILE.csv", default=None,
@@ -70,7 +75,9 @@ def run(args: argparse.Namespace) -> int:
     v = _number("--v", args.v, "a number >= 0", required=True)
     duration = _number("--duration", args.duration, "a time > 0", positive=True, required=True)
     dt = _number("--dt", args.dt, "a step > 0", positive=True)
-    perturb = _number("--perturb", args.perturb, "a number (relative bit-speed kick)")
+    twist = _number("--twist", args.twist, "an angle in rad")
+    perturb_text = args.perturb if args.perturb is not None else ("0" if twist else "0.01")
+    perturb = _number("--perturb", perturb_text, "a number (relative bit-speed kick)")
     sample_dt = _number("--sample-dt", args.sample_dt, "a time > 0", positive=True)
     assert omega0 is not None and v is not None and duration is not None and perturb is not None
     if v < 0:
@@ -95,7 +102,10 @@ def run(args: argparse.Namespace) -> int:
         print("rig simulate: compiling the simulation kernel (first run only, about 30 s)",
               file=sys.stderr)
     nsteps = round(duration / step)
-    kwargs: dict[str, Any] = {"dt": step, "perturb": perturb, "sample_dt": sample_dt}
+    kick: float | tuple[float, ...] = perturb
+    if twist:
+        kick = (0.0, 0.0, 0.0, perturb * omega0, twist)
+    kwargs: dict[str, Any] = {"dt": step, "perturb": kick, "sample_dt": sample_dt}
     if args.json or nsteps < LONG_RUN_STEPS:
         result = simulate(model, omega0, v, duration, **kwargs)
     else:

@@ -41,7 +41,10 @@ with inputs changing between calls: the rig loop).
 
 Initial condition: steady drilling at (omega0, v) (x = v0 tau + offset, phi = omega0 tau +
 offset, the profile left by steady drilling) plus a perturbation: a number P sets
-phi'(0) = omega0 (1 + P); a 4-sequence adds (dx, dx', dphi, dphi') to (x, x', phi, phi').
+phi'(0) = omega0 (1 + P); a 4-sequence adds (dx, dx', dphi, dphi') to (x, x', phi, phi'), and
+a fifth value twists the string by turning the top by that angle at tau = 0 (the smoothest
+start: the bit's speed and the profile's slope stay continuous). An angle offset dphi moves
+the bit without cutting: its blades then face the surface their predecessors left.
 
 Bit-rock interaction in physical units
 --------------------------------------
@@ -112,16 +115,20 @@ def _check_profile_points(points: int) -> None:
         raise ValueError(f"profile_points: expected a power of two >= 8, found {points!r}")
 
 
-def _perturbation(perturb: float | Sequence[float]) -> tuple[float, float, float, float, float]:
-    """(relative phi' factor, dx, dx', dphi, dphi')."""
+def _perturbation(
+    perturb: float | Sequence[float],
+) -> tuple[float, float, float, float, float, float]:
+    """(relative phi' factor, dx, dx', dphi, dphi', dtop)."""
     if isinstance(perturb, (int, float)):
         if not math.isfinite(perturb):
             raise ValueError(f"perturb: expected a finite number, found {perturb!r}")
-        return (float(perturb), 0.0, 0.0, 0.0, 0.0)
+        return (float(perturb), 0.0, 0.0, 0.0, 0.0, 0.0)
     values = [float(p) for p in perturb]
-    if len(values) != 4 or not all(math.isfinite(p) for p in values):
-        raise ValueError(f"perturb: expected a number or 4 offsets (dx, dx', dphi, dphi'), found {perturb!r}")
-    return (0.0, values[0], values[1], values[2], values[3])
+    if len(values) not in (4, 5) or not all(math.isfinite(p) for p in values):
+        raise ValueError("perturb: expected a number or 4 or 5 offsets (dx, dx', dphi, dphi'"
+                         f"[, dtop]), found {perturb!r}")
+    values += [0.0] * (5 - len(values))
+    return (0.0, values[0], values[1], values[2], values[3], values[4])
 
 
 def default_profile_points(omega0: float, dt: float) -> int:
@@ -216,9 +223,9 @@ class DrillStringSimulator:
         phi_s = -(2.0 * model.kappa * self.omega0 + model.steady_torque(self.v))
         f.steady_profile(x_s, phi_s, self.v, self._theta, self._kidx, self._old_v, self._old_s,
                          self._prof_v, self._prof_s, self._h)
-        rel, dx, dxd, dphi, dphid = _perturbation(perturb)
+        rel, dx, dxd, dphi, dphid, dtop = _perturbation(perturb)
         self._y[:] = (x_s + dx, v0 + dxd, phi_s + dphi, self.omega0 * (1.0 + rel) + dphid,
-                      0.0, 0.0)
+                      dtop, 0.0)
         self._reseat_blades()
         self._steps = 0
         self._odd_time = 0.0
