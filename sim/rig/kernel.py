@@ -20,7 +20,16 @@ orbit), integrated with semi-implicit Euler and set-valued (Karnopp-type) stick:
   there); ``d = sum max(d_j, 0)``; cutting force and torque ``Wc = xi eps a d``,
   ``Tc = a^2 eps d / 2`` with ``d = sum d_i`` (only while rotating forward); wear-flat contact
   force set-valued in ``[0, sigma a l]`` while rotating (unbounded when not: no penetration
-  without rotation); the torque characteristic of ``config/sim.yaml`` on top.
+  without rotation); the torque characteristic of ``config/sim.yaml`` on top; a zero-mean
+  fluctuation of the cutting torque (rock heterogeneity); axial contact damping about the mean
+  rate of penetration;
+- sensors at every tick: lateral whirl orbit, charge-amplifier drift and saturation, white
+  noise (one standard normal per tick and channel, drawn by the node), stuck/noise-burst
+  faults, quantisation and clamping to the DBC ranges when packing.
+
+Numba's on-disk cache keys this file only: after editing ``sim/model/_kernel.py`` (whose
+profile functions are compiled into :func:`run_chunk`), delete ``sim/rig/__pycache__/*.nb*``
+so the cached kernel is rebuilt.
 """
 
 from __future__ import annotations
