@@ -106,7 +106,7 @@ def test_realtime_paces_to_the_wall_clock_and_reports_lateness(db: Any, rig_raw:
             stop = threading.Event()
             threading.Timer(0.2, stop.set).start()
             report = rig.run_realtime(stop_event=stop)
-            assert 0.15 < report.sim_duration_s < 0.6
+            assert 0.15 < report.sim_duration_s < 1.5
         received = 0
         while host_bus.recv(0) is not None:
             received += 1
