@@ -738,6 +738,7 @@ class Recorder(can.Listener):
     # -- writer thread ------------------------------------------------------------------------
     def _run(self) -> None:
         last_flush = time.monotonic()
+        flushed_data_s = None  # recording time (frame timestamps) at the last flush
         try:
             while True:
                 self._wake.wait(0.05)
@@ -745,10 +746,18 @@ class Recorder(can.Listener):
                 stopping = self._stop
                 self._drain()
                 now = time.monotonic()
-                if now - last_flush >= self.flush_interval_s:
+                data_s = self._last_time_s
+                if flushed_data_s is None:
+                    flushed_data_s = data_s
+                # at least every flush_interval_s of wall time, and of recording time (an
+                # accelerated simulation runs many recorded seconds per wall second)
+                if (
+                    now - last_flush >= self.flush_interval_s
+                    or data_s - flushed_data_s >= self.flush_interval_s
+                ):
                     self._writer.flush()
                     self.stats.flushes += 1
-                    last_flush = now
+                    last_flush, flushed_data_s = now, data_s
                 if stopping:
                     self._drain()
                     self._finish()

@@ -319,3 +319,16 @@ def test_flags_survive_the_round_trip(tmp_path: Path) -> None:
     for a, b in zip(frames, back):
         assert _same_frame(a, b) and a.timestamp == b.timestamp and a.is_rx == b.is_rx
     assert FRAME_FLAGS["is_extended_id"] == 1
+
+
+def test_export_a_time_window(recorded: RecordedSession, tmp_path: Path) -> None:
+    """--from/--to are seconds from the start of the recording."""
+    out = tmp_path / "window.log"
+    argv = ["export", str(recorded.path), "--format", "candump", "-o", str(out)]
+    assert main([*argv, "--from", "1.0", "--to", "2.0"]) == 0
+    with open_recording(recorded.path) as rec:
+        t0 = rec.time_range_ns()[0] / 1e9
+    expected = [m for m in recorded.frames if t0 + 1.0 <= m.timestamp <= t0 + 2.0]
+    back = list(can.LogReader(out))
+    assert len(back) == len(expected) > 1000
+    assert all(_same_frame(a, b) for a, b in zip(expected, back))
