@@ -7,7 +7,10 @@ with one receiving bus (the host side) on the same channel, the motor commanded 
 apart and reported beside the simulator's own figure. Real-time mode runs
 ``run_realtime`` for a few seconds and reports the lateness of frames against their schedule.
 
-    .venv/bin/python bench/bench_simrig.py [--sim-seconds 20] [--realtime-seconds 3] [--json]
+    .venv/bin/python bench/bench_simrig.py [--sim-seconds 20] [--realtime-seconds 3] [--chunk-ms 5] [--json]
+
+The machine may be shared: besides wall time the accelerated figure is also given per CPU
+second of the simulating thread (``time.thread_time``), which is what an idle machine shows.
 """
 
 from __future__ import annotations
@@ -125,17 +128,20 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sim-seconds", type=float, default=20.0)
     parser.add_argument("--realtime-seconds", type=float, default=3.0)
+    parser.add_argument("--chunk-ms", type=float, default=5.0,
+                        help="simulated time per advance() call (rig.session uses 5 ms)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     result = {
-        "accelerated": bench_accelerated(args.sim_seconds),
+        "accelerated": bench_accelerated(args.sim_seconds, args.chunk_ms / 1000.0),
         "realtime": bench_realtime(args.realtime_seconds),
     }
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     acc, rt = result["accelerated"], result["realtime"]
-    print(f"simulated rig, accelerated: {acc['sim_seconds']:.1f} sim s in {acc['wall_s']:.3f} wall s "
+    print(f"simulated rig, accelerated ({args.chunk_ms:g} ms chunks): {acc['sim_seconds']:.1f} sim s "
+          f"in {acc['wall_s']:.3f} wall s "
           f"= {acc['speed_ratio']:.1f}x real time ({acc['speed_ratio_cpu']:.1f}x per CPU second of "
           f"this thread: other processes load the machine), {acc['frames_per_wall_s']:,.0f} frames/s "
           f"({acc['frames_per_sim_s']:,.0f} frames per sim s); with the host-side queue drain "
