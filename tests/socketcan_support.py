@@ -100,9 +100,29 @@ def socketcan_ci_guard(request: pytest.FixtureRequest) -> None:
 # Buses and tools
 
 
+#: Receive buffer of the tests' sockets: in the guest the receiving Python is slow and the
+#: simulated rig sends in bursts; the default (~200 KiB, ~250 frames) would overflow.
+RECEIVE_BUFFER_BYTES = 8 * 1024 * 1024
+
+
+def enlarge_receive_buffer(bus: can.BusABC, size: int = RECEIVE_BUFFER_BYTES) -> None:
+    """Grow a socketcan bus's receive buffer (SO_RCVBUFFORCE as root, else SO_RCVBUF)."""
+    import socket
+
+    sock = getattr(bus, "socket", None)
+    if sock is None:
+        return
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, 33, size)  # SO_RCVBUFFORCE
+    except OSError:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, size)
+
+
 def open_vcan(**kwargs: Any) -> can.BusABC:
-    """A python-can socketcan bus on vcan0 (``ignore_config=True``)."""
-    return can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, **kwargs)
+    """A python-can socketcan bus on vcan0 (``ignore_config=True``, large receive buffer)."""
+    bus = can.Bus(interface="socketcan", channel=VCAN, ignore_config=True, **kwargs)
+    enlarge_receive_buffer(bus)
+    return bus
 
 
 def collect(bus: can.BusABC, duration_s: float) -> list[can.Message]:
@@ -137,6 +157,39 @@ def cansend_format(msg: can.Message) -> str:
     """A python-can message in cansend/candump ``ID#DATA`` syntax."""
     width = 8 if msg.is_extended_id else 3
     return f"{msg.arbitration_id:0{width}X}#{bytes(msg.data).hex().upper()}"
+
+
+CAN_ERR_FLAG = 0x20000000
+CAN_RTR_FLAG = 0x40000000
+CAN_EFF_MASK = 0x1FFFFFFF
+
+
+def parse_candump_log(path: Path) -> list[can.Message]:
+    """Frames of a ``candump -L`` file (``(ts) iface ID#DATA``, ``ID#R``, 8-digit ids extended,
+    ``2xxxxxxx`` error frames). Written here rather than taken from python-can, whose reader
+    only knows bus-error error frames."""
+    frames: list[can.Message] = []
+    for number, line in enumerate(path.read_text().splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            stamp, channel, frame = line.split()
+            ident, sep, data = frame.partition("#")
+            if not sep or data.startswith("#"):
+                raise ValueError("not a classic CAN frame")
+            can_id = int(ident, 16)
+            extended = len(ident) == 8
+            error = extended and bool(can_id & CAN_ERR_FLAG)
+            remote = data.startswith("R")
+            payload = b"" if remote else bytes.fromhex(data)
+        except ValueError as err:
+            raise ValueError(f"{path}:{number}: not a candump -L line ({err}): {line!r}") from err
+        frames.append(can.Message(
+            timestamp=float(stamp.strip("()")), channel=channel,
+            arbitration_id=can_id & (CAN_EFF_MASK if extended else 0x7FF),
+            is_extended_id=extended and not error, is_error_frame=error,
+            is_remote_frame=remote, dlc=len(payload), data=payload))
+    return frames
 
 
 class Candump:
@@ -187,7 +240,7 @@ class Candump:
             self._proc.stderr.close()  # type: ignore[union-attr]
             self._out.close()
             self._proc = None
-            self.frames = [msg for msg in can.LogReader(str(self.path))
+            self.frames = [msg for msg in parse_candump_log(self.path)
                            if msg.arbitration_id != self.MARKER_ID or msg.is_error_frame]
         return self.frames
 
@@ -196,7 +249,54 @@ class Candump:
 
 
 # --------------------------------------------------------------------------------------------
-# The simulated rig as its own process
+# The rig's clock, the simulated rig as its own process, the session API over vcan0
+
+#: Simulated seconds per wall-clock second. 1 (real time) on a lab PC; in the TCG guest the
+#: rig runs slower than the wall clock (Python there is 15-30x slower than on the host and
+#: cannot produce or decode the rig's ~3900 frames/s in real time). ``VCAN_TIME_SCALE`` sets it.
+TIME_SCALE = float(os.environ.get("VCAN_TIME_SCALE", "0.1" if IN_GUEST else "1"))
+PACED_SIM = PROJECT_DIR / "tools" / "vcan" / "paced_sim.py"
+
+
+class RigClock:
+    """Wall clock times :data:`TIME_SCALE`: ``now()`` in rig seconds (from :data:`RIG_EPOCH_S`
+    at the clock's creation), ``sleep(dt)`` sleeps ``dt / scale`` wall seconds, ``to_rig(t)``
+    maps a receive timestamp onto this clock."""
+
+    #: Rig time at the clock's creation: small, so sample-time differences keep full float
+    #: precision (epoch seconds resolve only 2.4e-7 s).
+    RIG_EPOCH_S = 1000.0
+
+    def __init__(self, scale: float = TIME_SCALE) -> None:
+        self.scale = scale
+        self.wall0 = time.time()
+
+    def to_rig(self, wall_s: float) -> float:
+        return self.RIG_EPOCH_S + (wall_s - self.wall0) * self.scale
+
+    def now(self) -> float:
+        return self.to_rig(time.time())
+
+    def sleep(self, dt_s: float) -> None:
+        time.sleep(max(0.0, dt_s) / self.scale)
+
+
+class RigTimeListener(can.Listener):
+    """Hands every frame to ``target`` with its receive time mapped onto the rig's clock."""
+
+    def __init__(self, target: can.Listener, clock: RigClock) -> None:
+        self.target = target
+        self.clock = clock
+
+    def on_message_received(self, msg: can.Message) -> None:
+        msg.timestamp = self.clock.to_rig(msg.timestamp)
+        self.target.on_message_received(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self.target.on_error(exc)
+
+    def stop(self) -> None:
+        self.target.stop()
 
 
 def rig_executable() -> list[str]:
@@ -207,52 +307,187 @@ def rig_executable() -> list[str]:
     return [sys.executable, "-m", "rig.cli"]
 
 
+def _load_paced_sim() -> Any:
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("vcan_paced_sim", PACED_SIM)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_warm = False
+
+
+def warm_simulated_rig() -> None:
+    """Import the simulated rig and load its compiled kernel in this process, once, so that
+    forked children start at once (in the TCG guest this takes the better part of a minute)."""
+    global _warm
+    if _warm:
+        return
+    from rig.config import load_rig_config
+    from sim.rig import SimulatedRig
+
+    config = load_rig_config()
+    with can.Bus(interface="virtual", channel=f"warm-{os.getpid()}", ignore_config=True) as bus:
+        sim = SimulatedRig(bus, config.load_dbc(), config.raw, seed=0)
+        sim.advance(0.002)
+        sim.close()
+    _warm = True
+
+
+class ForkedProcess:
+    """A child process forked from this one running ``main(argv)`` (the Popen methods the
+    tests use). Forking skips the child's imports, which cost a minute in the TCG guest."""
+
+    def __init__(self, main: Any, argv: Sequence[str]) -> None:
+        in_r, in_w = os.pipe()
+        out_r, out_w = os.pipe()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # the child: never returns into pytest
+            code = 1
+            try:
+                os.dup2(in_r, 0)
+                os.dup2(out_w, 1)
+                os.dup2(out_w, 2)
+                for fd in (in_r, in_w, out_r, out_w):
+                    os.close(fd)
+                sys.stdin = open(0, encoding="utf-8", closefd=False)
+                sys.stdout = sys.stderr = open(1, "w", buffering=1, encoding="utf-8",
+                                               closefd=False)
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    signal.signal(sig, signal.SIG_DFL)
+                code = int(main(list(argv)) or 0)
+            except BaseException:  # report, never unwind into the parent's stack
+                import traceback
+
+                traceback.print_exc()
+            finally:
+                os._exit(code)
+        os.close(in_r)
+        os.close(out_w)
+        self.pid = pid
+        self.stdin = open(in_w, "w", buffering=1, encoding="utf-8")
+        self.stdout = open(out_r, encoding="utf-8")
+        self.returncode: int | None = None
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid == self.pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        end = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if end is not None and time.monotonic() > end:
+                raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout or 0.0)
+            time.sleep(0.05)
+        assert self.returncode is not None
+        return self.returncode
+
+    def send_signal(self, sig: int) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, sig)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+#: Fork the simulated rig from the test process (no second interpreter start-up) in the guest.
+FORK_SIM = os.environ.get("VCAN_FORK_SIM", "1" if IN_GUEST else "0") == "1"
+
+
 class SimulatedRigProcess:
-    """``rig sim --bus socketcan:vcan0 --realtime`` started as a separate process.
+    """The simulated rig on vcan0 in a separate process (``tools/vcan/paced_sim.py``, paced
+    at :data:`TIME_SCALE`; at scale 1 it is what ``rig sim --bus socketcan:vcan0 --realtime``
+    does; forked from the test process with :data:`FORK_SIM`, as in the guest). Entering waits for its ``ready`` line and its heartbeats on vcan0; leaving stops it
+    with SIGINT (then SIGTERM, SIGKILL). ``set_disk_stack(n)`` is the operator's action."""
 
-    Entering waits until the simulated rig's heartbeats are on vcan0; leaving stops it with
-    SIGINT (then SIGTERM, SIGKILL) and keeps its output in :attr:`output`."""
-
-    def __init__(self, *extra_args: str, ready_timeout_s: float | None = None) -> None:
-        self.argv = [*rig_executable(), "sim", "--bus", BUS_SPEC, "--realtime", *extra_args]
+    def __init__(self, *extra_args: str, time_scale: float = TIME_SCALE,
+                 ready_timeout_s: float | None = None) -> None:
+        self.argv = [sys.executable, str(PACED_SIM), "--bus", BUS_SPEC,
+                     "--time-scale", str(time_scale), *extra_args]
+        self.time_scale = time_scale
         self.ready_timeout_s = ready_timeout_s or 30.0 * SLOWDOWN
         self.proc: subprocess.Popen[str] | None = None
         self.output = ""
         self.startup_s = 0.0
         self._lines: list[str] = []
+        self._new_line = threading.Condition()
 
     def __enter__(self) -> "SimulatedRigProcess":
         start = time.monotonic()
-        self.proc = subprocess.Popen(self.argv, cwd=PROJECT_DIR, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, text=True)
-        reader = threading.Thread(target=self._read, daemon=True)
-        reader.start()
-        with open_vcan() as bus:
-            end = time.monotonic() + self.ready_timeout_s
-            while time.monotonic() < end:
-                if self.proc.poll() is not None:
-                    break
-                if wait_for_frame(bus, HEARTBEAT_IDS, 1.0) is not None:
-                    self.startup_s = time.monotonic() - start
-                    return self
-        self.stop()
-        raise RuntimeError(f"{' '.join(self.argv)} not on {VCAN} within "
-                           f"{self.ready_timeout_s:.0f} s (exit {self.proc.returncode}):\n"
-                           f"{self.output[-3000:]}")
+        if FORK_SIM:
+            warm_simulated_rig()
+            self.proc = ForkedProcess(_load_paced_sim().main, self.argv[2:])  # type: ignore[assignment]
+        else:
+            self.proc = subprocess.Popen(self.argv, cwd=PROJECT_DIR, stdin=subprocess.PIPE,
+                                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                         text=True, bufsize=1)
+        threading.Thread(target=self._read, daemon=True).start()
+        try:
+            self.wait_for_line("paced_sim: ready", self.ready_timeout_s)
+            with open_vcan() as bus:
+                if wait_for_frame(bus, HEARTBEAT_IDS, 5.0 / self.time_scale) is None:
+                    raise RuntimeError("no heartbeat on vcan0")
+        except RuntimeError as err:
+            self.stop()
+            raise RuntimeError(f"{' '.join(self.argv)}: {err} (exit {self.proc.returncode}):"
+                               f"\n{self.output[-3000:]}") from None
+        self.startup_s = time.monotonic() - start
+        return self
 
     def _read(self) -> None:
         assert self.proc is not None and self.proc.stdout is not None
         for line in self.proc.stdout:
-            self._lines.append(line)
+            with self._new_line:
+                self._lines.append(line)
+                self._new_line.notify_all()
+
+    def wait_for_line(self, prefix: str, timeout_s: float, after: int = 0) -> str:
+        """The first output line (from index ``after``) starting with ``prefix``."""
+        end = time.monotonic() + timeout_s
+        with self._new_line:
+            while True:
+                for line in self._lines[after:]:
+                    if line.startswith(prefix):
+                        return line
+                left = end - time.monotonic()
+                if left <= 0 or (self.proc is not None and self.proc.poll() is not None):
+                    self.output = "".join(self._lines)
+                    raise RuntimeError(f"no '{prefix}' line within {timeout_s:.0f} s")
+                self._new_line.wait(min(left, 0.5))
+
+    def command(self, line: str, ack: str, timeout_s: float = 10.0) -> None:
+        """Send one control line and wait for its acknowledgement."""
+        assert self.proc is not None and self.proc.stdin is not None
+        after = len(self._lines)
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        self.wait_for_line(ack, timeout_s * SLOWDOWN, after)
+
+    def set_disk_stack(self, n_disks: int) -> None:
+        self.command(f"stack {n_disks}", f"paced_sim: stack {n_disks}")
+
+    def pause(self) -> None:
+        """Stop sending (simulated time stands still) until :meth:`resume`."""
+        self.command("pause", "paced_sim: paused")
+
+    def resume(self) -> None:
+        self.command("resume", "paced_sim: resumed")
+
+    def add_fault(self, spec: str) -> None:
+        """Inject a fault; ``NAME@+T...`` is T simulated seconds from now."""
+        self.command(f"fault {spec}", "paced_sim: fault")
 
     @property
     def alive(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
-
-    def signal(self, sig: int) -> None:
-        if self.alive:
-            assert self.proc is not None
-            self.proc.send_signal(sig)
 
     def stop(self, timeout_s: float = 10.0) -> int | None:
         """Stop the process (SIGINT, then SIGTERM, SIGKILL); its exit status."""
@@ -266,11 +501,129 @@ class SimulatedRigProcess:
                 self.proc.wait(timeout=timeout_s * (3 if IN_GUEST else 1))
             except subprocess.TimeoutExpired:
                 continue
+        if self.proc.stdin is not None:
+            try:
+                self.proc.stdin.close()
+            except OSError:
+                pass
         self.output = "".join(self._lines)
         return self.proc.returncode
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+class VcanRig:
+    """The session API the driver suite and the tests use (``drivers``, ``motor``, ``db``,
+    ``sleep``, ``now``, ``set_disk_stack``, ``sim``) over socketcan:vcan0 with the simulated
+    rig in another process.
+
+    At :data:`TIME_SCALE` 1 it is a plain :class:`rig.session.Session` (the code path a lab PC
+    uses). Below 1 it builds the same parts (``open_bus``, ``DriverSet``, one ``can.Notifier``,
+    ``send_periodic`` heartbeat) with frame receive times mapped onto the slowed rig clock."""
+
+    def __init__(self, sim: SimulatedRigProcess | None, config: Any = None,
+                 control: bool = True) -> None:
+        from drivers import DriverSet
+        from rig.bus import open_bus
+        from rig.config import load_rig_config
+        from rig.session import Session
+
+        self.sim = sim
+        self.config = config if config is not None else load_rig_config()
+        self.db = self.config.load_dbc()
+        self.clock = RigClock(sim.time_scale if sim is not None else TIME_SCALE)
+        self.session: Any = None
+        self.notifier: can.Notifier | None = None
+        if self.clock.scale == 1.0:
+            self.session = Session(BUS_SPEC, config=self.config, db=self.db, control=control)
+            self.drivers = self.session.drivers
+            self.bus = self.session.bus
+            enlarge_receive_buffer(self.bus)
+            self.notifier = self.session.notifier
+            return
+        self.bus = open_bus(BUS_SPEC)
+        enlarge_receive_buffer(self.bus)
+        try:
+            self.drivers = DriverSet.from_config(self.bus, self.db, self.config.raw)
+            self.notifier = can.Notifier(self.bus, [RigTimeListener(self.drivers, self.clock)])
+            if control:
+                self.drivers.motor.start_heartbeat()
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def motor(self) -> Any:
+        return self.drivers.motor
+
+    def now(self) -> float:
+        return self.session.now() if self.session is not None else self.clock.now()
+
+    def sleep(self, dt_s: float) -> None:
+        if self.session is not None:
+            self.session.sleep(dt_s)
+            return
+        self.clock.sleep(dt_s)
+        if self.notifier is not None and self.notifier.exception is not None:
+            raise RuntimeError(f"receiving stopped: {self.notifier.exception!r}")
+
+    def set_disk_stack(self, n_disks: int) -> None:
+        if self.sim is None:
+            raise RuntimeError("no simulated rig process to change disks on")
+        self.sim.set_disk_stack(n_disks)
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()
+            return
+        drivers = getattr(self, "drivers", None)
+        if drivers is not None:
+            drivers.close()  # the motor's last zero command
+        if self.notifier is not None:
+            self.notifier.stop()
+            self.notifier = None
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+
+    def __enter__(self) -> "VcanRig":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+_shared_sim: SimulatedRigProcess | None = None
+
+
+@pytest.fixture
+def vcan_sim(request: pytest.FixtureRequest) -> SimulatedRigProcess:
+    """The one simulated rig process of the test session (started on first use, stopped at
+    the end; restarted if it died). Tests leave it at rest: motor at zero, no disks."""
+    global _shared_sim
+    require_vcan0()
+    if _shared_sim is None or not _shared_sim.alive:
+        sim = SimulatedRigProcess("--seed", "5")
+        sim.__enter__()
+        _shared_sim = sim
+        request.config.add_cleanup(sim.stop)
+    return _shared_sim
+
+
+@pytest.fixture
+def quiet_vcan0() -> Iterator[None]:
+    """vcan0 without the shared simulated rig's traffic for the test (paused, then resumed)."""
+    require_vcan0()
+    sim = _shared_sim if _shared_sim is not None and _shared_sim.alive else None
+    if sim is not None:
+        sim.pause()
+    time.sleep(0.2)
+    try:
+        yield
+    finally:
+        if sim is not None and sim.alive:
+            sim.resume()
 
 
 def run_rig(args: Sequence[str], timeout_s: float, **kwargs: Any) -> subprocess.CompletedProcess[str]:

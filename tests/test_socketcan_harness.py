@@ -155,3 +155,29 @@ def test_guest_boots_with_vcan0_and_returns_the_command_status() -> None:
         cwd=PROJECT_DIR, capture_output=True, text=True, timeout=180, check=False)
     assert result.returncode == 7, result.stdout[-2000:] + result.stderr[-2000:]
     assert vg.MARK_READY in result.stdout
+
+
+def test_a_skipped_socketcan_test_fails_under_ci(tmp_path: Path) -> None:
+    """With CI=true the guard of tests/socketcan_support.py turns a skipped socketcan test into
+    a failure (and leaves it a skip otherwise, and leaves other tests' skips alone)."""
+    (tmp_path / "test_guarded.py").write_text(
+        "import pytest\n"
+        "@pytest.mark.socketcan\n"
+        "def test_needs_can():\n    pytest.skip('no can here')\n"
+        "def test_other():\n    pytest.skip('unrelated')\n")
+    (tmp_path / "pytest.ini").write_text(
+        "[pytest]\nmarkers =\n    socketcan: needs vcan0\n")
+    command = [sys.executable, "-m", "pytest", "-q", "-p", "tests.socketcan_support",
+               "-p", "no:cacheprovider", str(tmp_path / "test_guarded.py")]
+
+    def run(ci: str) -> subprocess.CompletedProcess[str]:
+        env = dict(os.environ, CI=ci, PYTHONPATH=str(PROJECT_DIR))
+        return subprocess.run(command, cwd=tmp_path, env=env, capture_output=True, text=True,
+                              timeout=120, check=False)
+
+    under_ci = run("true")
+    assert under_ci.returncode == 1, under_ci.stdout
+    assert "1 failed, 1 skipped" in under_ci.stdout
+    assert "skipped under CI=true" in under_ci.stdout
+    local = run("")
+    assert local.returncode == 0 and "2 skipped" in local.stdout, local.stdout

@@ -66,13 +66,13 @@ MARK_FAILED = "vcan-guest: FAILED:"
 MARK_EXIT = "vcan-guest: exit "
 
 #: Host environment variables handed to the command in the guest (plus ``RIG_*``, ``VCAN_*``,
-#: ``PYTEST_*``, ``GITHUB_*``, ``CI_*``).
+#: ``PYTEST_*``, ``GITHUB_*``, ``CI_*``, ``NUMBA_*``).
 PASSED_ENV = (
     "PATH", "HOME", "USER", "LOGNAME", "CI", "LANG", "LC_ALL", "LC_CTYPE", "TZ", "TERM",
     "VIRTUAL_ENV", "PYTHONPATH", "PYTHONHASHSEED", "PYTHONDONTWRITEBYTECODE", "TMPDIR",
-    "NUMBA_CACHE_DIR", "NUMBA_DISABLE_JIT", "HYPOTHESIS_PROFILE", "MPLBACKEND", "COLUMNS",
+    "HYPOTHESIS_PROFILE", "MPLBACKEND", "COLUMNS",
 )
-PASSED_ENV_PREFIXES = ("RIG_", "VCAN_", "PYTEST_", "GITHUB_", "CI_")
+PASSED_ENV_PREFIXES = ("RIG_", "VCAN_", "PYTEST_", "GITHUB_", "CI_", "NUMBA_")
 
 INIT_SCRIPT = r"""#!/bin/busybox sh
 # /init of the vcan guest (written by tools/vcan_guest.py).

@@ -1,0 +1,39 @@
+"""The driver suite (tests/test_drivers_suite.py) on a real SocketCAN vcan0, against the
+simulated rig running as a separate process (tests.socketcan_support.SimulatedRigProcess).
+
+On a lab PC everything runs in real time through ``rig.session.Session("socketcan:vcan0")``;
+in the QEMU TCG guest the rig runs on a slowed clock (``TIME_SCALE``), see socketcan_support.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Iterator
+
+import pytest
+
+from tests.socketcan_support import (
+    IN_GUEST,
+    VcanRig,
+    socketcan_ci_guard,  # noqa: F401  (autouse: a skip fails under CI=true)
+    vcan_sim,  # noqa: F401  (fixture)
+)
+from tests.test_drivers_suite import DriverSuite
+
+pytestmark = pytest.mark.socketcan
+
+
+class TestDriversOnVcan(DriverSuite):
+    """The whole driver suite over socketcan:vcan0 with the simulated rig in another process."""
+
+    realtime = True
+    rate_tolerance = 0.05
+    observe_s = 1.0
+
+    @pytest.fixture
+    def rig(self, vcan_sim: Any, rig_config: Any) -> Iterator[VcanRig]:  # noqa: F811
+        vcan_sim.set_disk_stack(0)
+        with VcanRig(vcan_sim, rig_config) as rig:
+            rig.motor.reset_fault()  # a previous test may have left the watchdog fault latched
+            self.wait_until(rig, lambda: rig.motor.latest is not None
+                            and rig.motor.latest.fault_code == 0, timeout_s=2.0)
+            yield rig
