@@ -149,7 +149,7 @@ def plot_tob_curves(
     import matplotlib.pyplot as plt
 
     curves = tob_curves(results)
-    fig, ax = plt.subplots(figsize=(8.0, 5.5), dpi=120)
+    fig, ax = plt.subplots(figsize=(9.5, 5.5), dpi=120)
     cmap = plt.get_cmap("viridis")
     n = max(len(curves), 1)
     for k, c in enumerate(curves):
@@ -179,7 +179,7 @@ def plot_tob_curves(
     ax.set_title(title)
     ax.grid(True, alpha=0.3)
     if curves or tripped:
-        ax.legend(fontsize=8, ncol=2, loc="best")
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     out = Path(path)
     fig.savefig(out)
