@@ -318,3 +318,13 @@ def test_noise_quantile_matches_the_exponential_closed_form() -> None:
     # more segments, less scatter; more peak bins, higher maxima
     assert noise_index_quantile_dB(20, 1, 40, 1e-3) < noise_index_quantile_dB(2, 1, 40, 1e-3)
     assert noise_index_quantile_dB(2, 3, 40, 1e-3) > noise_index_quantile_dB(2, 1, 40, 1e-3)
+
+
+def test_degenerate_inputs_give_no_numbers_not_errors() -> None:
+    assert stick_slip_severity([2.0], float("nan"), 0.01, 1.0).severity == 0.0
+    assert stick_slip_severity([], 500.0, 0.01, 1.0).severity is None
+    assert whirl_indicators([1e-4, 2e-4], [0.0, 1e-4], float("nan"), 2.0, 2e-5,
+                            0.5).direction == "none"
+    spec = welch_spectrum([], 1000.0, 1.0, SPECTRAL)
+    check = regenerative_check(spec, spec, 1.0, 5, REGEN)
+    assert check.index_dB is None and not check.flagged

@@ -306,7 +306,8 @@ def findings(settings: StudySettings, bits: Sequence[Bit], rig_results: Sequence
                    for s in r.steps if s["regenerative_flagged"]]
         out.append(f"- Simulated rig, {r.bit.label}: index {_f(min(idx) if idx else None)} to "
                    f"{_f(max(idx) if idx else None)} dB (median "
-                   f"{_f(float(np.median(idx)) if idx else None)}), above {threshold:g} dB in "
+                   f"{_f(float(np.median(idx)) if idx else None)}), flagged (above "
+                   f"{threshold:g} dB and the noise level of its estimate) in "
                    f"{len(flagged)} of {len(r.steps)} steps"
                    + (f" ({'; '.join(flagged)})" if flagged else "") + ".")
     for key, pts in decay.items():
@@ -526,8 +527,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         decay = decay_part(bits[:2], work, settings.decay_rpm, settings.decay_disks,
                            settings.decay_s, settings.decay_revs_per_window)
     fastest = max(range(len(rig_results[0].steps)),
-                  key=lambda i: (rig_results[0].steps[i]["wob_mean_N"] or 0,
-                                 rig_results[0].steps[i]["bottom_speed_mean_rpm"] or 0))
+                  key=lambda i: (rig_results[0].steps[i]["stack_index"] or 0,
+                                 rig_results[0].steps[i]["speed_cmd_rpm"] or 0))
     figure_sim_rig_spectra(rig_results, fastest, figures / "regen-simrig-spectra.png")
     figure_sim_rig_index(rig_results, threshold, figures / "regen-simrig-index.png")
     figure_decay(decay, bits[:2], threshold, figures / "regen-simrig-decay.png")

@@ -49,7 +49,8 @@ def stick_slip_severity(speed_rad_s: ArrayLike, fs_Hz: float, smoothing_s: float
     if raw.size == 0:
         nan = float("nan")
         return StickSlip(None, nan, nan, nan, False)
-    smooth = moving_average(raw, int(round(smoothing_s * fs_Hz)))
+    n_avg = int(round(smoothing_s * fs_Hz)) if np.isfinite(fs_Hz) else 1
+    smooth = moving_average(raw, n_avg)
     mean = float(np.mean(raw))
     lo, hi = float(np.min(smooth)), float(np.max(smooth))
     if not mean > 0:
@@ -106,14 +107,15 @@ def whirl_indicators(x_m: ArrayLike, y_m: ArrayLike, fs_Hz: float, bit_speed_rad
     cx, cy = float(np.mean(x)), float(np.mean(y))
     radius = np.hypot(x - cx, y - cy)
     f_rot = bit_speed_rad_s / (2 * np.pi)
-    m = int(fs_Hz / (blocks_per_revolution * abs(f_rot))) if abs(f_rot) > 0 else 1
+    m = int(fs_Hz / (blocks_per_revolution * abs(f_rot))) \
+        if abs(f_rot) > 0 and np.isfinite(fs_Hz) else 1
     m = max(1, min(m, x.size // 8))
     bx, by = block_means(x, m) - cx, block_means(y, m) - cy
     dtheta = np.angle(np.exp(1j * np.diff(np.arctan2(by, bx))))
     net = float(np.sum(dtheta))
     total = float(np.sum(np.abs(dtheta)))
     coherence = abs(net) / total if total > 0 else 0.0
-    duration = (bx.size - 1) * m / fs_Hz
+    duration = (bx.size - 1) * m / fs_Hz if np.isfinite(fs_Hz) else 0.0
     orbit_f = orbit_sign * net / (2 * np.pi * duration) if duration > 0 else 0.0
     ratio = float(orbit_f / f_rot) if abs(f_rot) > 0 else None
     r_mean = float(np.mean(radius))
