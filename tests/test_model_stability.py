@@ -67,6 +67,7 @@ def test_characteristic_function_vanishes_at_returned_roots(table1, omega0, v):
         lam = r.value
         assert r.residual < 1e-12
         scale = abs(lam) ** 4 + table1.psi * abs(lam) ** 2 * 8 + 1.0
+        assert abs(characteristic_function(table1, omega0, v, lam)) / scale < 1e-12
         assert abs(seed_characteristic(table1, omega0, v, lam)) / scale < 1e-12
         assert abs(system_determinant(table1, omega0, v, lam)) / scale < 1e-11
         # conjugate symmetry: the conjugate is a root too

@@ -32,7 +32,7 @@ import numpy as np
 
 from sim.model.stability import LinearModel, delay_groups
 
-__all__ = ["BoundaryCurve", "boundary_curves", "uniform_lobe", "boundary_points_for_u"]
+__all__ = ["BoundaryCurve", "boundary_curves", "boundary_points_for_u", "uniform_lobe"]
 
 
 @dataclass(frozen=True)
@@ -213,7 +213,7 @@ def _clip(curve: BoundaryCurve, window: tuple[float, float, float, float]) -> li
     pieces = []
     edges = np.diff(np.r_[0, inside.astype(int), 0])
     for start, stop in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
-        a, b = max(0, start - 1), min(len(curve), stop + 1)
+        a, b = max(0, int(start) - 1), min(len(curve), int(stop) + 1)
         if b - a >= 2:
             sl = slice(a, b)
             pieces.append(BoundaryCurve(curve.omega[sl], curve.omega0[sl], curve.v[sl],
@@ -254,7 +254,7 @@ def _link(
         cont = same & np.logical_and.reduceat(ok, starts)
     segment = np.cumsum(~cont) - 1
     piece = segment[group_of] * 64 + rank
-    piece_ids, first = np.unique(piece, return_index=True)
+    piece_ids = np.unique(piece)
     by_piece = np.argsort(piece, kind="stable")
     bounds = np.r_[np.searchsorted(piece[by_piece], piece_ids), order.size]
     members = {int(pid): by_piece[bounds[k]: bounds[k + 1]] for k, pid in enumerate(piece_ids)}
@@ -300,7 +300,7 @@ def _close(
     alpha_max: float,
 ) -> BoundaryCurve:
     ix = np.asarray(branch, dtype=int)
-    lobe = int(math.floor(u[u_idx[ix[0]]] * alpha_max / (2.0 * math.pi)))
+    lobe = math.floor(u[u_idx[ix[0]]] * alpha_max / (2.0 * math.pi))
     return BoundaryCurve(omega[ix].copy(), omega0[ix].copy(), v[ix].copy(), lobe,
                          u[u_idx[ix]].copy())
 

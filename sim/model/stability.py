@@ -61,27 +61,28 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor, Future, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Any, Callable, Iterable, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
 from sim.errors import ConfigError
 
 __all__ = [
-    "LinearModel",
     "CharacteristicRoot",
+    "LinearModel",
     "StabilityChart",
-    "delay_groups",
-    "characteristic_function",
     "characteristic_derivative",
-    "relative_residual",
-    "linear_dde_matrices",
-    "generator_matrix",
-    "default_nodes",
+    "characteristic_function",
     "chart_nodes",
+    "default_nodes",
+    "delay_groups",
+    "generator_matrix",
+    "linear_dde_matrices",
+    "relative_residual",
     "rightmost_roots",
     "spectral_abscissa",
     "stability_chart",
@@ -119,7 +120,7 @@ class LinearModel:
     blade_angles_rad: tuple[float, ...]
 
     @classmethod
-    def from_params(cls, params: ModelParamsLike | "LinearModel") -> "LinearModel":
+    def from_params(cls, params: ModelParamsLike | LinearModel) -> LinearModel:
         """Take the fields of a ``ModelParams`` (or anything with them) and check them."""
         if isinstance(params, LinearModel):
             return params
