@@ -9,8 +9,14 @@ import numpy as np
 import pytest
 import yaml
 
-from rig.analysis.config import (DEFAULT_ANALYSIS_CONFIG, ParameterSpec, RegenerativeSettings,
-                                 SpectralSettings, load_analysis_config, parse_analysis_config)
+from rig.analysis.config import (
+    DEFAULT_ANALYSIS_CONFIG,
+    ParameterSpec,
+    RegenerativeSettings,
+    SpectralSettings,
+    load_analysis_config,
+    parse_analysis_config,
+)
 from rig.analysis.dynamics import stick_slip_severity, whirl_indicators
 from rig.analysis.frames import FrameArrays, decode_signals, device_times
 from rig.analysis.spectra import line_prominence, regenerative_check, welch_spectrum
@@ -277,7 +283,7 @@ def test_harmonic_fallback_on_one_revolution() -> None:
     from rig.analysis.spectra import revolution_spectrum
 
     f_rot = 0.9
-    t = np.arange(int(round(FS / f_rot))) / FS
+    t = np.arange(round(FS / f_rot)) / FS
     rng = np.random.default_rng(8)
     amps = {k: 1.0 + 0.2 * rng.standard_normal() for k in range(1, 12)}
     plain = sum(a * np.sin(2 * np.pi * k * f_rot * t + k) for k, a in amps.items())

@@ -93,7 +93,7 @@ def write_synthetic_recording(path: Path) -> list[dict[str, Any]]:
     t_enc = np.arange(int(total * 500)) / 500.0
     t_lv = np.arange(int(total * 100)) / 100.0
     ends = np.array([st["window"][1] for st in steps])
-    which = lambda t: np.minimum(np.searchsorted(ends, t, side="right"), len(steps) - 1)  # noqa: E731
+    which = lambda t: np.minimum(np.searchsorted(ends, t, side="right"), len(steps) - 1)
     w_of = np.array([s["w"] for s in steps])
     wob_of = np.array([s["wob_N"] for s in steps])
     tob_of = np.array([s["tob"] for s in steps])
@@ -105,7 +105,6 @@ def write_synthetic_recording(path: Path) -> list[dict[str, Any]]:
         [st["w"] * (st["window"][1] - st["start"]) for st in steps])])[k_enc]
     w_bot = w_of[k_enc] * (1 + 0.02 * np.cos(angle))
     angle = angle + 0.02 * np.sin(angle)
-    f_rot = w_of / (2 * np.pi)
     phase_dyn = np.interp(t_dyn, t_enc, angle)
     fz = wob_of[k_dyn] + 5.0 * rng.standard_normal(t_dyn.size)
     mz = tob_of[k_dyn] + 0.3 * rng.standard_normal(t_dyn.size) + 0.8 * np.sin(phase_dyn)

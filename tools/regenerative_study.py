@@ -31,9 +31,10 @@ import math
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -167,7 +168,7 @@ def model_time_runs(bit: Bit, settings: StudySettings, seed: int = 0) -> list[di
         sim = DrillStringSimulator(model, omega0, v, perturb=0.01)
         load = model.steady_load(v)
         dt = settings.model_sample_dt
-        n = int(round(settings.model_duration / dt))
+        n = round(settings.model_duration / dt)
         depth = np.empty(n)
         speed = np.empty(n)
         stuck = 0
@@ -177,7 +178,7 @@ def model_time_runs(bit: Bit, settings: StudySettings, seed: int = 0) -> list[di
             speed[k] = state[3]
             depth[k] = sim.depth_of_cut
             stuck += state[3] == 0.0
-        keep = int(round(settings.model_discard / dt))
+        keep = round(settings.model_discard / dt)
         f_rot = omega0 / (2 * math.pi)
         d_spec = welch_spectrum(depth[keep:], 1 / dt, f_rot, spectral)
         w_spec = welch_spectrum(speed[keep:], 1 / dt, f_rot, spectral)
@@ -310,6 +311,14 @@ def findings(settings: StudySettings, bits: Sequence[Bit], rig_results: Sequence
                    f"{threshold:g} dB and the noise level of its estimate) in "
                    f"{len(flagged)} of {len(r.steps)} steps"
                    + (f" ({'; '.join(flagged)})" if flagged else "") + ".")
+        ratios = [s["regenerative"][sig]["peak_frequency_Hz"] / s["regenerative"]["line_Hz"]
+                  for s in r.steps if s["regenerative_flagged"] for sig in ("fz", "mz")
+                  if s["regenerative"][sig]["peak_frequency_Hz"] is not None
+                  and s["regenerative"][sig]["index_dB"] is not None
+                  and s["regenerative"][sig]["index_dB"] > threshold]
+        if ratios:
+            out.append(f"  The flagged peaks sit at {min(ratios):.3f} to {max(ratios):.3f} times "
+                       "5 f_rot (peak bin of the Welch spectrum).")
     for key, pts in decay.items():
         vals = [p[1] for p in pts if p[1] is not None]
         label = next(b.label for b in bits if b.key == key)
@@ -384,8 +393,8 @@ def write_doc(doc: Path, figures: Path, settings: StudySettings, bits: Sequence[
             cells.append(f"{_f(reg['fz']['index_dB'])} / {_f(reg['mz']['index_dB'])}{mark}")
         lines.append(f"| {s0['wob_mean_N'] / 1000:.2f} | {s0['bottom_speed_mean_rpm']:.1f} | "
                      + " | ".join(cells) + " |")
-    lines += ["", "| bit | max index (dB) | median index (dB) | steps flagged | TOB mean at the "
-              "fastest step (N m) | TOB std there (N m) |", "|---|---|---|---|---|---|"]
+    lines += ["", ("| bit | max index (dB) | median index (dB) | steps flagged | TOB mean at "
+                   "the fastest step (N m) | TOB std there (N m) |"), "|---|---|---|---|---|---|"]
     for r in rig_results:
         idx = [s["regenerative_index_dB"] for s in r.steps
                if s["regenerative_index_dB"] is not None]
@@ -403,8 +412,8 @@ def write_doc(doc: Path, figures: Path, settings: StudySettings, bits: Sequence[
         "",
         "### Does the line decay? One long step from rest",
         "",
-        f"{settings.decay_disks} disks, {settings.decay_rpm:g} rpm commanded from rest, "
-        f"{settings.decay_s:g} s recorded; the index",
+        (f"{settings.decay_disks} disks, {settings.decay_rpm:g} rpm commanded from rest, "
+         f"{settings.decay_s:g} s recorded; the index"),
         f"in consecutive windows of {settings.decay_revs_per_window:g} revolutions:",
         "",
         "| revolutions (window centre) | " + " | ".join(
@@ -424,8 +433,9 @@ def write_doc(doc: Path, figures: Path, settings: StudySettings, bits: Sequence[
         "### Stability charts",
         "",
         f"Spectral abscissa on a {settings.chart_omega0[2]} x {settings.chart_v[2]} grid,",
-        f"omega0 {settings.chart_omega0[0]:g}..{settings.chart_omega0[1]:g}, v "
-        f"{settings.chart_v[0]:g}..{settings.chart_v[1]:g} (`sim.model.stability.stability_chart`,",
+        (f"omega0 {settings.chart_omega0[0]:g}..{settings.chart_omega0[1]:g}, v "
+         f"{settings.chart_v[0]:g}..{settings.chart_v[1]:g} "
+         "(`sim.model.stability.stability_chart`,"),
         "drawn by `rig stability chart`'s `plot_chart` with the uniform bit's D-subdivision curves",
         "dashed, as `rig stability chart --blades-deg ... --overlay-uniform` does).",
         "",
@@ -447,10 +457,10 @@ def write_doc(doc: Path, figures: Path, settings: StudySettings, bits: Sequence[
         "",
         "### Time simulations with a random hook load",
         "",
-        f"`DrillStringSimulator` at the seed's three chart points, hook load w0 (1 + "
-        f"{settings.model_noise:g} N(0,1))",
-        f"redrawn every {settings.model_sample_dt:g} (dimensionless time), "
-        f"{settings.model_duration:g} long, the first {settings.model_discard:g} dropped;",
+        ("`DrillStringSimulator` at the seed's three chart points, hook load w0 (1 + "
+         f"{settings.model_noise:g} N(0,1))"),
+        (f"redrawn every {settings.model_sample_dt:g} (dimensionless time), "
+         f"{settings.model_duration:g} long, the first {settings.model_discard:g} dropped;"),
         "index of the 5 f_rot line in the depth of cut (cutting WOB and TOB are proportional to",
         "it) and in the bit speed phi'.",
         "",

@@ -6,9 +6,10 @@ expected and what was found.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from rig.errors import ConfigError
 
@@ -33,7 +34,7 @@ class TobFitSettings:
     parameters: tuple[ParameterSpec, ...]
     constants: dict[str, float]
     wob_group_gap_N: float = 100.0
-    fallback: "TobFitSettings | None" = None   # fitted where too few points for ``model``
+    fallback: TobFitSettings | None = None   # fitted where too few points for ``model``
 
 
 @dataclass(frozen=True, slots=True)

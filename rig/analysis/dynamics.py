@@ -49,7 +49,7 @@ def stick_slip_severity(speed_rad_s: ArrayLike, fs_Hz: float, smoothing_s: float
     if raw.size == 0:
         nan = float("nan")
         return StickSlip(None, nan, nan, nan, False)
-    n_avg = int(round(smoothing_s * fs_Hz)) if np.isfinite(fs_Hz) else 1
+    n_avg = round(smoothing_s * fs_Hz) if np.isfinite(fs_Hz) else 1
     smooth = moving_average(raw, n_avg)
     mean = float(np.mean(raw))
     lo, hi = float(np.min(smooth)), float(np.max(smooth))

@@ -10,8 +10,9 @@ the DBC's ``GenMsgCycleTime``. Calibration comes from the rig config's ``calibra
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray

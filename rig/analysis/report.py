@@ -11,16 +11,23 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from rig.analysis.config import AnalysisConfig, load_analysis_config
 from rig.analysis.frames import Channels, FrameCollector, frames_to_channels
-from rig.analysis.steps import (StepAnalysis, StepWindow, analyze_step, windows_from_command,
-                                windows_from_events, windows_from_results)
+from rig.analysis.steps import (
+    StepAnalysis,
+    StepWindow,
+    analyze_step,
+    windows_from_command,
+    windows_from_events,
+    windows_from_results,
+)
 from rig.analysis.tob_models import TobFit, fit_tob_model
 from rig.errors import ConfigError, RecordingError
 

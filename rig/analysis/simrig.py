@@ -12,8 +12,8 @@ from __future__ import annotations
 import copy
 import json
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
 

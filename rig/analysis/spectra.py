@@ -232,7 +232,7 @@ def regenerative_check(fz_spectrum: Spectrum, mz_spectrum: Spectrum, f_rot_Hz: f
         limit = settings.threshold_dB
         if settings.false_alarm > 0:
             # 50 % overlapping Hann segments: about 2K / 1.06 degrees of freedom (Welch 1967)
-            dof = max(2, int(round(2 * max(1, spec.n_segments) / 1.06)))
+            dof = max(2, round(2 * max(1, spec.n_segments) / 1.06))
             limit = max(limit, noise_index_quantile_dB(dof, p.peak_bins, p.floor_bins,
                                                        settings.false_alarm))
         used.append(limit)

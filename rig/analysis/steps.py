@@ -10,8 +10,10 @@ recomputed here from the frames.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping
+from itertools import pairwise
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,8 +21,7 @@ from numpy.typing import NDArray
 from rig.analysis.config import AnalysisConfig
 from rig.analysis.dynamics import stick_slip_severity, whirl_indicators
 from rig.analysis.frames import Channels, window
-from rig.analysis.spectra import (Spectrum, regenerative_check, revolution_spectrum,
-                                  welch_spectrum)
+from rig.analysis.spectra import Spectrum, regenerative_check, revolution_spectrum, welch_spectrum
 
 Array = NDArray[np.float64]
 RAD_S_PER_RPM = 2 * np.pi / 60.0
@@ -117,7 +118,7 @@ def windows_from_command(channels: Channels, settle_fraction: float = 0.5,
     active = (enable > 0.5) & (np.abs(rpm) > 0)
     change = np.flatnonzero((np.diff(rpm) != 0) | (np.diff(active) != 0)) + 1
     bounds = np.concatenate([[0], change, [t.size]])
-    for i0, i1 in zip(bounds[:-1], bounds[1:]):
+    for i0, i1 in pairwise(bounds):
         if not active[i0]:
             continue
         start, end = float(t[i0]), float(t[i1 - 1])
@@ -144,7 +145,7 @@ def analyze_step(win: StepWindow, ch: Channels, n_blades: int,
     t_dyn, fz, mz = window(ch.dyn_t_s, ch.fz_N, ch.mz_Nm, start_s=win.start_s, end_s=win.end_s)
     t_bot, w_bot, a_bot = window(ch.bottom_t_s, ch.bottom_speed_rad_s, ch.bottom_angle_rad,
                                  start_s=win.start_s, end_s=win.end_s)
-    t_top, w_top = window(ch.top_t_s, ch.top_speed_rad_s, start_s=win.start_s, end_s=win.end_s)
+    _, w_top = window(ch.top_t_s, ch.top_speed_rad_s, start_s=win.start_s, end_s=win.end_s)
     t_ed, ex, ey = window(ch.eddy_t_s, ch.eddy_x_m, ch.eddy_y_m, start_s=win.start_s,
                           end_s=win.end_s)
     t_lv, pos = window(ch.lvdt_t_s, ch.lvdt_position_m, start_s=win.start_s, end_s=win.end_s)
