@@ -206,6 +206,7 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     import yaml
 
     from rig.config import load_rig_config
+    from rig.errors import ConfigError
     from rig.operator import KeyboardControl
     from rig.plans.config import (
         DEFAULT_PROTOCOL,
@@ -220,6 +221,9 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     # 1. everything is validated before any bus is opened (the motor cannot move before)
     rig_config = load_rig_config(options.rig)
     wob, limits = rig_context(rig_config.raw)
+    if options.resume and options.protocol:
+        raise ConfigError("rig run tob", "--protocol", "no protocol with --resume (the "
+                          "interrupted session's own protocol is used)", options.protocol)
     resume = load_resume_state(options.resume) if options.resume else None
     if resume is not None:
         cfg = parse_tob_plan_config(resume.protocol_raw, resume.protocol_path, wob=wob,
@@ -236,6 +240,7 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     done = {r.step_id for r in previous}
     remaining = [s for s in plan_steps(cfg) if s.step_id not in done]
     bus_spec = options.bus or rig_config.bus_spec
+    _check_options(options, bus_spec)
 
     out = Path(options.out)
     rec_dir = _resume_folder(out, session_id) if resume else out / session_id
@@ -298,6 +303,23 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
                          results_csv, results_json, plot, rrd_path, summary)
 
 
+def _check_options(options: TobRunOptions, bus_spec: str) -> None:
+    """Options that cannot work together, found before anything is opened."""
+    from rig.errors import ConfigError
+
+    if options.faults:
+        if bus_spec != "sim":
+            raise ConfigError("rig run tob", "--fault", "the built-in simulated rig (--bus sim)",
+                              bus_spec)
+        from sim.rig import parse_fault_spec
+
+        for spec in options.faults:
+            parse_fault_spec(spec)  # a bad spec: sim.errors.ConfigError naming it
+    if options.operator == "auto" and bus_spec != "sim":
+        raise ConfigError("rig run tob", "--operator auto", "the built-in simulated rig (--bus sim)",
+                          bus_spec)
+
+
 def _operator(kind: str | None, session: Any, cfg: Any, keyboard: Any) -> Any:
     from rig.errors import ConfigError
     from rig.operator import AutomaticOperator, TerminalOperator, UnattendedOperator
@@ -306,7 +328,8 @@ def _operator(kind: str | None, session: Any, cfg: Any, keyboard: Any) -> Any:
     kind = kind or ("auto" if sim is not None else "terminal")
     if kind == "auto":
         if sim is None:
-            raise ConfigError("--operator", "auto", "the built-in simulated rig (--bus sim)",
+            raise ConfigError("rig run tob", "--operator auto",
+                              "the built-in simulated rig (--bus sim)",
                               getattr(session, "spec", "another bus"))
         return AutomaticOperator(sim, on_wob_fail=cfg.wob_check.on_fail)
     if kind == "unattended":
