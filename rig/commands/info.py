@@ -32,10 +32,15 @@ def run(args: argparse.Namespace) -> int:
         print(f"    {topic:<{width}}  {ch['messages']:>9} messages  {ch['schema']}")
     for name in ("session", "software", "rig", "protocol"):
         if name in metadata:
-            values = ", ".join(f"{k}={v}" for k, v in metadata[name].items() if v)
+            values = ", ".join(f"{k}={_short(v)}" for k, v in metadata[name].items() if v)
             print(f"  {name:<10} {values}")
     others = [n for n in summary["metadata"] if n not in ("session", "software", "rig", "protocol")]
     if others:
         print(f"  metadata   also {', '.join(others)}")
     print(f"  attachments {', '.join(summary['attachments']) or 'none'}")
     return 0
+
+
+def _short(value: str, limit: int = 60) -> str:
+    """A metadata value cut for the terminal (``--json`` has the full values)."""
+    return value if len(value) <= limit else value[: limit - 3] + "..."
