@@ -8,7 +8,8 @@ import os
 import select
 import sys
 import threading
-from typing import Any, Callable, TextIO
+from collections.abc import Callable
+from typing import Any, TextIO
 
 from rig.plans.config import StackSpec
 
@@ -127,7 +128,7 @@ class KeyboardControl:
             fd = self.stream.fileno()
             self._saved = termios.tcgetattr(fd)
             tty.setcbreak(fd)
-        except Exception:  # no termios (not a real terminal): keys are off
+        except Exception:  # noqa: BLE001 - no termios (not a real terminal): keys are off
             self.active = False
             return self
         self._thread = threading.Thread(target=self._read_keys, name="keyboard", daemon=True)

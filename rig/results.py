@@ -10,9 +10,10 @@ import csv
 import json
 import math
 import os
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any
 
 
 @dataclass
@@ -55,7 +56,9 @@ class StepResult:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> StepResult:
         names = {f.name for f in fields(cls)}
-        kwargs = {k: (math.nan if v is None else v) for k, v in data.items() if k in names}
+        kwargs: dict[str, Any] = {
+            k: (math.nan if v is None else v) for k, v in data.items() if k in names
+        }
         return cls(**kwargs)
 
 

@@ -17,9 +17,11 @@ import logging
 import math
 import os
 import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -262,7 +264,7 @@ class ListSink(NullSink):
 class _Series:
     """Sample columns of one signal group, appended from driver callbacks (cheap)."""
 
-    __slots__ = ("t", "a", "b")
+    __slots__ = ("a", "b", "t")
 
     def __init__(self) -> None:
         self.t: list[float] = []
@@ -458,7 +460,7 @@ class TobRunner:
         for unsubscribe in self._unsubscribe:
             try:
                 unsubscribe()
-            except Exception:  # pragma: no cover - best effort on the way out
+            except Exception:  # noqa: BLE001, S110 - best effort on the way out
                 pass
         self._unsubscribe.clear()
 
@@ -475,21 +477,19 @@ class TobRunner:
         self._trip_stop_t_s = self.clock.now()
         try:
             self.motor.quick_stop()
-        except Exception as err:  # the main loop will abort
+        except Exception as err:  # noqa: BLE001 - the main loop will abort
             log.error("quick stop failed: %s", err)
 
     def _poll_interlocks(self) -> None:
         """After every clock tick: trips from callbacks, motor faults, stale devices, keys."""
         if self._pending_trip is not None:
-            trip = self._pending_trip
-            raise _StepTripped(trip)
+            raise _StepTripped(self._pending_trip)
         now = self.clock.now()
         fault = _safe_int(self.motor.fault_code())
-        if fault:
-            trip = self.motor_fault.check(now, fault)
-            assert trip is not None
-            self._record_trip(trip, stop_t_s=now)
-            raise AbortRun(trip.message, trip)
+        fault_trip = self.motor_fault.check(now, fault) if fault else None
+        if fault_trip is not None:
+            self._record_trip(fault_trip, stop_t_s=now)
+            raise AbortRun(fault_trip.message, fault_trip)
         if self.keyboard is not None and self.keyboard.stop_requested.is_set():
             raise KeyboardInterrupt
         stale = self.stale.stale(self._health(now))
@@ -507,7 +507,7 @@ class TobRunner:
             driver = self.rig.drivers[name]
             try:
                 out[name] = bool(driver.is_stale(now))
-            except Exception:
+            except Exception:  # noqa: BLE001 - never fatal here
                 out[name] = True
         return out
 
@@ -604,7 +604,7 @@ class TobRunner:
         try:
             try:
                 self.motor.set_speed(0.0, self.cfg.limits.acceleration_rpm_per_s)
-            except Exception as err:
+            except Exception as err:  # noqa: BLE001 - never fatal here
                 log.error("could not command zero speed: %s", err)
             timeout = self.cfg.interlocks.stop_timeout_s
             try:
@@ -617,7 +617,7 @@ class TobRunner:
                     stopped = self._wait_stopped(timeout)
                 except KeyboardInterrupt:
                     stopped = False
-        except Exception as err:
+        except Exception as err:  # noqa: BLE001 - never fatal here
             log.error("bringing the motor to zero failed: %s", err)
         finally:
             try:
@@ -687,7 +687,7 @@ class TobRunner:
                     tripped=summary.tripped,
                 )
                 self._flush()
-            except Exception as err:
+            except Exception as err:  # noqa: BLE001 - never fatal here
                 log.error("finishing the run record failed: %s", err)
         return summary
 
@@ -717,11 +717,11 @@ class TobRunner:
                         break
                 self._run_step(msg.step, group)
             elif isinstance(msg, StopMotor):
-                self._retrying(lambda m=msg: self._stop_motor(m.reason))
+                self._retrying(partial(self._stop_motor, msg.reason))
             elif isinstance(msg, ChangeStack):
-                self._retrying(lambda m=msg: self._change_stack(m))
+                self._retrying(partial(self._change_stack, msg))
             elif isinstance(msg, CheckWob):
-                self._retrying(lambda m=msg: self._check_wob(m))
+                self._retrying(partial(self._check_wob, msg))
             elif isinstance(msg, Checkpoint):
                 self._checkpoint(msg)
             elif isinstance(msg, Note):

@@ -217,7 +217,7 @@ def test_ctrl_c_stops_safely_then_resume_finishes(tmp_path: Path, clean: Any) ->
                 raise KeyboardInterrupt
 
         remove = session.on_tick(tick)
-        handle._remove_tick = remove  # noqa: SLF001 - keeps the closure alive
+        handle._remove_tick = remove
 
     first = _run(tmp_path, before_run=interrupt_at)
     assert first.status == "interrupted" and first.exit_code == 130
@@ -229,7 +229,7 @@ def test_ctrl_c_stops_safely_then_resume_finishes(tmp_path: Path, clean: Any) ->
                                    live=False, keyboard=False))
     assert second.status == "finished" and second.session == first.session
     assert second.recording_dir != first.recording_dir
-    header, steps = read_results_json(second.results_json)
+    _, steps = read_results_json(second.results_json)
     assert [s.step_id for s in steps] == [r.step_id for r in clean.summary.results]
     with open_recording(second.recording) as rec:
         meta = rec.metadata()
@@ -265,7 +265,7 @@ def test_killed_run_finishes_with_resume(tmp_path: Path) -> None:
     assert proc.returncode == -signal.SIGKILL
     second = subprocess.run(cmd[:5] + ["--resume", str(checkpoint.parent), "--out",
                                        str(out_dir), "--no-live", "--json"],
-                            cwd=ROOT, capture_output=True, text=True, timeout=180)
+                            cwd=ROOT, capture_output=True, text=True, timeout=180, check=False)
     assert second.returncode == 0, second.stderr
     doc = json.loads(second.stdout)
     assert doc["session"] == json.loads(checkpoint.read_text())["session"]
@@ -288,6 +288,6 @@ def test_invalid_protocol_never_moves_the_motor(tmp_path: Path) -> None:
     assert not (tmp_path / "rec").exists()  # nothing was opened or written
     cli = subprocess.run([sys.executable, "-m", "rig.cli", "run", "tob", "--protocol", str(bad),
                           "--out", str(tmp_path / "rec")], cwd=ROOT, capture_output=True,
-                         text=True, timeout=60)
+                         text=True, timeout=60, check=False)
     assert cli.returncode == 2 and "speeds_rpm[1]" in cli.stderr
     assert "Traceback" not in cli.stderr

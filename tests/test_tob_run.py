@@ -43,7 +43,7 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     proc = subprocess.run(
         [sys.executable, "-m", "rig.cli", "run", "tob", "--protocol", str(QUICK_PROTOCOL),
          "--out", str(out), "--json"],
-        cwd=ROOT, capture_output=True, text=True, timeout=300,
+        cwd=ROOT, capture_output=True, text=True, timeout=300, check=False,
     )
     wall = time.perf_counter() - t0
     cpu1 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -67,7 +67,8 @@ def test_summary_and_files(quick: dict[str, Any]) -> None:
         assert Path(quick[key]).is_file() and Path(quick[key]).parent == rec_dir
     assert Path(quick["plot"]).read_bytes()[:4] == b"\x89PNG"
     assert quick["rrd"] and Path(quick["rrd"]).is_file()  # no display here: the .rrd
-    rows = list(csv.DictReader(open(quick["results_csv"])))
+    with open(quick["results_csv"], newline="") as fh:
+        rows = list(csv.DictReader(fh))
     assert len(rows) == 45 and tuple(rows[0]) == RESULT_COLUMNS
     with open_recording(quick["recording"]) as rec:
         recorded = [m for _, m in rec.messages("/results/steps")]

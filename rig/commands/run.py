@@ -12,13 +12,15 @@ import datetime as _dt
 import json
 import sys
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("plan", choices=["tob"], help="the experiment plan (tob: TOB characteristic)")
+    parser.add_argument("plan", choices=["tob"],
+                        help="the experiment plan (tob: the TOB characteristic)")
     parser.add_argument("--protocol", metavar="PATH",
                         help="protocol file (default config/protocols/tob.yaml)")
     parser.add_argument("--rig", metavar="PATH", help="rig config (default config/rig.yaml)")
@@ -26,11 +28,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bus spec: sim (built-in simulated rig, default), socketcan:can0, "
                         "socketcan:vcan0, virtual:NAME, INTERFACE:CHANNEL")
     parser.add_argument("--out", metavar="DIR", default="recordings",
-                        help="parent folder of the session's recording folder (default recordings)")
+                        help="parent folder of the session's recording folder "
+                        "(default recordings)")
     parser.add_argument("--realtime", action="store_true",
-                        help="built-in simulated rig in real time (wall clock) instead of accelerated")
+                        help="built-in simulated rig in real time (wall clock) instead of "
+                        "accelerated")
     parser.add_argument("--resume", metavar="PATH",
-                        help="continue an interrupted session (its folder, checkpoint.json or .mcap)")
+                        help="continue an interrupted session (its folder, checkpoint.json or "
+                        ".mcap)")
     parser.add_argument("--live", dest="live", action="store_true", default=None,
                         help="live view (rerun): the viewer where there is a display, else --rrd")
     parser.add_argument("--no-live", dest="live", action="store_false", help="no live view")
@@ -316,8 +321,8 @@ def _check_options(options: TobRunOptions, bus_spec: str) -> None:
         for spec in options.faults:
             parse_fault_spec(spec)  # a bad spec: sim.errors.ConfigError naming it
     if options.operator == "auto" and bus_spec != "sim":
-        raise ConfigError("rig run tob", "--operator auto", "the built-in simulated rig (--bus sim)",
-                          bus_spec)
+        raise ConfigError("rig run tob", "--operator auto",
+                          "the built-in simulated rig (--bus sim)", bus_spec)
 
 
 def _operator(kind: str | None, session: Any, cfg: Any, keyboard: Any) -> Any:
@@ -364,7 +369,7 @@ class _RunStack:
             item = self._items.pop()
             try:
                 item.close()
-            except Exception as err:  # keep closing the rest
+            except Exception as err:  # noqa: BLE001 - keep closing the rest
                 logging.getLogger("rig.run").error("closing %r failed: %s", item, err)
                 errors.append(err)
         if errors:
@@ -469,7 +474,7 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
             return None, None
         for device, driver in session.drivers.drivers.items():
             driver.subscribe(view.sample_callback(device))
-    except Exception as err:
+    except Exception as err:  # noqa: BLE001 - never fatal here
         logging.getLogger("rig.run").warning("live view failed to start: %s", err)
         return None, None
     return view, rrd
