@@ -488,6 +488,23 @@ def write_doc(doc: Path, figures: Path, settings: StudySettings, bits: Sequence[
 
 
 NOTES = """
+## Reading the numbers
+
+- Why a uniform bit keeps its line in the simulated rig: with equal spacing every blade cuts,
+  one pitch later, exactly the surface its predecessor left, so a 5-fold waviness of the
+  bottom hole maps onto itself and is renewed at every blade passage (the delay term
+  1 - exp(-2 pi l / (n omega0)) of MODEL.md vanishes at l = i k n omega0). Any excitation
+  (rock heterogeneity, start-up transient) that leaves such a pattern keeps feeding the
+  5 f_rot line. With uneven spacing the pattern does not map onto itself: the line stays at
+  the floor, as the seed reports for the rig's bit.
+- The flagged peaks sit a little below 5 f_rot (see the findings): regenerative waviness
+  drifts against the blade-passing frequency, which is why the peak is searched within
+  +-4 % of the line.
+- Stability charts: the grid-point counts above say how much of the chart changes sign
+  between the bits; the abscissa table shows how far the seed's three points move. The
+  noise-driven model runs measure the line in the linear regime, where the regenerative term
+  is zero at exactly k n f_rot: random forcing then leaves no peak there for any bit.
+
 ## Notes and limits
 
 - The simulated rig is the project's own plant (`config/sim.yaml`): bit-rock law of the
