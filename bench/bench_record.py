@@ -119,48 +119,25 @@ def _count_frames(path: Path) -> tuple[int, int]:
         return rec.frame_count(), samples
 
 
-def bench_raw(frames: list[can.Message], path: Path) -> dict[str, Any]:
-    c0 = time.process_time()
-    t0 = time.perf_counter()
-    rec = Recorder(path)
-    on = rec.on_message_received
-    for m in frames:
-        on(m)
-    t_fed = time.perf_counter()
-    rec.close()
-    dt = time.perf_counter() - t0
-    cpu = time.process_time() - c0
-    written, _ = _count_frames(path)
-    return {
-        "frames": len(frames),
-        "written": written,
-        "lost": len(frames) - written,
-        "s": dt,
-        "frames_per_s": len(frames) / dt,
-        "cpu_s": cpu,
-        "frames_per_cpu_s": len(frames) / cpu,
-        "feed_s": t_fed - t0,
-        "bytes": path.stat().st_size,
-    }
-
-
-def _decoding_recorder(path: Path, db: Any, rig_raw: dict[str, Any]) -> tuple[Recorder, DriverSet]:
-    rec = Recorder(path)
-    drivers = DriverSet.from_config(None, db, rig_raw)
-    rec.subscribe_drivers(dict(drivers.drivers))
-    return rec, drivers
-
-
-def bench_decoded(
-    frames: list[can.Message], path: Path, db: Any, rig_raw: dict[str, Any]
+def bench_recorder(
+    frames: list[can.Message], path: Path, db: Any = None, rig_raw: dict[str, Any] | None = None
 ) -> dict[str, Any]:
+    """Every frame to the recorder, and with ``db`` first to the drivers (decoded samples
+    recorded too); the time runs until the file is finished."""
     c0 = time.process_time()
     t0 = time.perf_counter()
-    rec, drivers = _decoding_recorder(path, db, rig_raw)
-    to_drivers, to_recorder = drivers.on_message_received, rec.on_message_received
-    for m in frames:
-        to_drivers(m)
-        to_recorder(m)
+    rec = Recorder(path)
+    to_recorder = rec.on_message_received
+    if db is not None:
+        drivers = DriverSet.from_config(None, db, rig_raw or {})
+        rec.subscribe_drivers(dict(drivers.drivers))
+        to_drivers = drivers.on_message_received
+        for m in frames:
+            to_drivers(m)
+            to_recorder(m)
+    else:
+        for m in frames:
+            to_recorder(m)
     t_fed = time.perf_counter()
     rec.close()
     dt = time.perf_counter() - t0
@@ -179,6 +156,13 @@ def bench_decoded(
         "feed_s": t_fed - t0,
         "bytes": path.stat().st_size,
     }
+
+
+def _decoding_recorder(path: Path, db: Any, rig_raw: dict[str, Any]) -> tuple[Recorder, DriverSet]:
+    rec = Recorder(path)
+    drivers = DriverSet.from_config(None, db, rig_raw)
+    rec.subscribe_drivers(dict(drivers.drivers))
+    return rec, drivers
 
 
 def bench_drivers_only(
@@ -275,8 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     gen_s = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)
-        raw = bench_raw(frames, d / "raw.mcap")
-        decoded = bench_decoded(frames, d / "decoded.mcap", db, cfg.raw)
+        raw = bench_recorder(frames, d / "raw.mcap")
+        decoded = bench_recorder(frames, d / "decoded.mcap", db, cfg.raw)
         drivers_s, drivers_cpu = bench_drivers_only(frames, db, cfg.raw)
         paced = bench_paced(
             frames[: int(args.paced_s * TARGET_FRAMES_PER_S)], d / "paced.mcap", db, cfg.raw
