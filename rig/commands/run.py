@@ -161,6 +161,7 @@ class _ResumeState:
     protocol_path: str
     results: list[Any]
     previous_recording: str
+    status: str
 
 
 def load_resume_state(path: str | Path) -> _ResumeState:
@@ -182,6 +183,7 @@ def load_resume_state(path: str | Path) -> _ResumeState:
                     protocol_path=str(doc.get("protocol_path", c)),
                     results=[StepResult.from_dict(r) for r in doc.get("results", [])],
                     previous_recording=str(doc.get("recording", "")),
+                    status=str(doc.get("status", "")),
                 )
             except (ValueError, KeyError, TypeError) as err:
                 raise ConfigError(c, "<checkpoint>", "a checkpoint written by rig run tob",
@@ -230,6 +232,9 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
         raise ConfigError("rig run tob", "--protocol", "no protocol with --resume (the "
                           "interrupted session's own protocol is used)", options.protocol)
     resume = load_resume_state(options.resume) if options.resume else None
+    if resume is not None and resume.status == "finished":
+        raise ConfigError(options.resume, "--resume", "an interrupted or aborted session",
+                          "a session that finished (nothing left to run)")
     if resume is not None:
         cfg = parse_tob_plan_config(resume.protocol_raw, resume.protocol_path, wob=wob,
                                     limits=limits)
