@@ -1,6 +1,7 @@
 """Benchmark of the stability chart: time of a 200 x 200 chart, agreement with converged roots.
 
-    .venv/bin/python bench/bench_stability.py [--size 200] [--repeat 3] [--workers 2] [--json]
+    .venv/bin/python bench/bench_stability.py [--size 200] [--repeat 3] [--workers 2]
+                                              [--blades-deg A,B,...] [--json]
 
 1. The chart (``sim.model.stability.stability_chart``, default process pool) over the CLI's
    default window omega0 0.5..12 x v 0..2 for the Table 1 model (4 uniform blades), timed
@@ -72,10 +73,15 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 2)
     parser.add_argument("--samples", type=int, default=200,
                         help="points where the reference is checked with twice the nodes")
+    parser.add_argument("--blades-deg", default=None,
+                        help="blade angles in degrees (default: the model's 4 uniform blades)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
 
-    model = LinearModel.from_params(load_model().dimensionless())
+    physical = load_model()
+    if args.blades_deg:
+        physical = physical.with_blades([float(a) for a in args.blades_deg.split(",")])
+    model = LinearModel.from_params(physical.dimensionless())
     omega0 = np.linspace(0.5, 12.0, args.size)
     v = np.linspace(0.0, 2.0, args.size)
     load_before = os.getloadavg()
@@ -112,6 +118,7 @@ def main() -> int:
                      "roots": [r.as_dict() for r in roots[:3]]})
     result = {
         "grid": [args.size, args.size],
+        "blade_angles_deg": [float(np.degrees(a)) for a in model.blade_angles_rad],
         "window": {"omega0": [0.5, 12.0], "v": [0.0, 2.0]},
         "workers": args.workers,
         "chart_seconds": times,
@@ -133,7 +140,8 @@ def main() -> int:
         json.dump(result, sys.stdout, indent=1)
         sys.stdout.write("\n")
         return 0
-    print(f"stability chart {args.size} x {args.size}, omega0 0.5..12, v 0..2, "
+    blades = ",".join(f"{np.degrees(a):g}" for a in model.blade_angles_rad)
+    print(f"stability chart {args.size} x {args.size}, omega0 0.5..12, v 0..2, blades {blades} deg, "
           f"{args.workers} workers (load average {load_before[0]:.2f} before, "
           f"{result['load_average_after'][0]:.2f} after)")
     print(f"  chart time: best {min(times):.2f} s, median {statistics.median(times):.2f} s "

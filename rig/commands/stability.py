@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _common(roots)
     roots.add_argument("--nodes", type=int, default=None,
                        help="Chebyshev nodes (default: enough for converged rightmost roots)")
-    roots.add_argument("--n-roots", type=int, default=6, help="how many roots (default 6)")
+    roots.add_argument("--n-roots", type=int, default=6, help="how many roots, at least 6 (default 6)")
 
     chart = sub.add_parser("chart", help="stability chart over an (omega0, v) grid",
                            description="Spectral abscissa over an (omega0, v) grid with the "
@@ -132,7 +132,7 @@ def _run_roots(args: argparse.Namespace) -> int:
         raise ConfigError("--n-roots", "n_roots", "an integer >= 1", args.n_roots)
     physical, model = _load(args)
     roots = rightmost_roots(model, args.omega0, args.v, n_roots=max(6, args.n_roots),
-                            nodes=args.nodes)[: max(1, args.n_roots)]
+                            nodes=args.nodes)
     point = to_physical(physical, args.omega0, args.v).as_dict()
     report = {
         "omega0": args.omega0,

@@ -96,7 +96,8 @@ CONVERGED_RESIDUAL = 1e-10
 # Largest frequency |Im l| the node rules are meant to resolve (the rightmost roots of the
 # Table 1 model lie below |Im l| ~ 12; the collocation resolves |l| tau_max < ~ N).
 FREQUENCY_SCALE = 14.0
-MAX_NODES = 160
+MAX_NODES = 160  # chart points (a point still untrusted there keeps its best value)
+MAX_ROOT_NODES = 400  # rightmost_roots' default: enough down to omega0 ~ 0.1 (tau_max ~ 16)
 
 
 class ModelParamsLike(Protocol):
@@ -399,7 +400,7 @@ def default_nodes(model_params: Any, omega0: float) -> int:
     """Nodes for converged rightmost roots (``rightmost_roots`` without ``nodes``)."""
     model = LinearModel.from_params(model_params)
     tau_max = model.max_angle / omega0
-    return int(min(MAX_NODES, 24 + math.ceil(1.5 * FREQUENCY_SCALE * tau_max)))
+    return int(min(MAX_ROOT_NODES, 24 + math.ceil(1.5 * FREQUENCY_SCALE * tau_max)))
 
 
 def chart_nodes(model_params: Any, omega0: Any) -> np.ndarray:
