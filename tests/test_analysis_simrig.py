@@ -82,28 +82,6 @@ def test_cli_on_a_simulated_rig_recording(recordings: dict[str, Any], tmp_path: 
     assert (tmp_path / "tob_curves.png").is_file() and (tmp_path / "orbit.png").is_file()
 
 
-TINY_PROTOCOL = {
-    "plan": "tob",
-    "description": "1 stack x 2 speeds (analysis end-to-end test)",
-    "stacks": {"n_disks": [4]},
-    "speeds_rpm": [20.0, 54.0],
-    "order": "ascending",
-    "repeats": 1,
-    "ramp_rpm_per_s": 40.0,
-    "settle": {
-        "window_s": 0.5, "check_every_s": 0.25, "min_s": 0.5, "max_s": 8.0,
-        "tob": {"tolerance_Nm": 0.5, "tolerance_fraction": 0.05, "slope_Nm_per_s": 2.0},
-        "bottom_speed": {"tolerance_rpm": 0.1, "tolerance_fraction": 0.05,
-                         "slope_rpm_per_s": 0.5},
-    },
-    "averaging": {"min_revolutions": 1, "min_s": 4.0, "max_s": 20.0},
-    "wob_check": {"settle_s": 0.3, "average_s": 0.3, "tolerance_fraction": 0.05,
-                  "absolute_tolerance_fraction": 0.25, "on_fail": "abort"},
-    "interlocks": {"on_trip": "continue", "stale_timeout_s": 2.0, "stop_timeout_s": 8.0,
-                   "stick_slip_speed_fraction": 0.1, "stick_slip_time_fraction": 0.02},
-}
-
-
 def test_rig_run_tob_recording_recomputed_equals_live(tmp_path: Path) -> None:
     """The runner's live step results and the recomputation from the raw frames (decoded
     apart from the drivers) agree to within the sensors' resolution."""
@@ -111,8 +89,12 @@ def test_rig_run_tob_recording_recomputed_equals_live(tmp_path: Path) -> None:
 
     from rig.commands.run import TobRunOptions, run_tob
 
+    root = Path(__file__).resolve().parents[1]
+    doc = yaml.safe_load((root / "config" / "protocols" / "tob-quick.yaml").read_text())
+    doc.update(stacks={"n_disks": [STACK]}, speeds_rpm=[20.0, RPM])
+    doc["averaging"]["min_s"] = 4.0          # 54 rpm: 4 turns, enough for Welch spectra
     protocol = tmp_path / "tiny.yaml"
-    protocol.write_text(yaml.safe_dump(TINY_PROTOCOL, sort_keys=False))
+    protocol.write_text(yaml.safe_dump(doc, sort_keys=False))
     outcome = run_tob(TobRunOptions(protocol=str(protocol), out=str(tmp_path / "rec"),
                                     live=False, keyboard=False, quiet=True))
     assert outcome.status == "finished"

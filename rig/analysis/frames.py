@@ -183,73 +183,61 @@ def frames_to_channels(frames: Mapping[int, FrameArrays], db: Any,
         raise ConfigError(file, "calibration", "a mapping", calibration)
     ch = Channels()
 
-    def get(name: str) -> tuple[Any, FrameArrays] | None:
+    def decoded(name: str, counter: str | None) -> tuple[dict[str, Array], Array] | None:
+        """Signals and sample times (device times from ``counter``, else host times) of
+        message ``name``; None when the recording has none of its frames."""
         msg = db.get_message_by_name(name)
         arrays = frames.get(msg.frame_id)
-        return (msg, arrays) if arrays is not None and arrays.data.shape[0] else None
+        if arrays is None or not arrays.data.shape[0]:
+            return None
+        signals = decode_signals(msg, arrays)
+        ch.frames_used += arrays.data.shape[0]
+        if counter is None:
+            return signals, arrays.timestamp_s
+        return signals, device_times(signals[counter], arrays.timestamp_s, _cycle_time_s(msg))
 
-    def times(msg: Any, arrays: FrameArrays, signals: dict[str, Array], counter: str) -> Array:
-        return device_times(signals[counter], arrays.timestamp_s, _cycle_time_s(msg))
+    def linear(value: Array, device: str, axis: str) -> Array:
+        """``gain * value + offset`` with ``<axis>gain_m_per_V`` / ``<axis>offset_m``."""
+        return value * _cal(calibration, device, f"{axis}gain_m_per_V", file) \
+            + _cal(calibration, device, f"{axis}offset_m", file)
 
-    got = get("DYN_FZMZ")
+    got = decoded("DYN_FZMZ", "Dyn_FzMz_Counter")
     if got:
-        msg, arrays = got
-        s = decode_signals(msg, arrays)
-        ch.dyn_t_s = times(msg, arrays, s, "Dyn_FzMz_Counter")
+        s, ch.dyn_t_s = got
         ch.fz_N = s["Dyn_FzCharge"] / _cal(calibration, "dynamometer", "fz_pC_per_N", file)
         ch.mz_Nm = s["Dyn_MzCharge"] / _cal(calibration, "dynamometer", "mz_pC_per_Nm", file)
-        ch.frames_used += arrays.data.shape[0]
-    got = get("DYN_FXY")
+    got = decoded("DYN_FXY", "Dyn_Fxy_Counter")
     if got:
-        msg, arrays = got
-        s = decode_signals(msg, arrays)
-        ch.fxy_t_s = times(msg, arrays, s, "Dyn_Fxy_Counter")
+        s, ch.fxy_t_s = got
         ch.fx_N = s["Dyn_FxCharge"] / _cal(calibration, "dynamometer", "fx_pC_per_N", file)
         ch.fy_N = s["Dyn_FyCharge"] / _cal(calibration, "dynamometer", "fy_pC_per_N", file)
-        ch.frames_used += arrays.data.shape[0]
-    for which, name, prefix in (("bottom", "ENC_BOT", "EncBot"), ("top", "ENC_TOP", "EncTop")):
-        got = get(name)
-        if not got:
-            continue
-        msg, arrays = got
-        s = decode_signals(msg, arrays)
-        setattr(ch, f"{which}_t_s", times(msg, arrays, s, f"{prefix}_Counter"))
-        setattr(ch, f"{which}_speed_rad_s", s[f"{prefix}_Speed"])
-        if which == "bottom":
-            cpr = _cal(calibration, "bottom_encoder", "counts_per_rev", file)
-            steps = np.diff(s[f"{prefix}_Count"]) % 65536
-            steps = np.where(steps >= 32768, steps - 65536, steps)
-            counts = np.concatenate([[0.0], np.cumsum(steps)])
-            ch.bottom_angle_rad = (s[f"{prefix}_Count"][0] + counts) * 2 * np.pi / cpr
-        ch.frames_used += arrays.data.shape[0]
-    got = get("EDDY_XY")
+    got = decoded("ENC_TOP", "EncTop_Counter")
     if got:
-        msg, arrays = got
-        s = decode_signals(msg, arrays)
-        ch.eddy_t_s = times(msg, arrays, s, "Eddy_Counter")
-        ch.eddy_x_m = s["Eddy_XVoltage"] * _cal(calibration, "eddy_probes", "x_gain_m_per_V",
-                                                file) \
-            + _cal(calibration, "eddy_probes", "x_offset_m", file)
-        ch.eddy_y_m = s["Eddy_YVoltage"] * _cal(calibration, "eddy_probes", "y_gain_m_per_V",
-                                                file) \
-            + _cal(calibration, "eddy_probes", "y_offset_m", file)
-        ch.frames_used += arrays.data.shape[0]
-    got = get("LVDT")
+        s, ch.top_t_s = got
+        ch.top_speed_rad_s = s["EncTop_Speed"]
+    got = decoded("ENC_BOT", "EncBot_Counter")
     if got:
-        msg, arrays = got
-        s = decode_signals(msg, arrays)
-        ch.lvdt_t_s = times(msg, arrays, s, "Lvdt_Counter")
-        ch.lvdt_position_m = s["Lvdt_Voltage"] * _cal(calibration, "lvdt", "gain_m_per_V", file) \
-            + _cal(calibration, "lvdt", "offset_m", file)
-        ch.frames_used += arrays.data.shape[0]
-    got = get("MOTOR_CMD")
+        s, ch.bottom_t_s = got
+        ch.bottom_speed_rad_s = s["EncBot_Speed"]
+        cpr = _cal(calibration, "bottom_encoder", "counts_per_rev", file)
+        steps = np.diff(s["EncBot_Count"]) % 65536          # unwrap the 16-bit count
+        steps = np.where(steps >= 32768, steps - 65536, steps)
+        counts = np.concatenate([[0.0], np.cumsum(steps)])
+        ch.bottom_angle_rad = (s["EncBot_Count"][0] + counts) * 2 * np.pi / cpr
+    got = decoded("EDDY_XY", "Eddy_Counter")
     if got:
-        msg, arrays = got
-        s = decode_signals(msg, arrays)
-        ch.cmd_t_s = arrays.timestamp_s
+        s, ch.eddy_t_s = got
+        ch.eddy_x_m = linear(s["Eddy_XVoltage"], "eddy_probes", "x_")
+        ch.eddy_y_m = linear(s["Eddy_YVoltage"], "eddy_probes", "y_")
+    got = decoded("LVDT", "Lvdt_Counter")
+    if got:
+        s, ch.lvdt_t_s = got
+        ch.lvdt_position_m = linear(s["Lvdt_Voltage"], "lvdt", "")
+    got = decoded("MOTOR_CMD", None)
+    if got:
+        s, ch.cmd_t_s = got
         ch.cmd_speed_rpm = s["MotorCmd_TargetSpeed"]
         ch.cmd_enable = s["MotorCmd_Enable"]
-        ch.frames_used += arrays.data.shape[0]
     return ch
 
 
