@@ -263,7 +263,7 @@ def plot_chart(
         for curve in boundary_curves(uniform_model, *window):
             ax.plot(curve.omega0, curve.v, color="0.45", lw=1.0, ls="--")
         handles.append(Line2D([], [], color="0.45", lw=1.0, ls="--",
-                              label="D-subdivision, uniform blades"))
+                              label="D-subdivision, " + _blades_text(uniform_model)))
     for curve in boundary_curves(model, *window):
         ax.plot(curve.omega0, curve.v, color="#1f3b73", lw=1.1)
     label = "D-subdivision (root on the imaginary axis)"
