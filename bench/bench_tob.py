@@ -6,8 +6,9 @@ Runs the protocol (default: the full default protocol, config/protocols/tob.yaml
 ``rig run tob`` does (every device at its nominal rate, MCAP recording, results, plot, and the
 .rrd live view unless --no-live) and prints simulated duration, wall time and their ratio
 (the issue asks for >= 20x real time on a 2-core machine), plus frames per wall second, and
-the CPU time of the process (all threads) with its ratio: on a machine shared with other
-work the wall time says little, the load average is printed beside it.
+the CPU time of the process (all threads) and of the main thread (simulated rig, bus, drivers,
+plan; the recorder and live view write from their own threads) with their ratios: on a machine
+shared with other work the wall time says little, the load average is printed beside it.
 """
 
 from __future__ import annotations
@@ -37,11 +38,13 @@ def main() -> int:
         out = Path(args.keep) if args.keep else Path(tmp)
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
+        main0 = time.thread_time()
         outcome = run_tob(TobRunOptions(protocol=args.protocol, out=str(out), quiet=True,
                                         live=False if args.no_live else None,
                                         keyboard=False))
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0  # every thread of this process (recorder included)
+        main_cpu = time.thread_time() - main0  # the runner's thread: sim, bus, drivers, plan
         with open_recording(outcome.recording) as rec:
             frames = rec.frame_count()
         size = outcome.recording.stat().st_size
@@ -57,6 +60,8 @@ def main() -> int:
             "ratio_realtime": round(sim_s / wall, 1),
             "cpu_s": round(cpu, 1),
             "ratio_cpu": round(sim_s / cpu, 1),
+            "main_thread_cpu_s": round(main_cpu, 1),
+            "ratio_main_thread_cpu": round(sim_s / main_cpu, 1),
             "load_average_1min": round(os.getloadavg()[0], 1),
             "frames": frames,
             "frames_per_wall_s": round(frames / wall),
