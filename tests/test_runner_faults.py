@@ -291,3 +291,23 @@ def test_invalid_protocol_never_moves_the_motor(tmp_path: Path) -> None:
                          text=True, timeout=60, check=False)
     assert cli.returncode == 2 and "speeds_rpm[1]" in cli.stderr
     assert "Traceback" not in cli.stderr
+
+
+def test_realtime_run_with_the_builtin_sim(tmp_path: Path) -> None:
+    """--realtime: the simulated rig paces itself to the wall clock on a private virtual bus,
+    the session runs a Notifier thread and the motor heartbeat with send_periodic."""
+    if os.getloadavg()[0] > (os.cpu_count() or 1):
+        pytest.skip("machine busier than its cores: real-time pacing (200 ms drive watchdog) "
+                    "cannot be judged")
+    protocol = _protocol(tmp_path, stacks={"n_disks": [3]}, speeds_rpm=[30.0],
+                         averaging={"min_revolutions": 1, "min_s": 0.5, "max_s": 10.0})
+    t0 = time.monotonic()
+    out = run_tob(TobRunOptions(protocol=str(protocol), out=str(tmp_path / "rec"), live=False,
+                                realtime=True, keyboard=False, quiet=True))
+    wall = time.monotonic() - t0
+    assert out.status == "finished", out.reason
+    (result,) = out.summary.results
+    assert result.revolutions == 1.0 and result.speed_cmd_rpm == 30.0
+    # 1 turn at 30 rpm is 2 s: in real time the run cannot be much faster than its sim time
+    assert out.summary.duration_sim_s >= 2.0 and wall >= 0.9 * out.summary.duration_sim_s
+    assert_motor_ended_at_zero(out.recording)
