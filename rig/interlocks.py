@@ -18,8 +18,9 @@ Stick-slip is not an interlock: it is flagged in the step results (``rig.plans.s
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 from rig.plans.config import RigLimits
 

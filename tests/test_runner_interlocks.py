@@ -132,9 +132,8 @@ class FakeControls:
 
 
 def test_pause_at_a_checkpoint_holds_the_motor_at_zero(tmp_path: Path) -> None:
-    from tests.test_runner_faults import _decoded, _events, _protocol, assert_motor_ended_at_zero
-
     from rig.commands.run import TobRunOptions, run_tob
+    from tests.test_runner_faults import _decoded, _events, _protocol, assert_motor_ended_at_zero
 
     controls = FakeControls()
 

@@ -4,4 +4,4 @@ from rig.plans.config import TobPlanConfig, load_tob_plan_config
 from rig.plans.messages import StepSpec
 from rig.plans.tob import plan_steps, tob_plan
 
-__all__ = ["TobPlanConfig", "load_tob_plan_config", "StepSpec", "plan_steps", "tob_plan"]
+__all__ = ["StepSpec", "TobPlanConfig", "load_tob_plan_config", "plan_steps", "tob_plan"]

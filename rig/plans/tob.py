@@ -9,7 +9,8 @@ Step it by hand in tests: ``list(tob_plan(cfg))`` is a dry run.
 from __future__ import annotations
 
 import math
-from typing import Any, Collection, Generator, Iterator
+from collections.abc import Collection, Generator, Iterator
+from typing import Any
 
 from rig.plans.config import TobPlanConfig
 from rig.plans.messages import (
