@@ -56,7 +56,7 @@ def _model():  # type: ignore[no-untyped-def]
 def jitcdde_system(model, omega0: float, v: float):  # type: ignore[no-untyped-def]
     """The smooth-regime model for jitcdde: (equations, control parameter symbols)."""
     import symengine
-    from jitcdde import y, t
+    from jitcdde import t, y
 
     n = model.n
     top_speed, load, top_v = symengine.symbols("top_speed load top_v")
@@ -163,6 +163,7 @@ def best_of(repeats: int, cmd: list[str], env: dict[str, str] | None = None) -> 
 
 
 def rig_simulate_cmd(duration: float, dt: float, out: str) -> list[str]:
+    # dt must divide SAMPLE_DT, or the samples fall at other times than the reference's
     """``rig simulate`` as a user types it."""
     rig = str(Path(sys.executable).with_name("rig"))
     return [rig, "simulate", "--omega0", str(OMEGA0), "--v", str(V), "--duration", str(duration),
@@ -248,14 +249,14 @@ def main() -> int:
         # (a) long run, whole process
         csv = os.path.join(tmp, "ours.csv")
         cold_env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(tmp, "numba-cold"))
-        wall, cpu = _timed(rig_simulate_cmd(T, 0.04, csv), env=cold_env)
-        rows.append(("(a) long run", "rig simulate --dt 0.04, first run (compiles)", wall, cpu,
+        wall, cpu = _timed(rig_simulate_cmd(T, 1 / 24, csv), env=cold_env)
+        rows.append(("(a) long run", "rig simulate --dt 1/24, first run (compiles)", wall, cpu,
                      _err(np.loadtxt(csv, delimiter=",", skiprows=1, usecols=4), ref)))
         _timed(rig_simulate_cmd(10.0, 0.02, csv))  # warm the numba cache (as any second run)
-        for dt in (0.1, 0.04):
+        for dt in (0.1, 1 / 24):
             wall, cpu = best_of(reps, rig_simulate_cmd(T, dt, csv))
             phid = np.loadtxt(csv, delimiter=",", skiprows=1, usecols=4)
-            rows.append(("(a) long run", f"rig simulate --dt {dt}", wall, cpu, _err(phid, ref)))
+            rows.append(("(a) long run", f"rig simulate --dt {dt:.4g}", wall, cpu, _err(phid, ref)))
         out = os.path.join(tmp, "j.npy")
         for atol, rtol in (("1e-10", "1e-5"), ("1e-12", "1e-10")):
             wall, cpu = best_of(reps, child_cmd(["--child", str(T), "-", out, atol, rtol]))
@@ -269,13 +270,14 @@ def main() -> int:
 
         # (b) rig loop
         step = 1e-3 * physical.omega_t
-        nsteps = int(round(args.rig_seconds * 1000))
+        nsteps = round(args.rig_seconds * 1000)
         _, _, ref_b = stepped_ours(model, nsteps, step, step / 20)
         runs_b = [("DrillStringSimulator (1 RK4 step per call)",
                    lambda: stepped_ours(model, nsteps, step, 0.005))]
         for atol, rtol in ((1e-10, 1e-5), (1e-12, 1e-10)):
             runs_b.append((f"jitcdde atol {atol:g} rtol {rtol:g}",
-                           lambda a=atol, r=rtol: stepped_jitcdde(model, nsteps, step, module, a, r)))
+                           lambda a=atol, r=rtol: stepped_jitcdde(model, nsteps, step, module,
+                                                                  a, r)))
         runs_b.append(("jitcdde atol 1e-12 rtol 1e-10 max_step 1 ms",
                        lambda: stepped_jitcdde(model, nsteps, step, module, 1e-12, 1e-10, step)))
         for name, fn in runs_b:

@@ -17,6 +17,7 @@ from sim.model.params import ModelParams, load_model, to_physical
 from sim.model.simulate import (
     BitRockInteraction,
     DrillStringSimulator,
+    SimulationResult,
     simulate,
 )
 
@@ -39,7 +40,8 @@ def steady_offsets(m: ModelParams, omega0: float, v: float) -> tuple[float, floa
 
 # ------------------------------------------------------------------ closed forms
 @pytest.mark.parametrize("blades", [None, NONUNIFORM_DEG])
-def test_steady_drilling_is_an_exact_solution(model: ModelParams, blades: list | None) -> None:  # type: ignore[type-arg]
+def test_steady_drilling_is_an_exact_solution(model: ModelParams,
+                                              blades: list[float] | None) -> None:
     m = model if blades is None else model.with_blades(blades)
     omega0, v = SMOOTH
     r = simulate(m, omega0, v, 50.0, dt=0.01, perturb=0.0)
@@ -90,7 +92,7 @@ def _linear_dde(m: ModelParams, omega0: float, v: float, T: float, dphid: float,
     """Independent RK4 solution of the linearised Eqs 10-11 (several blade delays)."""
     taus = [a / omega0 for a in m.blade_angles_rad]
     dt = min(taus) / K
-    n = int(round(T / dt))
+    n = round(T / dt)
     Y = np.zeros((n + 1, 4))
     F = np.zeros((n + 1, 4))
     Y[0] = [0.0, 0.0, 0.0, dphid]
@@ -124,7 +126,8 @@ def _linear_dde(m: ModelParams, omega0: float, v: float, T: float, dphid: float,
 
 
 @pytest.mark.parametrize("blades", [None, NONUNIFORM_DEG])
-def test_linear_limit_matches_the_linearised_dde(model: ModelParams, blades: list | None) -> None:  # type: ignore[type-arg]
+def test_linear_limit_matches_the_linearised_dde(model: ModelParams,
+                                                 blades: list[float] | None) -> None:
     m = model if blades is None else model.with_blades(blades)
     omega0, v = SMOOTH
     eps = 1e-5
@@ -141,7 +144,7 @@ def test_linear_limit_matches_the_linearised_dde(model: ModelParams, blades: lis
     assert np.max(np.abs(P - Pl)) < 2e-3 * scale
 
 
-def _envelope_rate(r, omega0: float, t_from: float) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+def _envelope_rate(r: SimulationResult, omega0: float, t_from: float) -> tuple[float, float]:
     """Growth rate and angular frequency of phi' - omega0 from its successive peaks."""
     u = r.phid - omega0
     i = np.where((u[1:-1] > u[:-2]) & (u[1:-1] >= u[2:]) & (r.tau[1:-1] > t_from))[0] + 1
@@ -157,8 +160,9 @@ def _envelope_rate(r, omega0: float, t_from: float) -> tuple[float, float]:  # t
 
 @pytest.mark.parametrize("point", [SMOOTH, GROWING])
 @pytest.mark.parametrize("blades", [None, NONUNIFORM_DEG])
-def test_decay_or_growth_rate_matches_rightmost_root(model: ModelParams, point: tuple,  # type: ignore[type-arg]
-                                                     blades: list | None) -> None:  # type: ignore[type-arg]
+def test_decay_or_growth_rate_matches_rightmost_root(model: ModelParams,
+                                                     point: tuple[float, float],
+                                                     blades: list[float] | None) -> None:
     from sim.model.stability import rightmost_roots
 
     m = model if blades is None else model.with_blades(blades)
@@ -194,11 +198,25 @@ def test_convergence_in_dt_smooth_regime(model: ModelParams) -> None:
     omega0, v = SMOOTH
     runs = [simulate(model, omega0, v, 100.0, dt=dt, perturb=0.01, sample_dt=0.1)
             for dt in (0.02, 0.01, 0.005, 0.00125)]
-    for coarse, fine in zip(runs[:2], runs[1:3]):
+    for coarse, fine in zip(runs[:2], runs[1:3], strict=True):
         assert np.max(np.abs(coarse.phid - fine.phid)) / omega0 < 1e-7
     for run in runs[:3]:
         assert np.max(np.abs(run.phid - runs[3].phid)) / omega0 < 1e-7
     assert np.max(np.abs(runs[2].phid - runs[3].phid)) / omega0 < 1e-8
+
+
+def test_fourth_order_from_a_smooth_start(model: ModelParams) -> None:
+    """Started by twisting the string (no jump in the bit's speed), RK4 with the Hermite
+    profile converges at 4th order: halving dt cuts the error about 16 times."""
+    omega0, v = SMOOTH
+    twist = (0.0, 0.0, 0.0, 0.0, 0.0734)
+    ref = simulate(model, omega0, v, 200.0, dt=0.003125, perturb=twist, sample_dt=0.2)
+    errors = []
+    for dt in (0.05, 0.025):
+        r = simulate(model, omega0, v, 200.0, dt=dt, perturb=twist, sample_dt=0.2)
+        errors.append(np.max(np.abs(r.phid - ref.phid)) / omega0)
+    assert errors[1] < 1e-8
+    assert errors[0] / errors[1] > 10.0
 
 
 def test_deterministic_through_stick_slip(model: ModelParams) -> None:
@@ -343,6 +361,15 @@ def test_cli_json_summary(capsys: pytest.CaptureFixture[str]) -> None:
     assert out["stick_fraction"] == 0.0
     assert out["amplitude_first"] == pytest.approx(0.01, rel=0.05)  # the 1 % kick
     assert out["amplitude_last"] < out["amplitude_first"]  # stable point: decays
+
+
+def test_cli_twist(capsys: pytest.CaptureFixture[str]) -> None:
+    rc = rig_main(["simulate", "--omega0", "7.336", "--v", "0.6417", "--duration", "50",
+                   "--twist", "0.0734", "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    # a twist of the string by 0.0734 rad swings phi' by about 0.0734 * (natural frequency)
+    assert 0.005 < out["amplitude_first"] < 0.02
 
 
 def test_cli_csv(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -91,7 +91,8 @@ def run(args: argparse.Namespace) -> int:
 
     step = DEFAULT_DT if dt is None else dt
     if duration / step > 5e9:
-        raise SimulateUsageError("--dt", f"a step giving at most 5e9 steps over {duration}", args.dt)
+        raise SimulateUsageError("--dt", f"a step giving at most 5e9 steps over {duration}",
+                                 args.dt)
     physical = load_model(args.model)
     if args.blades_deg is not None:
         physical = physical.with_blades(
@@ -122,7 +123,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             result.write_csv(args.out)
         except OSError as err:
-            raise SimulateUsageError("--out", "a writable file", f"{args.out} ({err.strerror})") from err
+            raise SimulateUsageError("--out", "a writable file",
+                                     f"{args.out} ({err.strerror})") from err
 
     summary = result.summary()
     if args.json:

@@ -26,14 +26,17 @@ w0 = psi d0 + wf (physically W0 = xi a eps d0 L + sigma a l).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from fractions import Fraction
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 from sim.errors import ConfigError
 
-DEFAULT_MODEL_PATH = Path(__file__).resolve().parents[2] / "config" / "models" / "nandakumar2013.yaml"
+DEFAULT_MODEL_PATH = (
+    Path(__file__).resolve().parents[2] / "config" / "models" / "nandakumar2013.yaml"
+)
 
 BLADE_ANGLE_SUM_TOLERANCE_DEG = 1e-6
 
@@ -127,7 +130,7 @@ class ModelParams:
         """True when all blade angles are equal."""
         return len(set(self.blade_angles_rad)) == 1
 
-    def with_blades(self, angles_deg: Sequence[float] | int) -> "ModelParams":
+    def with_blades(self, angles_deg: Sequence[float] | int) -> ModelParams:
         """The same model with other blades: a count (uniform) or angles in degrees."""
         return replace(self, blade_angles_rad=_blades_rad(angles_deg))
 
@@ -202,7 +205,7 @@ class PhysicalParams:
         return self.M_bha + self.lumped_fraction * self.M_dp
 
     @property
-    def I(self) -> float:  # noqa: E743 - the symbol of the paper
+    def I(self) -> float:
         """Lumped polar moment of inertia, kg m^2."""
         return self.I_bha + self.lumped_fraction * self.I_dp
 
@@ -253,7 +256,7 @@ class PhysicalParams:
             wear_flat_torque=self.wear_flat_torque_Nm / self.Kt,
         )
 
-    def with_blades(self, angles_deg: Sequence[float] | int) -> "PhysicalParams":
+    def with_blades(self, angles_deg: Sequence[float] | int) -> PhysicalParams:
         """The same model with other blades: a count (uniform) or angles in degrees."""
         return replace(self, blade_angles_rad=_blades_rad(angles_deg))
 
@@ -325,7 +328,10 @@ def _fraction(file: Path, key: str, value: object) -> float:
     try:
         if isinstance(value, bool):
             raise ValueError
-        frac = float(Fraction(str(value))) if isinstance(value, str) else float(value)  # type: ignore[arg-type]
+        if isinstance(value, str):
+            frac = float(Fraction(value))
+        else:
+            frac = float(value)  # type: ignore[arg-type]
     except (ValueError, ZeroDivisionError, TypeError) as err:
         raise ConfigError(file, f"parameters.{key}", expected, value) from err
     if not 0.0 <= frac <= 1.0:

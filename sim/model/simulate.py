@@ -35,6 +35,21 @@ Scheme (what MODEL.md calls "what is hard")
   parameters (the torsional period is 2 pi, a blade passage 2 pi/(n omega0) ~ 0.2 at the
   seed's points); the convergence test halves it.
 
+  The profile grid defaults to the smallest power of two (>= 64 points) whose spacing is at
+  most the angle the top turns in one step (:func:`default_profile_points`), so halving dt
+  refines both. Measured on the seed's smooth point: halving dt changes phi'/omega0 by less
+  than 1e-7 (kick start, dt <= 0.02), with 4th-order convergence from the smooth twist start;
+  through stick-slip (point 3, T = 2000) the stick fraction stays within 0.141-0.147 for dt
+  from 0.01 to 0.00125 (the bounce fraction within 0.029-0.041): there only statistics
+  converge, the trajectories are chaotic.
+
+Compiled code: the kernel is numba (``sim.model._kernel``, ``cache=True``); the batch and
+stepping entry points are also built ahead of time once (``sim.model._kernel_aot``, about
+20 s on the first run) so that a short process does not pay numba's import and dispatch.
+Both builds give the same numbers bit for bit. ``sim.rig`` calls ``_kernel.update_profile``,
+``_kernel.blade_depths`` and ``_kernel.steady_profile`` from its own jit code: their
+signatures are a contract.
+
 Two drivers: :func:`simulate` (batch, run to a time, returns a :class:`SimulationResult`) and
 :class:`DrillStringSimulator` (explicit state, ``advance(dt, top_speed=..., hook_load=...)``
 with inputs changing between calls: the rig loop).
@@ -72,9 +87,10 @@ is the plant's constraint (``in_contact`` tells it when it applies).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -294,11 +310,11 @@ class DrillStringSimulator:
         """Copy of the bottom-hole profile (deepest cut per grid angle)."""
         return self._prof_v.copy()
 
-    def snapshot(self) -> "SimulatorSnapshot":
+    def snapshot(self) -> SimulatorSnapshot:
         """The whole explicit state (state, inputs, profile, time), to restore later."""
         return SimulatorSnapshot(self._buf.copy(), self._ib.copy(), self._steps, self._odd_time)
 
-    def restore(self, snap: "SimulatorSnapshot") -> None:
+    def restore(self, snap: SimulatorSnapshot) -> None:
         """Return to a :meth:`snapshot` of this simulator (same blades and grid)."""
         if snap.buf.shape != self._buf.shape or snap.ib.shape != self._ib.shape:
             raise ValueError("snapshot of a simulator with other blades or profile grid")
@@ -519,7 +535,8 @@ class BitRockInteraction:
     ) -> None:
         angles = [float(a) for a in blade_angles_rad]
         if not angles or any(a <= 0 for a in angles) or abs(math.fsum(angles) - 2 * math.pi) > 1e-6:
-            raise ValueError(f"blade_angles_rad: expected angles > 0 summing to 2 pi, found {angles}")
+            raise ValueError(
+                f"blade_angles_rad: expected angles > 0 summing to 2 pi, found {angles}")
         for name, val in (("radius_m", radius_m), ("eps_Pa", eps_Pa), ("xi", xi)):
             if not val > 0:
                 raise ValueError(f"{name}: expected > 0, found {val!r}")
