@@ -193,7 +193,7 @@ def replay_to_view(
     start_s: float | None = None,
     end_s: float | None = None,
     speed: float | None = None,
-    display_rate_hz: float | None = 500.0,
+    display_rate_hz: float | None = 200.0,
 ) -> ReplayReport:
     """Send a recording to a :class:`rig.liveview.LiveView` (any sink).
 

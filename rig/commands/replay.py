@@ -50,8 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--rate",
         type=float,
-        default=500.0,
-        help="viewer: at most this many points per second per series (0 = all)",
+        default=200.0,
+        help="viewer: at most this many points per second per series, as the live view "
+        "(default 200; 0 = every sample)",
     )
     parser.add_argument("--grpc-port", type=int, default=9876)
     parser.add_argument("--web-port", type=int, default=9090)
