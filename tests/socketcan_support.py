@@ -206,30 +206,44 @@ class Candump:
         self._proc: subprocess.Popen[bytes] | None = None
         self.frames: list[can.Message] = []
 
-    def __enter__(self) -> "Candump":
+    def __enter__(self) -> Candump:
         candump = require_tool("candump")
         stdbuf = shutil.which("stdbuf")
-        argv = [candump, "-L", self.filters]
+        argv = [candump, "-L", "-r", str(RECEIVE_BUFFER_BYTES), self.filters]
         if stdbuf is not None:
             argv = [stdbuf, "-oL", *argv]
-        self._out = self.path.open("wb")
+        # in the guest the project's tmp_path is on 9p, where a write per line is too slow for
+        # candump to keep up with the bus: capture to tmpfs and copy at the end
+        shm = Path("/dev/shm")
+        self._capture = (shm / f"candump-{os.getpid()}-{id(self)}.log"
+                         if IN_GUEST and shm.is_dir() else self.path)
+        self._out = self._capture.open("wb")
         self._proc = subprocess.Popen(argv, stdout=self._out, stderr=subprocess.PIPE)
         marker = can.Message(arbitration_id=self.MARKER_ID, data=b"\xca\xfe",
                              is_extended_id=False)
+        if not self._wait_for_marker(marker, b"7FF#CAFE", 10 * SLOWDOWN):
+            self.stop()
+            raise RuntimeError(f"candump did not start capturing within {10 * SLOWDOWN} s")
+        return self
+
+    def _wait_for_marker(self, marker: can.Message, text: bytes, timeout_s: float) -> bool:
+        """Send ``marker`` until its line (``text``) is in the capture."""
         with open_vcan() as bus:
-            end = time.monotonic() + 10 * SLOWDOWN
+            end = time.monotonic() + timeout_s
             while time.monotonic() < end:
                 bus.send(marker)
                 time.sleep(0.05)
-                if b"7FF#CAFE" in self.path.read_bytes():
-                    break
-            else:
-                self.stop()
-                raise RuntimeError(f"candump did not start capturing within {10 * SLOWDOWN} s")
-        return self
+                if text in self._capture.read_bytes():
+                    return True
+        return False
 
     def stop(self) -> list[can.Message]:
         if self._proc is not None and self._proc.poll() is None:
+            # candump leaves what is still in its socket queue unread when interrupted: wait
+            # until an end marker, sent after everything else, has been written
+            self._wait_for_marker(can.Message(arbitration_id=self.MARKER_ID, data=b"\xe0\xd0",
+                                              is_extended_id=False), b"7FF#E0D0",
+                                  10 * SLOWDOWN)
             self._proc.send_signal(signal.SIGINT)
             try:
                 self._proc.wait(timeout=10)
@@ -240,6 +254,9 @@ class Candump:
             self._proc.stderr.close()  # type: ignore[union-attr]
             self._out.close()
             self._proc = None
+            if self._capture != self.path:
+                shutil.copyfile(self._capture, self.path)
+                self._capture.unlink()
             self.frames = [msg for msg in parse_candump_log(self.path)
                            if msg.arbitration_id != self.MARKER_ID or msg.is_error_frame]
         return self.frames
@@ -282,21 +299,39 @@ class RigClock:
 
 
 class RigTimeListener(can.Listener):
-    """Hands every frame to ``target`` with its receive time mapped onto the rig's clock."""
+    """Hands every frame to ``targets`` (in order) with its receive time mapped onto the rig's
+    clock."""
 
-    def __init__(self, target: can.Listener, clock: RigClock) -> None:
-        self.target = target
+    def __init__(self, targets: Sequence[can.Listener], clock: RigClock) -> None:
+        self.targets = list(targets)
         self.clock = clock
 
     def on_message_received(self, msg: can.Message) -> None:
         msg.timestamp = self.clock.to_rig(msg.timestamp)
-        self.target.on_message_received(msg)
+        for target in list(self.targets):
+            target.on_message_received(msg)
 
     def on_error(self, exc: Exception) -> None:
-        self.target.on_error(exc)
+        for target in self.targets:
+            target.on_error(exc)
 
     def stop(self) -> None:
-        self.target.stop()
+        for target in self.targets:
+            target.stop()
+
+
+def scaled_wall_clock(rig_clock: RigClock, check: Any = None) -> Any:
+    """A :class:`rig.clock.WallClock` that runs on ``rig_clock`` (now, sleep and tick hooks)."""
+    from rig.clock import WallClock
+
+    class ScaledWallClock(WallClock):
+        def now(self) -> float:
+            return rig_clock.now()
+
+        def sleep(self, dt_s: float) -> None:
+            super().sleep(max(0.0, dt_s) / rig_clock.scale)
+
+    return ScaledWallClock(check)
 
 
 def rig_executable() -> list[str]:
@@ -420,7 +455,7 @@ class SimulatedRigProcess:
         self._lines: list[str] = []
         self._new_line = threading.Condition()
 
-    def __enter__(self) -> "SimulatedRigProcess":
+    def __enter__(self) -> SimulatedRigProcess:
         start = time.monotonic()
         if FORK_SIM:
             warm_simulated_rig()
@@ -513,10 +548,27 @@ class SimulatedRigProcess:
         self.stop()
 
 
+#: Staleness on the slowed guest clock: the guest's receiving Python can lag the bus by up to
+#: a second of wall time (0.1 s of rig time at scale 0.1) when the host is busy.
+SLOWED_STALE_PERIODS = 10
+SLOWED_STALE_MIN_S = 0.1
+
+
+def slowed_rig_config(raw: dict[str, Any]) -> dict[str, Any]:
+    """rig.yaml with the staleness bounds of :data:`SLOWED_STALE_PERIODS` (guest only)."""
+    import copy
+
+    slowed = copy.deepcopy(raw)
+    slowed["stale_periods"] = max(int(raw.get("stale_periods", 5)), SLOWED_STALE_PERIODS)
+    for device in slowed.get("devices", {}).values():
+        device["stale_min_s"] = max(float(device.get("stale_min_s", 0.05)), SLOWED_STALE_MIN_S)
+    return slowed
+
+
 class VcanRig:
-    """The session API the driver suite and the tests use (``drivers``, ``motor``, ``db``,
-    ``sleep``, ``now``, ``set_disk_stack``, ``sim``) over socketcan:vcan0 with the simulated
-    rig in another process.
+    """The session API the driver suite, the TOB runner and the tests use (``drivers``,
+    ``motor``, ``db``, ``clock``, ``sleep``, ``now``, ``add_listener``, ``set_disk_stack``,
+    ``sim``) over socketcan:vcan0 with the simulated rig in another process.
 
     At :data:`TIME_SCALE` 1 it is a plain :class:`rig.session.Session` (the code path a lab PC
     uses). Below 1 it builds the same parts (``open_bus``, ``DriverSet``, one ``can.Notifier``,
@@ -532,41 +584,83 @@ class VcanRig:
         self.sim = sim
         self.config = config if config is not None else load_rig_config()
         self.db = self.config.load_dbc()
-        self.clock = RigClock(sim.time_scale if sim is not None else TIME_SCALE)
+        self.rig_clock = RigClock(sim.time_scale if sim is not None else TIME_SCALE)
         self.session: Any = None
         self.notifier: can.Notifier | None = None
-        if self.clock.scale == 1.0:
+        self.spec = BUS_SPEC
+        self.mode = "realtime"
+        if self.rig_clock.scale == 1.0:
             self.session = Session(BUS_SPEC, config=self.config, db=self.db, control=control)
             self.drivers = self.session.drivers
             self.bus = self.session.bus
             enlarge_receive_buffer(self.bus)
             self.notifier = self.session.notifier
+            self.clock = self.session.clock
+            if control:
+                self.clear_motor_fault()
             return
+        self.clock = scaled_wall_clock(self.rig_clock, self._check_notifier)
         self.bus = open_bus(BUS_SPEC)
         enlarge_receive_buffer(self.bus)
         try:
-            self.drivers = DriverSet.from_config(self.bus, self.db, self.config.raw)
-            self.notifier = can.Notifier(self.bus, [RigTimeListener(self.drivers, self.clock)])
+            self.drivers = DriverSet.from_config(self.bus, self.db, slowed_rig_config(
+                self.config.raw))
+            self._listener = RigTimeListener([self.drivers], self.rig_clock)
+            self.notifier = can.Notifier(self.bus, [self._listener], timeout=0.05)
             if control:
                 self.drivers.motor.start_heartbeat()
         except BaseException:
             self.close()
             raise
+        if control:
+            self.clear_motor_fault()
+
+    def clear_motor_fault(self, timeout_s: float = 2.0) -> None:
+        """Reset a fault the drive latched before (e.g. its heartbeat watchdog after a test
+        that stopped commanding) and wait until it reports none, as an operator would."""
+        self.motor.reset_fault()
+        end = self.now() + timeout_s
+        while self.now() < end:
+            latest = self.motor.latest
+            if latest is not None and latest.fault_code == 0:
+                return
+            self.sleep(0.02)
 
     @property
     def motor(self) -> Any:
         return self.drivers.motor
 
-    def now(self) -> float:
-        return self.session.now() if self.session is not None else self.clock.now()
-
-    def sleep(self, dt_s: float) -> None:
-        if self.session is not None:
-            self.session.sleep(dt_s)
-            return
-        self.clock.sleep(dt_s)
+    def _check_notifier(self) -> None:
         if self.notifier is not None and self.notifier.exception is not None:
             raise RuntimeError(f"receiving stopped: {self.notifier.exception!r}")
+
+    def add_listener(self, listener: can.Listener, *, include_sent: bool = True) -> None:
+        """Like :meth:`rig.session.Session.add_listener` (frames on the rig's clock)."""
+        if self.session is not None:
+            self.session.add_listener(listener, include_sent=include_sent)
+            return
+        self._listener.targets.append(listener)
+        if include_sent:
+            def sent(msg: can.Message) -> None:
+                copy = can.Message(timestamp=self.rig_clock.to_rig(msg.timestamp),
+                                   arbitration_id=msg.arbitration_id, data=msg.data,
+                                   is_extended_id=msg.is_extended_id, is_rx=False,
+                                   channel=msg.channel)
+                listener.on_message_received(copy)
+
+            self.motor.on_sent(sent)
+
+    def remove_listener(self, listener: can.Listener) -> None:
+        if self.session is not None:
+            self.session.remove_listener(listener)
+        elif listener in self._listener.targets:
+            self._listener.targets.remove(listener)
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def sleep(self, dt_s: float) -> None:
+        self.clock.sleep(dt_s)
 
     def set_disk_stack(self, n_disks: int) -> None:
         if self.sim is None:
@@ -587,7 +681,7 @@ class VcanRig:
             self.bus.shutdown()
             self.bus = None
 
-    def __enter__(self) -> "VcanRig":
+    def __enter__(self) -> VcanRig:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -7,12 +7,12 @@ in the QEMU TCG guest the rig runs on a slowed clock (``TIME_SCALE``), see socke
 
 from __future__ import annotations
 
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
 from tests.socketcan_support import (
-    IN_GUEST,
     VcanRig,
     socketcan_ci_guard,  # noqa: F401  (autouse: a skip fails under CI=true)
     vcan_sim,  # noqa: F401  (fixture)
@@ -28,12 +28,11 @@ class TestDriversOnVcan(DriverSuite):
     realtime = True
     rate_tolerance = 0.05
     observe_s = 1.0
+    max_time_spread_s = 0.05  # host receive time minus device time: scheduling jitter
+    lost_fraction = 0.01
 
     @pytest.fixture
     def rig(self, vcan_sim: Any, rig_config: Any) -> Iterator[VcanRig]:  # noqa: F811
         vcan_sim.set_disk_stack(0)
-        with VcanRig(vcan_sim, rig_config) as rig:
-            rig.motor.reset_fault()  # a previous test may have left the watchdog fault latched
-            self.wait_until(rig, lambda: rig.motor.latest is not None
-                            and rig.motor.latest.fault_code == 0, timeout_s=2.0)
+        with VcanRig(vcan_sim, rig_config) as rig:  # clears a fault latched by a prior test
             yield rig

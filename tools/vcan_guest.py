@@ -191,9 +191,9 @@ def find_kernel(explicit: str | None = None) -> GuestKernel:
     for image in images:
         version = _kernel_version_of(image)
         modules_dir = Path("/lib/modules") / version
-        if modules_dir.is_dir() and _find_module(modules_dir, "vcan") is not None:
-            if os.access(image, os.R_OK):
-                return GuestKernel(image, version, modules_dir)
+        if (modules_dir.is_dir() and _find_module(modules_dir, "vcan") is not None
+                and os.access(image, os.R_OK)):
+            return GuestKernel(image, version, modules_dir)
     raise HarnessError(
         "no guest kernel: need /boot/vmlinuz-<version> with vcan in /lib/modules/<version> "
         f"(found {[str(p) for p in images] or 'no /boot/vmlinuz-*'}; "
@@ -393,8 +393,8 @@ def qemu_command(qemu: str, kernel: GuestKernel, initramfs: Path, run_script: Pa
         qemu, "-accel", accel, "-cpu", "qemu64,+ssse3,+sse4.1,+sse4.2,+popcnt", "-smp", str(cpus), "-m", str(memory_mb),
         "-nographic", "-no-reboot", "-nic", "none",
         "-kernel", str(kernel.image), "-initrd", str(initramfs), "-append", append,
-        "-virtfs", "local,path=/,mount_tag=hostroot,security_model=passthrough,id=hr,"
-        "multidevs=remap",
+        "-virtfs", ("local,path=/,mount_tag=hostroot,security_model=passthrough,id=hr,"
+                    "multidevs=remap"),
     ]
 
 

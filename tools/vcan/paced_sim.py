@@ -23,7 +23,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 CHUNK_S = 0.005  # simulated time per advance(): 5 ms, like the accelerated clock
 
@@ -37,13 +37,15 @@ def parse_args(argv: Sequence[str]) -> argparse.Namespace:
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
                         help="fault NAME@T[:DURATION][:DEVICE] (sim time), repeatable")
     parser.add_argument("--duration", type=float, default=None, help="sim seconds, then stop")
+    parser.add_argument("--max-lag", type=float, default=0.05,
+                        help="wall seconds behind schedule before the clock slips (0.05)")
     args = parser.parse_args(argv)
     if not 0 < args.time_scale <= 1.0:
         parser.error(f"--time-scale: expected 0 < S <= 1, found {args.time_scale}")
     return args
 
 
-def _read_commands(commands: "queue.Queue[str]") -> None:
+def _read_commands(commands: queue.Queue[str]) -> None:
     for line in sys.stdin:
         commands.put(line.strip())
     commands.put("eof")
@@ -72,6 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         wall0 = time.monotonic()
         sim0 = start_s = sim.time_s
         paused = False
+        slipped_s, slips = 0.0, 0
         while not stop.is_set():
             while not commands.empty():
                 command = commands.get_nowait()
@@ -107,9 +110,16 @@ def main(argv: Sequence[str] | None = None) -> int:
                 stop.wait(wait)
             else:
                 lateness_max_s = max(lateness_max_s, -wait)
+                if -wait > args.max_lag:
+                    # starved (a busy guest): slip the clock instead of racing to catch up,
+                    # which would run simulated time ahead of the host's commands
+                    wall0 += -wait
+                    slipped_s += -wait
+                    slips += 1
         sim.close()
         print(f"paced_sim: stopped at sim time {sim.time_s:.3f} s, max lateness "
-              f"{lateness_max_s * 1e3:.1f} ms", flush=True)
+              f"{lateness_max_s * 1e3:.1f} ms, clock slipped {slips} times by "
+              f"{slipped_s:.3f} s wall in all", flush=True)
     finally:
         bus.shutdown()
     return 0
