@@ -75,6 +75,8 @@ def main() -> int:
                         help="points where the reference is checked with twice the nodes")
     parser.add_argument("--blades-deg", default=None,
                         help="blade angles in degrees (default: the model's 4 uniform blades)")
+    parser.add_argument("--timing-only", action="store_true",
+                        help="only time the chart (no reference, no agreement)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
 
@@ -97,6 +99,11 @@ def main() -> int:
     single = stability_chart(model, omega0, v, workers=1)
     single_cpu = time.process_time() - cpu0
     assert np.array_equal(single.stable, chart.stable)
+    if args.timing_only:
+        print(f"chart {args.size} x {args.size}: {args.workers} workers wall "
+              f"{', '.join(f'{t:.2f}' for t in times)} s; one process {single_cpu:.2f} s CPU; "
+              f"load average {load_before[0]:.2f} -> {os.getloadavg()[0]:.2f}")
+        return 0
 
     t0 = time.perf_counter()
     ref = reference_chart(model, omega0, v, args.workers)

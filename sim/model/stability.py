@@ -496,7 +496,7 @@ class StabilityChart:
 
 CHART_SEEDS = 8  # collocation eigenvalues polished per point
 TRACKED_ROOTS = 4  # polished roots (Im >= 0) kept per coarse point to seed its neighbours
-CHART_STRIDE = 2  # every CHART_STRIDE-th row and column gets the collocation eigenvalues
+CHART_STRIDE = 3  # every CHART_STRIDE-th row and column gets the collocation eigenvalues
 
 
 def chart_rows(
@@ -631,7 +631,8 @@ def _abscissa_batch(
 
 def _sort_by_real(values: np.ndarray) -> np.ndarray:
     """Sort each row by decreasing real part, NaN last."""
-    order = np.argsort(-np.nan_to_num(values.real, nan=-np.inf), axis=1, kind="stable")
+    real = values.real
+    order = np.argsort(np.where(np.isnan(real), np.inf, -real), axis=1, kind="stable")
     return np.take_along_axis(values, order, axis=1)
 
 
