@@ -311,3 +311,25 @@ def test_realtime_run_with_the_builtin_sim(tmp_path: Path) -> None:
     # 1 turn at 30 rpm is 2 s: in real time the run cannot be much faster than its sim time
     assert out.summary.duration_sim_s >= 2.0 and wall >= 0.9 * out.summary.duration_sim_s
     assert_motor_ended_at_zero(out.recording)
+
+
+def test_spindle_near_the_end_of_travel_stops_the_step(tmp_path: Path) -> None:
+    """The spindle starts 0.03 mm before the 215 mm stop line (220 mm travel, 5 mm margin):
+    drilling takes it over during the step; the simulated rig has no spindle reset, so the
+    run aborts, with the motor at zero."""
+    plant = yaml.safe_load((ROOT / "config" / "sim.yaml").read_text())
+    plant["spindle"]["initial_position_m"] = 0.21497
+    plant_path = tmp_path / "sim.yaml"
+    plant_path.write_text(yaml.safe_dump(plant))
+    protocol = _protocol(tmp_path, stacks={"n_disks": [8]}, speeds_rpm=[54.0],
+                         averaging={"min_revolutions": 1, "min_s": 30.0, "max_s": 60.0})
+    out = run_tob(TobRunOptions(protocol=str(protocol), plant=str(plant_path),
+                                out=str(tmp_path / "rec"), live=False, keyboard=False))
+    assert out.status == "aborted" and "spindle" in out.reason
+    (result,) = out.summary.results
+    assert result.tripped and "spindle" in result.trip_reason
+    trip = next(e for e in _events(out.recording) if e["kind"] == "interlock_tripped")
+    assert trip["signal"] == "spindle_position_m" and trip["value"] > 0.215
+    started = next(e for e in _events(out.recording) if e["kind"] == "step_started")
+    assert trip["t_s"] > started["t_s"]
+    assert_motor_ended_at_zero(out.recording)

@@ -48,6 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="who changes the disk stacks: auto (the built-in simulated rig, its "
                         "default), terminal (prompts; the default on any other bus), unattended "
                         "(nobody: only logged, the WOB check decides)")
+    parser.add_argument("--plant", metavar="PATH",
+                        help="plant config of the built-in simulated rig (default config/sim.yaml)")
     parser.add_argument("--seed", type=int, default=0, help="simulated rig seed (default 0)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -70,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         rrd=args.rrd,
         faults=list(args.fault),
         seed=args.seed,
+        plant=args.plant,
         operator=args.operator,
         quiet=args.quiet or args.json,
     )
@@ -108,6 +111,7 @@ class TobRunOptions:
     rrd: str | None = None
     faults: list[str] = field(default_factory=list)
     seed: int = 0
+    plant: str | None = None  # plant config of the built-in simulated rig (config/sim.yaml)
     operator: str | None = None  # auto | terminal | unattended (None: auto with the sim)
     quiet: bool = True
     keyboard: bool = True  # pause/resume keys when stdin is a TTY
@@ -325,6 +329,13 @@ def _check_options(options: TobRunOptions, bus_spec: str) -> None:
 
         for spec in options.faults:
             parse_fault_spec(spec)  # a bad spec: sim.errors.ConfigError naming it
+    if options.plant is not None:
+        if bus_spec != "sim":
+            raise ConfigError("rig run tob", "--plant", "the built-in simulated rig (--bus sim)",
+                              bus_spec)
+        from sim.rig import load_plant_config
+
+        load_plant_config(options.plant)  # a bad file: sim.errors.ConfigError naming the key
     if options.operator == "auto" and bus_spec != "sim":
         raise ConfigError("rig run tob", "--operator auto",
                           "the built-in simulated rig (--bus sim)", bus_spec)
@@ -386,7 +397,16 @@ def _open_session(bus_spec: str, rig_config: Any, options: TobRunOptions) -> Any
 
     if bus_spec == "sim" and options.realtime:
         return _RealtimeSimSession(rig_config, options)
-    return Session(bus_spec, config=rig_config, seed=options.seed, faults=options.faults)
+    return Session(bus_spec, config=rig_config, seed=options.seed, faults=options.faults,
+                   plant_config=_plant_config(options))
+
+
+def _plant_config(options: TobRunOptions) -> dict[str, Any] | None:
+    if options.plant is None:
+        return None
+    from sim.rig import load_plant_config
+
+    return load_plant_config(options.plant)
 
 
 class _RealtimeSimSession:
@@ -405,7 +425,8 @@ class _RealtimeSimSession:
         channel = f"rig-rt-{os.getpid()}-{uuid.uuid4().hex[:8]}"
         db = rig_config.load_dbc()
         self._sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-        self.sim = SimulatedRig(self._sim_bus, db, rig_config.raw, seed=options.seed,
+        self.sim = SimulatedRig(self._sim_bus, db, rig_config.raw,
+                                plant_config=_plant_config(options), seed=options.seed,
                                 faults=tuple(options.faults))
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run_sim, name="sim-realtime", daemon=True)
