@@ -76,24 +76,29 @@ class FrameCollector:
         """The frames of each id in arrival order (batches first, then single messages)."""
         out = {}
         for arb in set(self._times) | set(self._single_times):
-            times = list(self._times.get(arb, []))
-            data = list(self._data.get(arb, []))
+            times = self._times.pop(arb, [])     # the collector hands its frames over
+            data = self._data.pop(arb, [])
             if arb in self._single_times:
-                times.append(np.asarray(self._single_times[arb], dtype=float))
-                data.append(np.frombuffer(bytes(self._single_data[arb]),
+                times.append(np.asarray(self._single_times.pop(arb), dtype=float))
+                data.append(np.frombuffer(bytes(self._single_data.pop(arb)),
                                           dtype=np.uint8).reshape(-1, 8))
             out[arb] = FrameArrays(arb, np.concatenate(times), np.concatenate(data))
+            del times, data
         return out
 
 
-def decode_signals(message: Any, frames: FrameArrays) -> dict[str, Array]:
-    """Every signal of the cantools ``message`` for all frames, as float arrays (raw * scale +
-    offset, no choices)."""
+def decode_signals(message: Any, frames: FrameArrays,
+                   names: Iterable[str] | None = None) -> dict[str, Array]:
+    """The signals of the cantools ``message`` (all, or those in ``names``) for all frames, as
+    float arrays (raw * scale + offset, no choices)."""
     n = frames.data.shape[0]
     words = np.ascontiguousarray(frames.data).view("<u8").reshape(n)
     out: dict[str, Array] = {}
     slow = []
+    wanted = set(names) if names is not None else None
     for sig in message.signals:
+        if wanted is not None and sig.name not in wanted:
+            continue
         if sig.byte_order != "little_endian" or sig.is_float or sig.is_multiplexer \
                 or sig.multiplexer_ids:
             slow.append(sig)
@@ -174,23 +179,30 @@ def _cycle_time_s(message: Any) -> float:
     return float(message.cycle_time) / 1000.0
 
 
-def frames_to_channels(frames: Mapping[int, FrameArrays], db: Any,
+#: the DBC messages the analysis reads (frames_to_channels also decodes DYN_FXY when given;
+#: the lateral forces are not used, so they are not collected)
+ANALYSED_MESSAGES = ("DYN_FZMZ", "ENC_TOP", "ENC_BOT", "EDDY_XY", "LVDT", "MOTOR_CMD")
+
+
+def frames_to_channels(frames: dict[int, FrameArrays], db: Any,
                        rig_config: Mapping[str, Any], file: str = "rig.yaml") -> Channels:
     """Decode and calibrate the frames of the rig's devices (DBC message names of
-    ARCHITECTURE.md). Missing devices leave empty arrays."""
+    ARCHITECTURE.md). Missing devices leave empty arrays. Consumes ``frames`` (each id is
+    removed once decoded, so that a long recording is not held twice)."""
     calibration = rig_config.get("calibration", {})
     if not isinstance(calibration, Mapping):
         raise ConfigError(file, "calibration", "a mapping", calibration)
     ch = Channels()
 
-    def decoded(name: str, counter: str | None) -> tuple[dict[str, Array], Array] | None:
+    def decoded(name: str, counter: str | None, *signal_names: str
+                ) -> tuple[dict[str, Array], Array] | None:
         """Signals and sample times (device times from ``counter``, else host times) of
         message ``name``; None when the recording has none of its frames."""
         msg = db.get_message_by_name(name)
-        arrays = frames.get(msg.frame_id)
+        arrays = frames.pop(msg.frame_id, None)   # decoded once, then let go (memory)
         if arrays is None or not arrays.data.shape[0]:
             return None
-        signals = decode_signals(msg, arrays)
+        signals = decode_signals(msg, arrays, (*signal_names, *([counter] if counter else [])))
         ch.frames_used += arrays.data.shape[0]
         if counter is None:
             return signals, arrays.timestamp_s
@@ -201,21 +213,21 @@ def frames_to_channels(frames: Mapping[int, FrameArrays], db: Any,
         return value * _cal(calibration, device, f"{axis}gain_m_per_V", file) \
             + _cal(calibration, device, f"{axis}offset_m", file)
 
-    got = decoded("DYN_FZMZ", "Dyn_FzMz_Counter")
+    got = decoded("DYN_FZMZ", "Dyn_FzMz_Counter", "Dyn_FzCharge", "Dyn_MzCharge")
     if got:
         s, ch.dyn_t_s = got
         ch.fz_N = s["Dyn_FzCharge"] / _cal(calibration, "dynamometer", "fz_pC_per_N", file)
         ch.mz_Nm = s["Dyn_MzCharge"] / _cal(calibration, "dynamometer", "mz_pC_per_Nm", file)
-    got = decoded("DYN_FXY", "Dyn_Fxy_Counter")
+    got = decoded("DYN_FXY", "Dyn_Fxy_Counter", "Dyn_FxCharge", "Dyn_FyCharge")
     if got:
         s, ch.fxy_t_s = got
         ch.fx_N = s["Dyn_FxCharge"] / _cal(calibration, "dynamometer", "fx_pC_per_N", file)
         ch.fy_N = s["Dyn_FyCharge"] / _cal(calibration, "dynamometer", "fy_pC_per_N", file)
-    got = decoded("ENC_TOP", "EncTop_Counter")
+    got = decoded("ENC_TOP", "EncTop_Counter", "EncTop_Speed")
     if got:
         s, ch.top_t_s = got
         ch.top_speed_rad_s = s["EncTop_Speed"]
-    got = decoded("ENC_BOT", "EncBot_Counter")
+    got = decoded("ENC_BOT", "EncBot_Counter", "EncBot_Speed", "EncBot_Count")
     if got:
         s, ch.bottom_t_s = got
         ch.bottom_speed_rad_s = s["EncBot_Speed"]
@@ -224,16 +236,16 @@ def frames_to_channels(frames: Mapping[int, FrameArrays], db: Any,
         steps = np.where(steps >= 32768, steps - 65536, steps)
         counts = np.concatenate([[0.0], np.cumsum(steps)])
         ch.bottom_angle_rad = (s["EncBot_Count"][0] + counts) * 2 * np.pi / cpr
-    got = decoded("EDDY_XY", "Eddy_Counter")
+    got = decoded("EDDY_XY", "Eddy_Counter", "Eddy_XVoltage", "Eddy_YVoltage")
     if got:
         s, ch.eddy_t_s = got
         ch.eddy_x_m = linear(s["Eddy_XVoltage"], "eddy_probes", "x_")
         ch.eddy_y_m = linear(s["Eddy_YVoltage"], "eddy_probes", "y_")
-    got = decoded("LVDT", "Lvdt_Counter")
+    got = decoded("LVDT", "Lvdt_Counter", "Lvdt_Voltage")
     if got:
         s, ch.lvdt_t_s = got
         ch.lvdt_position_m = linear(s["Lvdt_Voltage"], "lvdt", "")
-    got = decoded("MOTOR_CMD", None)
+    got = decoded("MOTOR_CMD", None, "MotorCmd_TargetSpeed", "MotorCmd_Enable")
     if got:
         s, ch.cmd_t_s = got
         ch.cmd_speed_rpm = s["MotorCmd_TargetSpeed"]

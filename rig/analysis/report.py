@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from rig.analysis.config import AnalysisConfig, load_analysis_config
-from rig.analysis.frames import Channels, FrameCollector, frames_to_channels
+from rig.analysis.frames import ANALYSED_MESSAGES, Channels, FrameCollector, frames_to_channels
 from rig.analysis.steps import (
     StepAnalysis,
     StepWindow,
@@ -147,7 +147,8 @@ def read_channels(reader: Any, dbc: Any, rig_raw: Mapping[str, Any],
     """Collect the raw frames of the recording and decode them into calibrated channels."""
     if not reader.has_frames():
         raise RecordingError(f"{reader.path}: no /can/raw channel: nothing to recompute from")
-    ids = {m.frame_id for m in dbc.messages}
+    names = {m.name for m in dbc.messages}
+    ids = {dbc.get_message_by_name(n).frame_id for n in ANALYSED_MESSAGES if n in names}
     collector = FrameCollector(ids)
     from rig.recording import RAW_TOPIC
 
