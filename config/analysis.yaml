@@ -74,9 +74,11 @@ stick_slip:
   smoothing_s: 0.01              # moving average before max/min (removes encoder noise)
 
 whirl:
-  min_radius_m: 2.0e-5           # mean orbit radius below this: no whirl
+  min_radius_m: 5.0e-6           # mean orbit radius below this: no whirl (probe noise ~1 um)
   min_coherence: 0.5             # |net orbit angle| / total |orbit angle| below this: no whirl
   blocks_per_revolution: 32      # the orbit angle is followed on means of 1/32 revolution
+  synchronous_tolerance: 0.05    # forward at |f_orbit / f_rot - 1| <= this: `synchronous`
+                                 # (runout or unbalance turning with the bit, not whirl)
   orbit_sign: 1                  # +1: the probes' x->y rotation is the bit's positive rotation
 
 figures:

@@ -334,3 +334,16 @@ def test_degenerate_inputs_give_no_numbers_not_errors() -> None:
     spec = welch_spectrum([], 1000.0, 1.0, SPECTRAL)
     check = regenerative_check(spec, spec, 1.0, 5, REGEN)
     assert check.index_dB is None and not check.flagged
+
+
+def test_orbit_at_f_rot_is_synchronous_forward_not_whirl() -> None:
+    fs, w_bit = 500.0, 5.65                              # 54 rpm
+    t = np.arange(0, 10, 1 / fs)
+    rng = np.random.default_rng(12)
+    x = 8e-6 * np.cos(w_bit * t) + 1e-6 * rng.standard_normal(t.size)
+    y = 8e-6 * np.sin(w_bit * t) + 1e-6 * rng.standard_normal(t.size)
+    wh = whirl_indicators(x, y, fs, w_bit, min_radius_m=5e-6, min_coherence=0.5)
+    assert wh.direction == "forward" and wh.synchronous
+    assert wh.frequency_ratio == pytest.approx(1.0, abs=0.01)
+    backward = whirl_indicators(x, -y, fs, w_bit, min_radius_m=5e-6, min_coherence=0.5)
+    assert backward.direction == "backward" and not backward.synchronous

@@ -65,10 +65,11 @@ class StickSlipSettings:
 
 @dataclass(frozen=True, slots=True)
 class WhirlSettings:
-    min_radius_m: float = 2.0e-5
+    min_radius_m: float = 5.0e-6
     min_coherence: float = 0.5
     orbit_sign: float = 1.0
     blocks_per_revolution: int = 32
+    synchronous_tolerance: float = 0.05
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,9 +242,10 @@ def parse_analysis_config(doc: Any, file: str = "<analysis config>") -> Analysis
     )
     wh = _section(doc, "whirl", file)
     whirl = WhirlSettings(
-        min_radius_m=_number(wh, "min_radius_m", "whirl", file, 2.0e-5),
+        min_radius_m=_number(wh, "min_radius_m", "whirl", file, 5.0e-6),
         min_coherence=_number(wh, "min_coherence", "whirl", file, 0.5),
         orbit_sign=_number(wh, "orbit_sign", "whirl", file, 1.0),
+        synchronous_tolerance=_number(wh, "synchronous_tolerance", "whirl", file, 0.05),
     )
     blocks = wh.get("blocks_per_revolution", 32)
     if isinstance(blocks, bool) or not isinstance(blocks, int) or blocks < 4:

@@ -71,12 +71,14 @@ class Whirl:
     orbit_frequency_Hz: float     # net orbit angle / (2 pi duration), sign in the probe frame
     frequency_ratio: float | None  # orbit frequency / bit rotation frequency (signed)
     direction: str                # "forward", "backward" or "none"
+    synchronous: bool = False     # forward at f_rot (ratio 1): runout or unbalance, not whirl
 
     def to_dict(self) -> dict[str, object]:
         return {"centre_x_m": self.centre_x_m, "centre_y_m": self.centre_y_m,
                 "radius_mean_m": self.radius_mean_m, "radius_max_m": self.radius_max_m,
                 "coherence": self.coherence, "orbit_frequency_Hz": self.orbit_frequency_Hz,
-                "frequency_ratio": self.frequency_ratio, "direction": self.direction}
+                "frequency_ratio": self.frequency_ratio, "direction": self.direction,
+                "synchronous": self.synchronous}
 
 
 def block_means(x: Array, m: int) -> Array:
@@ -89,13 +91,16 @@ def block_means(x: Array, m: int) -> Array:
 
 def whirl_indicators(x_m: ArrayLike, y_m: ArrayLike, fs_Hz: float, bit_speed_rad_s: float,
                      min_radius_m: float, min_coherence: float,
-                     orbit_sign: float = 1.0, blocks_per_revolution: int = 32) -> Whirl:
+                     orbit_sign: float = 1.0, blocks_per_revolution: int = 32,
+                     synchronous_tolerance: float = 0.05) -> Whirl:
     """Orbit radius about the mean centre and the sense of the orbit relative to the bit.
 
     The orbit angle is followed on block means of 1/``blocks_per_revolution`` of a bit
     revolution (orbits up to half that many times f_rot are followed), so that probe noise,
     which moves the angle more than a slow orbit does between two samples, averages out.
-    Coherence = |net orbit angle| / total |orbit angle| on those blocks.
+    Coherence = |net orbit angle| / total |orbit angle| on those blocks. A forward orbit at
+    f_rot (|ratio - 1| <= ``synchronous_tolerance``) is marked ``synchronous``: the BHA's
+    runout or unbalance turning with the bit, rather than whirl.
     """
     x = np.asarray(x_m, dtype=float)
     y = np.asarray(y_m, dtype=float)
@@ -122,5 +127,7 @@ def whirl_indicators(x_m: ArrayLike, y_m: ArrayLike, fs_Hz: float, bit_speed_rad
     direction = "none"
     if r_mean >= min_radius_m and coherence >= min_coherence and abs(f_rot) > 0:
         direction = "forward" if orbit_f * f_rot > 0 else "backward"
+    synchronous = direction == "forward" and ratio is not None \
+        and abs(ratio - 1.0) <= synchronous_tolerance
     return Whirl(cx, cy, r_mean, float(np.max(radius)), float(coherence), float(orbit_f), ratio,
-                 direction)
+                 direction, synchronous)

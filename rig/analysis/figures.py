@@ -27,7 +27,7 @@ def tob_curves_figure(groups: Mapping[str, Sequence[Mapping[str, Any]]],
                       path: Path, dpi: int = 90) -> Path:
     """TOB against bottom speed (rpm), one colour per WOB, measured points and fitted curve."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(8, 4.5))
     cmap = plt.get_cmap("viridis")
     keys = list(groups)
     for i, key in enumerate(keys):
@@ -49,7 +49,7 @@ def tob_curves_figure(groups: Mapping[str, Sequence[Mapping[str, Any]]],
     ax.set_title("TOB characteristic: means per step (bars: std) and fitted model")
     ax.grid(alpha=0.3)
     if keys:
-        ax.legend(fontsize=7, ncol=2)
+        ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     fig.savefig(path, dpi=dpi)
     plt.close(fig)

@@ -393,7 +393,8 @@ def summary_lines(report: AnalysisReport) -> Iterable[str]:
         sev = s["stick_slip_severity"]
         yield (f"{s['step']:>4} {_fmt((s['wob_mean_N'] or 0) / 1000, 7, 3)} "
                f"{_fmt(s['bottom_speed_mean_rpm'], 7, 2)} {_fmt(s['tob_mean_Nm'], 7, 2)} "
-               f"{_fmt(diff, 7, 3)} {_fmt(idx, 7, 1)} {_fmt(sev, 6, 2)} {s['whirl_direction']}")
+               f"{_fmt(diff, 7, 3)} {_fmt(idx, 7, 1)} {_fmt(sev, 6, 2)} {s['whirl_direction']}"
+               + (" (synchronous)" if s.get("whirl_synchronous") else ""))
     for key, f in report.fits.items():
         if f.get("success"):
             params = ", ".join(f"{k}={_num_text(v)}+-{_num_text(f['uncertainties'][k])}"

@@ -175,7 +175,8 @@ def analyze_step(win: StepWindow, ch: Channels, n_blades: int,
                                 config.stick_slip.threshold)
     whirl = whirl_indicators(ex, ey, _rate(t_ed), bot_mean or 0.0, config.whirl.min_radius_m,
                              config.whirl.min_coherence, config.whirl.orbit_sign,
-                             config.whirl.blocks_per_revolution)
+                             config.whirl.blocks_per_revolution,
+                             config.whirl.synchronous_tolerance)
     stats: dict[str, Any] = {
         "step": win.index,
         "window_source": win.source,
@@ -207,6 +208,7 @@ def analyze_step(win: StepWindow, ch: Channels, n_blades: int,
         "stick_slip": stick.stick_slip,
         "whirl": whirl.to_dict(),
         "whirl_direction": whirl.direction,
+        "whirl_synchronous": whirl.synchronous,
         "orbit_radius_mean_m": whirl.radius_mean_m if np.isfinite(whirl.radius_mean_m) else None,
     }
     stats["live_difference"] = compare_with_live(stats, win.live)
