@@ -143,7 +143,7 @@ def main() -> int:
     print(f"simulated rig, accelerated ({args.chunk_ms:g} ms chunks): {acc['sim_seconds']:.1f} sim s "
           f"in {acc['wall_s']:.3f} wall s "
           f"= {acc['speed_ratio']:.1f}x real time ({acc['speed_ratio_cpu']:.1f}x per CPU second of "
-          f"this thread: other processes load the machine), {acc['frames_per_wall_s']:,.0f} frames/s "
+          f"the simulating thread), {acc['frames_per_wall_s']:,.0f} frames/s "
           f"({acc['frames_per_sim_s']:,.0f} frames per sim s); with the host-side queue drain "
           f"{acc['speed_ratio_with_drain']:.1f}x")
     print(f"simulated rig, real time: {rt['frames']} frames in {rt['wall_s']:.2f} s, lateness "
