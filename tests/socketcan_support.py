@@ -445,8 +445,11 @@ class SimulatedRigProcess:
 
     def __init__(self, *extra_args: str, time_scale: float = TIME_SCALE,
                  ready_timeout_s: float | None = None) -> None:
+        # --max-lag: catch up at most 50 ms of rig time (0.5 s of wall time at 0.1) before
+        # the clock slips; well inside the drive's 0.2 s heartbeat watchdog
         self.argv = [sys.executable, str(PACED_SIM), "--bus", BUS_SPEC,
-                     "--time-scale", str(time_scale), *extra_args]
+                     "--time-scale", str(time_scale), "--max-lag", str(0.05 / time_scale),
+                     *extra_args]
         self.time_scale = time_scale
         self.ready_timeout_s = ready_timeout_s or 30.0 * SLOWDOWN
         self.proc: subprocess.Popen[str] | None = None
@@ -618,13 +621,20 @@ class VcanRig:
     def clear_motor_fault(self, timeout_s: float = 2.0) -> None:
         """Reset a fault the drive latched before (e.g. its heartbeat watchdog after a test
         that stopped commanding) and wait until it reports none, as an operator would."""
-        self.motor.reset_fault()
         end = self.now() + timeout_s
+        next_reset = self.now()
         while self.now() < end:
             latest = self.motor.latest
             if latest is not None and latest.fault_code == 0:
                 return
+            if self.now() >= next_reset:  # a reset the drive missed (its edge came with a
+                self.motor.reset_fault()  # stale heartbeat, and the watchdog re-tripped)
+                next_reset = self.now() + 0.1
             self.sleep(0.02)
+        latest = self.motor.latest
+        raise RuntimeError(f"the simulated motor kept fault code "
+                           f"{None if latest is None else latest.fault_code} after resets "
+                           f"for {timeout_s} s")
 
     @property
     def motor(self) -> Any:

@@ -2,8 +2,9 @@
 in real time (on the rig clock), recorded: ``rig run tob --bus socketcan:vcan0`` with the
 simulated rig in another process changing its own disks (the automatic operator).
 
-The same protocol run accelerated on the in-process simulated rig gives the reference curve:
-the real-time run over vcan0 must agree with it.
+The reference is the closed-form steady torque of the simulated plant (``PlantParams.
+steady_tob_Nm`` of config/sim.yaml) at the measured WOB and bit speed: the real-time run over
+vcan0 must land on it. (An accelerated reference run would cost a minute in the guest.)
 """
 
 from __future__ import annotations
@@ -18,14 +19,22 @@ import yaml
 
 from tests.socketcan_support import (
     BUS_SPEC,
+    IN_GUEST,
+    SimulatedRigProcess,
     VcanRig,
+    quiet_vcan0,  # noqa: F401  (fixture)
     socketcan_ci_guard,  # noqa: F401  (autouse: a skip fails under CI=true)
-    vcan_sim,  # noqa: F401  (fixture)
 )
 
 pytestmark = pytest.mark.socketcan
 
+#: The run's rig clock in the guest: faster than the other tests' (the TOB run is ~14 s of rig
+#: time; at 0.1 it alone would take 140 s of the guest's 5 minutes).
+TOB_TIME_SCALE = float(__import__("os").environ.get("VCAN_TOB_TIME_SCALE",
+                                                    "0.2" if IN_GUEST else "1"))
+
 SPEEDS_RPM = [90.0, 120.0, 150.0]
+RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 PROTOCOL = {
     "plan": "tob",
     "description": "socketcan test: 2 stacks x 3 speeds, short windows",
@@ -53,7 +62,14 @@ def _run(protocol: Path, out: Path, bus: str) -> Any:
                                  quiet=True, keyboard=False, seed=4))
 
 
-def test_short_tob_protocol_over_vcan0_in_real_time(vcan_sim: Any, tmp_path: Path,  # noqa: F811
+@pytest.fixture
+def tob_sim(quiet_vcan0: None) -> Any:  # noqa: F811
+    """A simulated rig of its own (fresh plant, no disks yet), the shared one paused."""
+    with SimulatedRigProcess("--seed", "4", time_scale=TOB_TIME_SCALE) as sim:
+        yield sim
+
+
+def test_short_tob_protocol_over_vcan0_in_real_time(tob_sim: Any, tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch) -> None:
     import rig.commands.run as run_command
     from rig.recording import open_recording
@@ -64,7 +80,7 @@ def test_short_tob_protocol_over_vcan0_in_real_time(vcan_sim: Any, tmp_path: Pat
 
     def open_vcan_session(bus_spec: str, rig_config: Any, options: Any) -> VcanRig:
         assert bus_spec == BUS_SPEC
-        rig = VcanRig(vcan_sim, rig_config)
+        rig = VcanRig(tob_sim, rig_config)
         opened.append(rig)
         return rig
 
@@ -111,9 +127,11 @@ def test_short_tob_protocol_over_vcan0_in_real_time(vcan_sim: Any, tmp_path: Pat
         "MotorCmd_TargetSpeed"] == 0.0
     assert opened and opened[0].motor.latest.speed_rpm == pytest.approx(0.0, abs=2.0)
 
-    # the same protocol on the in-process simulated rig, accelerated: the same curve
-    reference = _run(protocol, tmp_path / "accelerated", "sim")
-    for vcan, accel in zip(outcome.summary.results, reference.summary.results):
-        assert (vcan.n_disks, vcan.speed_cmd_rpm) == (accel.n_disks, accel.speed_cmd_rpm)
-        assert vcan.tob_mean_Nm == pytest.approx(accel.tob_mean_Nm, rel=0.15, abs=1.0)
-        assert vcan.wob_mean_N == pytest.approx(accel.wob_mean_N, rel=0.05)
+    # the steady torque of the simulated plant's characteristic at the measured WOB and speed
+    from sim.rig.config import PlantParams, load_plant_config
+
+    plant = PlantParams.from_config(load_plant_config())
+    for r in outcome.summary.results:
+        expected = plant.steady_tob_Nm(r.wob_mean_N, r.bottom_speed_mean_rpm / RPM_PER_RAD_S)
+        assert r.tob_mean_Nm == pytest.approx(expected, rel=0.1, abs=1.0), (r.n_disks,
+                                                                            r.speed_cmd_rpm)
