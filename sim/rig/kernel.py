@@ -27,19 +27,42 @@ orbit), integrated with semi-implicit Euler and set-valued (Karnopp-type) stick:
   noise (one standard normal per tick and channel, drawn by the node), stuck/noise-burst
   faults, quantisation and clamping to the DBC ranges when packing.
 
-Numba's on-disk cache keys this file only: after editing ``sim/model/_kernel.py`` (whose
-profile functions are compiled into :func:`run_chunk`), delete ``sim/rig/__pycache__/*.nb*``
-so the cached kernel is rebuilt.
+Numba's on-disk cache keys this file only, but the model's profile functions are compiled
+into :func:`run_chunk`: :func:`_drop_stale_cache` therefore removes this module's cached
+kernels when ``sim/model/_kernel*.py`` changed since they were built.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import numpy as np
 from numba import njit
 
 from sim.model import _kernel as model_kernel
+
+
+def _drop_stale_cache() -> None:
+    """Delete this module's numba cache files if sim.model's kernel sources changed."""
+    try:
+        cache_dir = Path(__file__).resolve().parent / "__pycache__"
+        digest = hashlib.sha256()
+        for source in sorted(Path(model_kernel.__file__).resolve().parent.glob("_kernel*.py")):
+            digest.update(source.read_bytes())
+        stamp = cache_dir / "kernel.model-sources.sha256"
+        if stamp.is_file() and stamp.read_text() == digest.hexdigest():
+            return
+        for cached in cache_dir.glob("kernel.*.nb[ic]"):
+            cached.unlink()
+        cache_dir.mkdir(exist_ok=True)
+        stamp.write_text(digest.hexdigest())
+    except OSError:  # a read-only install: numba's own cache rules apply
+        pass
+
+
+_drop_stale_cache()
 
 # ---- message indices (kernel order) and their devices --------------------------------------
 M_MOTOR, M_DYN_FXY, M_DYN_FZMZ, M_ENC_TOP, M_ENC_BOT, M_EDDY, M_LVDT, M_LOAD = range(8)
