@@ -497,9 +497,8 @@ NOTES = """
   (rock heterogeneity, start-up transient) that leaves such a pattern keeps feeding the
   5 f_rot line. With uneven spacing the pattern does not map onto itself: the line stays at
   the floor, as the seed reports for the rig's bit.
-- The flagged peaks sit a little below 5 f_rot (see the findings): regenerative waviness
-  drifts against the blade-passing frequency, which is why the peak is searched within
-  +-4 % of the line.
+- Where the flagged peaks sit (findings) is the peak bin of a spectrum whose resolution is
+  f_rot / 4, so it locates the line only to within that bin width.
 - Stability charts: the grid-point counts above say how much of the chart changes sign
   between the bits; the abscissa table shows how far the seed's three points move. The
   noise-driven model runs measure the line in the linear regime, where the regenerative term
