@@ -316,11 +316,11 @@ def test_harmonic_fallback_on_two_revolutions_in_noise() -> None:
 
 def test_noise_quantile_matches_the_exponential_closed_form() -> None:
     """One bin of 2 dof is Exp(1); the median of many such bins is ln 2, so noise passes
-    r = -ln(alpha) / ln 2 with probability alpha (9.97 = 10.0 dB for alpha = 1e-3)."""
+    r = -ln(alpha) / ln 2 with probability alpha (6.64 = 8.2 dB for alpha = 1e-2)."""
     from rig.analysis.spectra import noise_index_quantile_dB
 
-    expected = 10 * np.log10(-np.log(1e-3) / np.log(2))
-    assert noise_index_quantile_dB(2, 1, 401, 1e-3) == pytest.approx(expected, abs=0.3)
+    expected = 10 * np.log10(-np.log(1e-2) / np.log(2))
+    assert noise_index_quantile_dB(2, 1, 401, 1e-2) == pytest.approx(expected, abs=0.3)
     # more segments, less scatter; more peak bins, higher maxima
     assert noise_index_quantile_dB(20, 1, 40, 1e-3) < noise_index_quantile_dB(2, 1, 40, 1e-3)
     assert noise_index_quantile_dB(2, 3, 40, 1e-3) > noise_index_quantile_dB(2, 1, 40, 1e-3)
@@ -347,3 +347,22 @@ def test_orbit_at_f_rot_is_synchronous_forward_not_whirl() -> None:
     assert wh.frequency_ratio == pytest.approx(1.0, abs=0.01)
     backward = whirl_indicators(x, -y, fs, w_bit, min_radius_m=5e-6, min_coherence=0.5)
     assert backward.direction == "backward" and not backward.synchronous
+
+
+def test_noise_alone_is_rarely_flagged_with_the_noise_level_threshold() -> None:
+    """400 noise-only steps of 10 s at 54 rpm (Welch: one segment of 8 turns). With the
+    noise-level threshold (false alarm 1e-3 per spectrum) at most a few of the 800 spectra
+    pass; with the 10 dB threshold alone, noise passes about 1 % of the time."""
+    from dataclasses import replace
+
+    f_rot = 0.9
+    rng = np.random.default_rng(13)
+    strict = plain = 0
+    loose = replace(REGEN, false_alarm=0.0)
+    for _ in range(400):
+        fz = welch_spectrum(rng.standard_normal(10_000), FS, f_rot, SPECTRAL)
+        mz = welch_spectrum(rng.standard_normal(10_000), FS, f_rot, SPECTRAL)
+        strict += regenerative_check(fz, mz, f_rot, 5, REGEN).flagged
+        plain += regenerative_check(fz, mz, f_rot, 5, loose).flagged
+    assert strict <= 4                 # 1 with this seed
+    assert plain >= 4                  # 12 with this seed: 1.5 % of the steps
