@@ -32,12 +32,14 @@ test: $(STAMP)
 	fi
 
 # The socketcan suite on a real vcan0: directly where vcan0 exists, else inside a QEMU guest.
-# NUMBA_CPU_NAME=generic: one numba cache for the host CPU and QEMU's (filled on the host first).
+# NUMBA_CPU_NAME=generic: one numba cache (of its own) for the host CPU and QEMU's, filled on
+# the host first: compiling in the guest costs minutes.
+VCAN_NUMBA := NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$(CURDIR)/.cache/vcan/numba
 VCAN_PYTEST := PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 $(PY) -m pytest -p pytest_timeout \
 	-p tests.socketcan_support -p no:cacheprovider -m socketcan -q tests/test_socketcan_*.py
 test-vcan: $(STAMP)
-	NUMBA_CPU_NAME=generic $(PY) tools/vcan/warm_numba.py
-	NUMBA_CPU_NAME=generic $(PY) tools/vcan_guest.py -- sh -c '$(VCAN_PYTEST)'
+	$(VCAN_NUMBA) $(PY) tools/vcan/warm_numba.py
+	$(VCAN_NUMBA) $(PY) tools/vcan_guest.py -- sh -c '$(VCAN_PYTEST)'
 
 bench: $(STAMP)
 	$(PY) -m pip install -q -e '.[bench]'

@@ -271,7 +271,7 @@ class Candump:
 #: Simulated seconds per wall-clock second. 1 (real time) on a lab PC; in the TCG guest the
 #: rig runs slower than the wall clock (Python there is 15-30x slower than on the host and
 #: cannot produce or decode the rig's ~3900 frames/s in real time). ``VCAN_TIME_SCALE`` sets it.
-TIME_SCALE = float(os.environ.get("VCAN_TIME_SCALE", "0.1" if IN_GUEST else "1"))
+TIME_SCALE = float(os.environ.get("VCAN_TIME_SCALE", "0.15" if IN_GUEST else "1"))
 PACED_SIM = PROJECT_DIR / "tools" / "vcan" / "paced_sim.py"
 
 

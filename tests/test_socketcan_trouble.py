@@ -172,9 +172,9 @@ def test_error_frames_are_counted_and_decoding_goes_on(vcan_sim: Any, tmp_path: 
 
 
 def test_a_node_that_goes_silent_is_stale_then_back(vcan_sim: Any) -> None:  # noqa: F811
-    """The LVDT node sends nothing for 1 s (its counter runs on): the driver goes stale while
-    the others stay fresh, comes back, and counts the frames it missed (100 Hz x 1 s)."""
-    silent_s = 1.0
+    """The LVDT node sends nothing for 0.5 s (its counter runs on): the driver goes stale while
+    the others stay fresh, comes back, and counts the frames it missed (100 Hz x 0.5 s)."""
+    silent_s = 0.5
     with VcanRig(vcan_sim, control=False) as rig:
         lvdt = rig.drivers["lvdt"]
         rig.sleep(0.3)
