@@ -276,14 +276,20 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         try:
             data = msg.data
             if len(data) != route.length:
-                self.health.wrong_length += 1
-                self._note("wrong_length", "%s: %d bytes instead of %d", route.codec.name,
-                           len(data), route.length)
+                self._wrong_length(route, data)
                 return
             route.hook(route, route.decode(data), msg)
         except Exception as err:
-            self.health.decode_errors += 1
-            self._note("decode_error", "%s: could not decode %r: %r", self.name, msg, err)
+            self._decode_failed(msg, err)
+
+    def _wrong_length(self, route: Route, data: bytes | bytearray) -> None:
+        self.health.wrong_length += 1
+        self._note("wrong_length", "%s: %d bytes instead of %d", route.codec.name,
+                   len(data), route.length)
+
+    def _decode_failed(self, msg: can.Message, err: Exception) -> None:
+        self.health.decode_errors += 1
+        self._note("decode_error", "%s: could not decode %r: %r", self.name, msg, err)
 
     def on_error(self, exc: Exception) -> None:
         """Called by a Notifier when receiving failed: count and log once, never re-raise."""

@@ -134,7 +134,8 @@ class DynamometerDriver(DeviceDriver[DynamometerSample]):
         lim = self._lateral_max_N
         oor = oor or abs(fx) > lim or abs(fy) > lim
         saturated = bool(sat) or abs(fx_pC) >= self._range_pC or abs(fy_pC) >= self._range_pC
-        self._flag(oor, saturated, status)
+        if oor or saturated or status:
+            self._flag(oor, saturated, status)
         self._pending_fxy = (counter, fx, fy, saturated or status == 3, oor)
 
     def _decode_fzmz(self, route: Route, values: tuple, msg: can.Message) -> None:
@@ -146,7 +147,8 @@ class DynamometerDriver(DeviceDriver[DynamometerSample]):
         mz = mz_pC / self._mz_pC_per_Nm
         oor = oor or fz < self._fz_min_N or fz > self._fz_max_N
         saturated = bool(sat) or abs(fz_pC) >= self._range_pC or abs(mz_pC) >= self._range_pC
-        self._flag(oor, saturated, status)
+        if oor or saturated or status:
+            self._flag(oor, saturated, status)
         pending = self._pending_fxy
         if pending is not None and pending[0] == counter:
             fx, fy = pending[1], pending[2]
@@ -180,7 +182,8 @@ class EncoderDriver(DeviceDriver[EncoderSample]):
         if last is not None:
             self._total_counts += ((count - last + 0x8000) & 0xFFFF) - 0x8000
         self._last_count = count
-        self._flag(oor, False, status)
+        if oor or status:
+            self._flag(oor, False, status)
         self._publish(EncoderSample(t_s, msg.timestamp, counter,
                                     self._total_counts * self._rad_per_count, speed, status))
 
@@ -222,7 +225,8 @@ class EddyProbeDriver(DeviceDriver[EddyProbeSample]):
         t_s = self._time(route, counter, msg)
         if t_s is None:
             return
-        self._flag(oor, False, status)
+        if oor or status:
+            self._flag(oor, False, status)
         self._publish(EddyProbeSample(t_s, msg.timestamp, counter, self._xg * x_V + self._xo,
                                       self._yg * y_V + self._yo, x_V, y_V, status))
 
@@ -255,7 +259,9 @@ class LvdtDriver(DeviceDriver[LvdtSample]):
         if t_s is None:
             return
         position = self._gain * volts + self._offset
-        self._flag(oor or not self._min_m <= position <= self._max_m, False, status)
+        oor = oor or not self._min_m <= position <= self._max_m
+        if oor or status:
+            self._flag(oor, False, status)
         self._publish(LvdtSample(t_s, msg.timestamp, counter, position, volts, status))
 
 
@@ -277,6 +283,7 @@ class LoadCellDriver(DeviceDriver[LoadCellSample]):
         t_s = self._time(route, counter, msg)
         if t_s is None:
             return
-        self._flag(oor, False, status)
+        if oor or status:
+            self._flag(oor, False, status)
         self._publish(LoadCellSample(t_s, msg.timestamp, counter, self._gain * mV + self._offset,
                                      mV, status))

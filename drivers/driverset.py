@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -70,8 +70,8 @@ class DriverSet(can.Listener):
     def __init__(self, drivers: Mapping[str, DeviceDriver[Any]]) -> None:
         self.drivers: dict[str, DeviceDriver[Any]] = dict(drivers)
         self.health = BusHealth()
-        # id -> (the owning driver's _accept, route)
-        self._routes: dict[int, tuple[Callable[[Route, can.Message], None], Route]] = {}
+        # id -> (the owning driver, its route): precomputed dispatch of the hot path
+        self._routes: dict[int, tuple[DeviceDriver[Any], Route]] = {}
         owners: dict[int, DeviceDriver[Any]] = {}
         for driver in self.drivers.values():
             for frame_id, route in driver._routes.items():
@@ -79,7 +79,7 @@ class DriverSet(can.Listener):
                     raise DriverError(f"frame 0x{frame_id:X} claimed by both "
                                       f"{owners[frame_id].name} and {driver.name}")
                 owners[frame_id] = driver
-                self._routes[frame_id] = (driver._accept, route)
+                self._routes[frame_id] = (driver, route)
         self._logged: set[str] = set()
         self._closed = False
 
@@ -155,7 +155,16 @@ class DriverSet(can.Listener):
             health.unknown += 1
             self._note("unknown", "frame 0x%X not in the rig's database", msg.arbitration_id)
             return
-        entry[0](entry[1], msg)
+        # DeviceDriver._accept, inlined (one call less per frame)
+        driver, route = entry
+        try:
+            data = msg.data
+            if len(data) != route.length:
+                driver._wrong_length(route, data)
+                return
+            route.hook(route, route.decode(data), msg)
+        except Exception as err:
+            driver._decode_failed(msg, err)
 
     def on_error(self, exc: Exception) -> None:
         """A Notifier's receive error: counted and logged once, never re-raised."""

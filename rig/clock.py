@@ -104,14 +104,16 @@ class AcceleratedClock(_Ticking):
 
     def drain(self) -> int:
         """Hand every frame waiting on the host bus to the listeners; returns how many."""
-        listeners = self.listeners
         n = 0
         for batch in self._batches():
             n += len(batch)
+            # bound once per batch, frame-major order as before (every listener sees frame i
+            # before any sees frame i + 1)
+            handlers = [(listener.on_message_received, listener) for listener in self.listeners]
             for msg in batch:
-                for listener in listeners:
+                for handle, listener in handlers:
                     try:
-                        listener.on_message_received(msg)
+                        handle(msg)
                     except Exception as err:  # like can.Notifier: the listener's on_error
                         listener.on_error(err)
         self.frames_drained += n

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import logging
 import os
+import queue
 import threading
 import uuid
 from collections.abc import Callable, Sequence
@@ -30,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 import can
+from can.interfaces.virtual import VirtualBus
 
 from rig.bus import SIM_SPEC, open_bus
 from rig.clock import AcceleratedClock, Clock, TickHook, WallClock
@@ -41,6 +43,41 @@ log = logging.getLogger("rig.session")
 #: ``factory(bus, db, rig_config_dict, plant_config, seed, faults)`` -> a simulated rig with
 #: ``advance(dt_s)``, ``time_s``, ``set_disk_stack(n)``, ``close()`` (``sim.rig.SimulatedRig``).
 RigFactory = Callable[..., Any]
+
+
+class AcceleratedSimBus(VirtualBus):
+    """The simulated rig's end of the private virtual channel of an accelerated session.
+
+    Delivers like :meth:`VirtualBus.send` (each receiver gets ``deepcopy(msg)`` with the
+    channel id and ``is_rx`` set; the timestamp is kept: ``preserve_timestamps`` is forced
+    on), but appends to the receivers' (unbounded) queues without taking their locks or
+    notifying waiters: in accelerated mode one thread sends (``SimulatedRig.advance``) and
+    then drains the host bus whole (:meth:`rig.clock.AcceleratedClock.drain`), nobody blocks
+    in ``recv``. This is the per-frame cost of the simulator's frame emission.
+    """
+
+    def __init__(self, channel: str, **kwargs: Any) -> None:
+        kwargs["preserve_timestamps"] = True
+        super().__init__(channel=channel, **kwargs)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if not self._open:
+            self._check_if_open()  # raises CanOperationError
+        own = self.queue
+        for bus_queue in self.channel:
+            if bus_queue is own and not self.receive_own_messages:
+                continue
+            msg_copy = msg.__deepcopy__({})  # what copy.deepcopy(msg) calls
+            msg_copy.channel = self.channel_id
+            msg_copy.is_rx = bus_queue is not own
+            if bus_queue.maxsize > 0:  # a bounded queue: python-can's blocking put
+                try:
+                    bus_queue.put(msg_copy, block=True, timeout=timeout)
+                except queue.Full:
+                    raise can.CanOperationError(
+                        "Could not send message to one or more recipients") from None
+            else:
+                bus_queue.queue.append(msg_copy)
 
 
 def _default_rig_factory(bus: can.BusABC, db: Any, rig_config: dict[str, Any],
@@ -121,8 +158,12 @@ class Session:
     def _open_sim(self, factory: RigFactory, seed: int, faults: Sequence[Any],
                   plant_config: dict[str, Any] | None) -> can.BusABC:
         self.channel = f"rig-sim-{os.getpid()}-{uuid.uuid4().hex[:12]}"
-        sim_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
-                          preserve_timestamps=True)
+        sim_bus: can.BusABC
+        if self.mode == "accelerated":
+            sim_bus = AcceleratedSimBus(self.channel)
+        else:
+            sim_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
+                              preserve_timestamps=True)
         self._buses.append(sim_bus)
         # accelerated: MOTOR_CMD frames carry the sim time they were sent at
         host_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
