@@ -206,7 +206,7 @@ class Candump:
         self._proc: subprocess.Popen[bytes] | None = None
         self.frames: list[can.Message] = []
 
-    def __enter__(self) -> Candump:
+    def __enter__(self) -> Candump:  # noqa: PYI034
         candump = require_tool("candump")
         stdbuf = shutil.which("stdbuf")
         argv = [candump, "-L", "-r", str(RECEIVE_BUFFER_BYTES), self.filters]
@@ -390,13 +390,13 @@ class ForkedProcess:
                 os.dup2(out_w, 2)
                 for fd in (in_r, in_w, out_r, out_w):
                     os.close(fd)
-                sys.stdin = open(0, encoding="utf-8", closefd=False)
-                sys.stdout = sys.stderr = open(1, "w", buffering=1, encoding="utf-8",
-                                               closefd=False)
+                sys.stdin = open(0, encoding="utf-8", closefd=False)  # noqa: SIM115
+                sys.stdout = sys.stderr = open(1, "w", buffering=1,  # noqa: SIM115
+                                               encoding="utf-8", closefd=False)
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     signal.signal(sig, signal.SIG_DFL)
                 code = int(main(list(argv)) or 0)
-            except BaseException:  # report, never unwind into the parent's stack
+            except BaseException:  # noqa: BLE001  (report, never unwind into the parent)
                 import traceback
 
                 traceback.print_exc()
@@ -405,8 +405,8 @@ class ForkedProcess:
         os.close(in_r)
         os.close(out_w)
         self.pid = pid
-        self.stdin = open(in_w, "w", buffering=1, encoding="utf-8")
-        self.stdout = open(out_r, encoding="utf-8")
+        self.stdin = open(in_w, "w", buffering=1, encoding="utf-8")  # noqa: SIM115 (kept)
+        self.stdout = open(out_r, encoding="utf-8")  # noqa: SIM115 (kept)
         self.returncode: int | None = None
 
     def poll(self) -> int | None:
@@ -458,7 +458,7 @@ class SimulatedRigProcess:
         self._lines: list[str] = []
         self._new_line = threading.Condition()
 
-    def __enter__(self) -> SimulatedRigProcess:
+    def __enter__(self) -> SimulatedRigProcess:  # noqa: PYI034
         start = time.monotonic()
         if FORK_SIM:
             warm_simulated_rig()
@@ -691,7 +691,7 @@ class VcanRig:
             self.bus.shutdown()
             self.bus = None
 
-    def __enter__(self) -> VcanRig:
+    def __enter__(self) -> VcanRig:  # noqa: PYI034
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -86,15 +86,13 @@ def plugged_queue(quiet_vcan0: None) -> Iterator[Any]:  # noqa: F811
 
 def _fill(bus: can.BusABC) -> int:
     """Send until the kernel refuses with ENOBUFS; the number of frames that went in."""
-    sent = 0
     filler = can.Message(arbitration_id=0x7F0, data=bytes(8), is_extended_id=False)
-    for _ in range(100):
+    for sent in range(100):
         try:
             bus.send(filler)
         except can.CanOperationError as err:
             assert err.error_code == errno.ENOBUFS, err
             return sent
-        sent += 1
     raise AssertionError("the plugged transmit queue never filled")
 
 
