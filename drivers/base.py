@@ -86,11 +86,15 @@ class SampleClock:
     receive times (a silent node for 1 s at 1 kHz is 1000 lost frames, not 1000 mod 256).
     """
 
-    __slots__ = ("k", "last_counter", "last_rx_s", "modulo", "period_s", "t_first_s")
+    __slots__ = ("k", "last_counter", "last_rx_s", "modulo", "next_max_elapsed", "period_s",
+                 "t_first_s")
 
     def __init__(self, period_s: float, modulo: int = 256) -> None:
         self.period_s = period_s
         self.modulo = modulo
+        #: For the next counter (step 1): the most periods since the last frame before the
+        #: receive times are trusted instead (``elapsed > step + modulo // 2``).
+        self.next_max_elapsed = 1 + modulo // 2
         self.t_first_s: float | None = None
         self.k = 0
         self.last_counter = 0
@@ -348,7 +352,15 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         health.frames += 1
         rx = msg.timestamp
         self.last_rx_s = rx
-        timed = route.clock.update(counter, rx)  # type: ignore[union-attr]
+        clock: SampleClock = route.clock  # type: ignore[assignment]
+        if clock.t_first_s is not None and (counter - clock.last_counter) % clock.modulo == 1 \
+                and (rx - clock.last_rx_s) / clock.period_s <= clock.next_max_elapsed:
+            # SampleClock.update's common case (the next counter, in time), inlined
+            clock.k += 1
+            clock.last_counter = counter
+            clock.last_rx_s = rx
+            return clock.t_first_s + clock.k * clock.period_s
+        timed = clock.update(counter, rx)
         if timed is None:
             health.duplicates += 1
             self._note("duplicate", "%s: repeated/out-of-order counter %d", route.codec.name,

@@ -105,11 +105,14 @@ class AcceleratedClock(_Ticking):
     def drain(self) -> int:
         """Hand every frame waiting on the host bus to the listeners; returns how many."""
         n = 0
+        handlers = None
         for batch in self._batches():
             n += len(batch)
-            # bound once per batch, frame-major order as before (every listener sees frame i
+            # bound once per drain, frame-major order as before (every listener sees frame i
             # before any sees frame i + 1)
-            handlers = [(listener.on_message_received, listener) for listener in self.listeners]
+            if handlers is None:
+                handlers = [(listener.on_message_received, listener)
+                            for listener in self.listeners]
             for msg in batch:
                 for handle, listener in handlers:
                     try:
