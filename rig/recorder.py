@@ -215,6 +215,10 @@ class SampleEncoder:
         self._format = (
             "{" + ",".join(f"{json.dumps(n)}:{spec}" for n, spec in zip(self.names, specs)) + "}"
         )
+        self._batch: tuple[Callable[[Any], Any], Callable[[Any], Any] | None, Any,
+                           int | None, Callable[[Any], Any] | None] | None = None
+        if self._fast and len(self._bool_fields) <= 1:
+            self._batch = self._batch_plan(specs)
         cls_name = type(first).__name__
         self.schema: dict[str, Any] = {
             "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -233,6 +237,70 @@ class SampleEncoder:
             if prop["type"] is None or prop["type"] == {}:
                 del prop["type"]
         self.schema_name = f"aberdeen.{cls_name}"
+
+    def _batch_plan(self, specs: list[str]) -> tuple[Any, ...]:
+        """What :meth:`encode_many` needs: a getter of the non-bool fields, a getter of the
+        (at most one) bool field, the format (a pair false/true with the bool as a literal),
+        the time's index and a picker of the floats, both in the non-bool row."""
+        names, kinds = self.names, self.kinds
+        keep = [i for i, k in enumerate(kinds) if k != "bool"]
+        if not keep:
+            return None  # type: ignore[return-value]
+        row_getter = operator.attrgetter(*(names[i] for i in keep))
+        if len(keep) == 1:
+            row_getter = (lambda obj, g=row_getter: (g(obj),))  # type: ignore[misc]
+
+        def fmt(literal: str | None) -> str:
+            parts = [
+                f"{json.dumps(n)}:{literal if i in self._bool_fields else spec}"
+                for i, (n, spec) in enumerate(zip(names, specs))
+            ]
+            return "{" + ",".join(parts) + "}"
+
+        bool_getter = None
+        formats: Any = fmt(None)
+        if self._bool_fields:
+            bool_getter = operator.attrgetter(names[self._bool_fields[0]])
+            formats = (fmt(_BOOL_JSON[0]), fmt(_BOOL_JSON[1]))
+        floats = [j for j, i in enumerate(keep) if kinds[i] == "float"]
+        picker = None
+        if floats:
+            picker = operator.itemgetter(*floats)
+            if len(floats) == 1:
+                picker = (lambda v, p=picker: (p(v),))  # type: ignore[misc]
+        time_index = None
+        if self._time_index is not None:
+            time_index = keep.index(self._time_index)
+        return row_getter, bool_getter, formats, time_index, picker
+
+    def encode_many(self, samples: list[Any]) -> tuple[list[bytes], list[Any]]:
+        """``(JSON bytes, times)`` of many samples of this class: the same bytes and times as
+        :meth:`encode` one by one (which it falls back to when a value is not finite)."""
+        plan = self._batch
+        if plan is not None:
+            row_getter, bool_getter, formats, time_index, picker = plan
+            rows = list(map(row_getter, samples))
+            try:
+                finite = picker is None or math.isfinite(sum(map(sum, map(picker, rows))))
+            except (TypeError, ValueError):
+                finite = False
+            if finite:
+                try:
+                    if bool_getter is None:
+                        datas = [(formats % row).encode() for row in rows]
+                    else:
+                        datas = [
+                            (formats[bool(b)] % row).encode()
+                            for b, row in zip(map(bool_getter, samples), rows)
+                        ]
+                except (TypeError, ValueError):
+                    pass
+                else:
+                    if time_index is None:
+                        return datas, [None] * len(datas)
+                    return datas, [row[time_index] for row in rows]
+        encoded = [self.encode(sample) for sample in samples]
+        return [e[0] for e in encoded], [e[1] for e in encoded]
 
     def to_dict(self, sample: Any) -> dict[str, Any]:
         """The sample as a JSON-safe dict."""
@@ -364,6 +432,65 @@ class _ChunkAppender:
         buffer.write(data)
         if offset + 31 + len(data) > self._chunk_size:
             self._finalize()
+
+    def add_many(self, channel_id: int, log_times: list[int], datas: list[bytes]) -> None:
+        """:meth:`add` of each ``(log_times[i], datas[i])`` (publish time = log time,
+        sequence 0), byte for byte; the bookkeeping is done once per run of records that
+        ends a chunk (or the batch)."""
+        if not self.fast:
+            for log_time, data in zip(log_times, datas):
+                self._writer.add_message(channel_id, log_time, data, log_time, 0)
+            return
+        pack = self._HEADER.pack
+        limit = self._chunk_size
+        n = len(datas)
+        i = 0
+        while i < n:
+            builder = self._builder
+            buffer = self._records._buffer
+            offset = buffer.tell()
+            index = None
+            if self._index_messages:
+                index = builder.message_indices.get(channel_id)
+                if not index:
+                    index = builder.message_indices[channel_id] = self._index_type(
+                        channel_id=channel_id, records=[]
+                    )
+                index = index.records
+            start = i
+            parts = []
+            full = False
+            while i < n:
+                data = datas[i]
+                log_time = log_times[i]
+                size = len(data)
+                parts.append(pack(5, 22 + size, channel_id, 0, log_time, log_time))
+                parts.append(data)
+                if index is not None:
+                    index.append((log_time, offset))
+                offset += 31 + size
+                i += 1
+                if offset > limit:
+                    full = True
+                    break
+            run = log_times[start:i] if start or i < n else log_times
+            low, high = min(run), max(run)
+            count = i - start
+            stats = self._stats
+            if stats.message_count == 0 or low < stats.message_start_time:
+                stats.message_start_time = low
+            if high > stats.message_end_time:
+                stats.message_end_time = high
+            stats.channel_message_counts[channel_id] += count
+            stats.message_count += count
+            if builder.num_messages == 0 or low < builder.message_start_time:
+                builder.message_start_time = low
+            if high > builder.message_end_time:
+                builder.message_end_time = high
+            builder.num_messages += count
+            buffer.write(b"".join(parts))
+            if full:
+                self._finalize()
 
 
 EVENT_SCHEMA: dict[str, Any] = {
@@ -581,7 +708,9 @@ class Recorder(can.Listener):
             index_types=IndexType.ALL,
         )
         self._writer.start(profile="", library="aberdeen-rig recorder")
-        self._append = _ChunkAppender(self._writer).add
+        appender = _ChunkAppender(self._writer)
+        self._append = appender.add
+        self._add_many = appender.add_many
         meta = {name: dict(values) for name, values in (metadata or {}).items()}
         meta.setdefault("software", software_metadata())
         for name, values in meta.items():
@@ -861,27 +990,21 @@ class Recorder(can.Listener):
 
     def _write_samples(self) -> None:
         """Everything queued in the per-device sample queues (one loop per device)."""
-        append = self._append
+        add_many = self._add_many
         for device, queue in list(self._sample_queues.items()):
             n = len(queue)
             if not n:
                 continue
             popleft = queue.popleft
-            sample = popleft()
-            cls = type(sample)
-            channel, encoder = self._encoder(device, sample)
-            encode = encoder.encode
+            samples = [popleft() for _ in range(n)]
             last_ns = _ns(self._last_time_s)
-            for i in range(n):
-                if i:
-                    sample = popleft()
-                    if type(sample) is not cls:
-                        cls = type(sample)
-                        channel, encoder = self._encoder(device, sample)
-                        encode = encoder.encode
-                data, t = encode(sample)
-                t_ns = last_ns if t is None else (int(t * 1e9 + 0.5) if t > 0 else 0)
-                append(channel, t_ns, data, t_ns)
+            for run in _runs_of_one_type(samples):
+                channel, encoder = self._encoder(device, run[0])
+                datas, times = encoder.encode_many(run)
+                log_times = [
+                    last_ns if t is None else (int(t * 1e9 + 0.5) if t > 0 else 0) for t in times
+                ]
+                add_many(channel, log_times, datas)
             self.stats.samples += n
 
     def _write_event(self, kind: str, t_s: float | None, fields: Mapping[str, Any]) -> None:
@@ -900,6 +1023,21 @@ class Recorder(can.Listener):
     def _write_json(self, channel: int, value: Mapping[str, Any], t_ns: int) -> None:
         data = json.dumps(_plain(value), separators=(",", ":")).encode()
         self._append(channel, t_ns, data, t_ns)
+
+
+def _runs_of_one_type(samples: list[Any]) -> list[list[Any]]:
+    """``samples`` cut into consecutive runs of one class (usually one run)."""
+    types = list(map(type, samples))
+    if types.count(types[0]) == len(types):
+        return [samples]
+    runs: list[list[Any]] = []
+    start = 0
+    for i in range(1, len(samples)):
+        if types[i] is not types[start]:
+            runs.append(samples[start:i])
+            start = i
+    runs.append(samples[start:])
+    return runs
 
 
 def _ns(t_s: float) -> int:
