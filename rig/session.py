@@ -45,15 +45,17 @@ log = logging.getLogger("rig.session")
 RigFactory = Callable[..., Any]
 
 
-class AcceleratedSimBus(VirtualBus):
-    """The simulated rig's end of the private virtual channel of an accelerated session.
+class AcceleratedVirtualBus(VirtualBus):
+    """Either end (sim, host) of the private virtual channel of an accelerated session.
 
     Delivers like :meth:`VirtualBus.send` (each receiver gets ``deepcopy(msg)`` with the
     channel id and ``is_rx`` set; the timestamp is kept: ``preserve_timestamps`` is forced
     on), but appends to the receivers' (unbounded) queues without taking their locks or
-    notifying waiters: in accelerated mode one thread sends (``SimulatedRig.advance``) and
-    then drains the host bus whole (:meth:`rig.clock.AcceleratedClock.drain`), nobody blocks
-    in ``recv``. This is the per-frame cost of the simulator's frame emission.
+    notifying waiters: in accelerated mode one thread sends (the motor driver's ``poll``,
+    ``SimulatedRig.advance``) and then reads (the simulator with ``recv(0)``, the clock by
+    taking the host queue whole, :meth:`rig.clock.AcceleratedClock.drain`); nobody blocks
+    in ``recv``. ``recv(0)`` on an empty queue returns None at once (no lock, no
+    ``queue.Empty`` raised and caught): the simulator asks once per 5 ms chunk.
     """
 
     def __init__(self, channel: str, **kwargs: Any) -> None:
@@ -78,6 +80,11 @@ class AcceleratedSimBus(VirtualBus):
                         "Could not send message to one or more recipients") from None
             else:
                 bus_queue.queue.append(msg_copy)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if timeout == 0 and self._open and not self.queue.queue:
+            return None  # what VirtualBus.recv(0) returns on an empty queue
+        return super().recv(timeout)
 
 
 def _default_rig_factory(bus: can.BusABC, db: Any, rig_config: dict[str, Any],
@@ -159,15 +166,18 @@ class Session:
                   plant_config: dict[str, Any] | None) -> can.BusABC:
         self.channel = f"rig-sim-{os.getpid()}-{uuid.uuid4().hex[:12]}"
         sim_bus: can.BusABC
+        host_bus: can.BusABC
         if self.mode == "accelerated":
-            sim_bus = AcceleratedSimBus(self.channel)
+            # MOTOR_CMD frames carry the sim time they were sent at (preserve_timestamps)
+            sim_bus = AcceleratedVirtualBus(self.channel)
+            self._buses.append(sim_bus)
+            host_bus = AcceleratedVirtualBus(self.channel)
         else:
             sim_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
                               preserve_timestamps=True)
-        self._buses.append(sim_bus)
-        # accelerated: MOTOR_CMD frames carry the sim time they were sent at
-        host_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
-                           preserve_timestamps=self.mode == "accelerated")
+            self._buses.append(sim_bus)
+            host_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
+                               preserve_timestamps=False)
         self._buses.append(host_bus)
         self.sim = factory(sim_bus, self.db, self.config.raw, plant_config, seed, faults)
         return host_bus
