@@ -13,6 +13,7 @@ from typing import Any
 import pytest
 
 from tests.socketcan_support import (
+    IN_GUEST,
     VcanRig,
     socketcan_ci_guard,  # noqa: F401  (autouse: a skip fails under CI=true)
     vcan_sim,  # noqa: F401  (fixture)
@@ -27,7 +28,7 @@ class TestDriversOnVcan(DriverSuite):
 
     realtime = True
     rate_tolerance = 0.05
-    observe_s = 1.0
+    observe_s = 0.5 if IN_GUEST else 1.0  # rig seconds: 3.3 s of wall time each in the guest
     max_time_spread_s = 0.05  # host receive time minus device time: scheduling jitter
     lost_fraction = 0.01
 

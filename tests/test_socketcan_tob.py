@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -28,12 +30,12 @@ from tests.socketcan_support import (
 
 pytestmark = pytest.mark.socketcan
 
-#: The run's rig clock in the guest: faster than the other tests' (the TOB run is ~14 s of rig
-#: time; at 0.1 it alone would take 140 s of the guest's 5 minutes).
+#: The run's rig clock in the guest (the run is ~14 s of rig time: ~95 s of wall time at 0.15;
+#: at 0.2 the guest's recorder and drivers fell behind the bus now and then).
 TOB_TIME_SCALE = float(__import__("os").environ.get("VCAN_TOB_TIME_SCALE",
-                                                    "0.2" if IN_GUEST else "1"))
+                                                    "0.15" if IN_GUEST else "1"))
 
-SPEEDS_RPM = [90.0, 120.0, 150.0]
+SPEEDS_RPM = [90.0, 110.0, 130.0]
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
 PROTOCOL = {
     "plan": "tob",
@@ -70,7 +72,8 @@ def tob_sim(quiet_vcan0: None) -> Any:  # noqa: F811
 
 
 def test_short_tob_protocol_over_vcan0_in_real_time(tob_sim: Any, tmp_path: Path,
-                                                     monkeypatch: pytest.MonkeyPatch) -> None:
+                                                     monkeypatch: pytest.MonkeyPatch,
+                                                     request: pytest.FixtureRequest) -> None:
     import rig.commands.run as run_command
     from rig.recording import open_recording
 
@@ -85,7 +88,12 @@ def test_short_tob_protocol_over_vcan0_in_real_time(tob_sim: Any, tmp_path: Path
         return rig
 
     monkeypatch.setattr(run_command, "_open_session", open_vcan_session)
-    outcome = _run(protocol, tmp_path / "vcan", BUS_SPEC)
+    out = tmp_path / "vcan"
+    shm = Path("/dev/shm")
+    if IN_GUEST and shm.is_dir():  # tmp_path is on 9p there: slow writes would hold the recorder
+        out = Path(tempfile.mkdtemp(prefix="tob-vcan-", dir=shm))
+        request.addfinalizer(lambda: shutil.rmtree(out, ignore_errors=True))
+    outcome = _run(protocol, out, BUS_SPEC)
     assert outcome.status == "finished", outcome.reason
     results = json.loads(outcome.results_json.read_text())
     steps = results["steps"] if isinstance(results, dict) and "steps" in results else results
