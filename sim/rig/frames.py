@@ -79,13 +79,9 @@ class SimFrame(Message):
         return m
 
 
-def make_frame(timestamp: float, arbitration_id: int, data: bytes) -> Message:
-    """An 11-bit classic CAN data frame carrying ``data``."""
-    if not FAST_PATH:  # pragma: no cover
-        return Message(
-            timestamp=timestamp, arbitration_id=arbitration_id, is_extended_id=False, data=data
-        )
-    m = _new(SimFrame)
+def _new_data_frame(cls: type[Message], timestamp: float, arbitration_id: int, data: bytes) -> Message:
+    """An 11-bit classic data frame of class ``cls``, its slots set directly (the fast path)."""
+    m = _new(cls)
     m.timestamp = timestamp
     m.arbitration_id = arbitration_id
     m.is_extended_id = False
@@ -99,6 +95,15 @@ def make_frame(timestamp: float, arbitration_id: int, data: bytes) -> Message:
     m.bitrate_switch = False
     m.error_state_indicator = False
     return m
+
+
+def make_frame(timestamp: float, arbitration_id: int, data: bytes) -> Message:
+    """An 11-bit classic CAN data frame carrying ``data``."""
+    if not FAST_PATH:  # pragma: no cover
+        return Message(
+            timestamp=timestamp, arbitration_id=arbitration_id, is_extended_id=False, data=data
+        )
+    return _new_data_frame(SimFrame, timestamp, arbitration_id, data)
 
 
 class HandedOverFrame(SimFrame):
@@ -112,17 +117,4 @@ class HandedOverFrame(SimFrame):
 
 def make_handed_over_frame(timestamp: float, arbitration_id: int, data: bytes) -> Message:
     """A fresh :class:`HandedOverFrame` (only for a virtual channel with one receiver)."""
-    m = _new(HandedOverFrame)
-    m.timestamp = timestamp
-    m.arbitration_id = arbitration_id
-    m.is_extended_id = False
-    m.is_remote_frame = False
-    m.is_error_frame = False
-    m.channel = None
-    m.dlc = len(data)
-    m.data = bytearray(data)
-    m.is_fd = False
-    m.is_rx = False
-    m.bitrate_switch = False
-    m.error_state_indicator = False
-    return m
+    return _new_data_frame(HandedOverFrame, timestamp, arbitration_id, data)
