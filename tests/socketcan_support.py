@@ -8,8 +8,8 @@ QEMU guest of ``tools/vcan_guest.py`` (``make test-vcan``). This module gives:
   :func:`socketcan_ci_guard`, imported into every socketcan test module, also registers it):
   with ``CI=true`` a skipped ``socketcan`` test is reported as a failure;
 - :class:`Candump` (``candump -L`` to a file, read back with python-can's log reader),
-  :func:`cansend`, :class:`SimulatedRigProcess` (``rig sim --bus socketcan:vcan0 --realtime``
-  as a separate process) and small bus helpers.
+  :func:`cansend`, :class:`SimulatedRigProcess` (``rig sim --bus socketcan:vcan0 --realtime
+  --control stdin`` as a separate process) and small bus helpers.
 """
 
 from __future__ import annotations
@@ -272,7 +272,6 @@ class Candump:
 #: rig runs slower than the wall clock (Python there is 15-30x slower than on the host and
 #: cannot produce or decode the rig's ~3900 frames/s in real time). ``VCAN_TIME_SCALE`` sets it.
 TIME_SCALE = float(os.environ.get("VCAN_TIME_SCALE", "0.15" if IN_GUEST else "1"))
-PACED_SIM = PROJECT_DIR / "tools" / "vcan" / "paced_sim.py"
 
 
 class RigClock:
@@ -342,16 +341,6 @@ def rig_executable() -> list[str]:
     return [sys.executable, "-m", "rig.cli"]
 
 
-def _load_paced_sim() -> Any:
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("vcan_paced_sim", PACED_SIM)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 _warm = False
 
 
@@ -361,8 +350,12 @@ def warm_simulated_rig() -> None:
     global _warm
     if _warm:
         return
+    import rig.cli
+    import rig.commands.sim  # noqa: F401  (what the forked `rig sim` runs)
     from rig.config import load_rig_config
     from sim.rig import SimulatedRig
+
+    rig.cli.build_parser(only="sim")
 
     config = load_rig_config()
     with can.Bus(interface="virtual", channel=f"warm-{os.getpid()}", ignore_config=True) as bus:
@@ -438,18 +431,22 @@ FORK_SIM = os.environ.get("VCAN_FORK_SIM", "1" if IN_GUEST else "0") == "1"
 
 
 class SimulatedRigProcess:
-    """The simulated rig on vcan0 in a separate process (``tools/vcan/paced_sim.py``, paced
-    at :data:`TIME_SCALE`; at scale 1 it is what ``rig sim --bus socketcan:vcan0 --realtime``
-    does; forked from the test process with :data:`FORK_SIM`, as in the guest). Entering waits for its ``ready`` line and its heartbeats on vcan0; leaving stops it
-    with SIGINT (then SIGTERM, SIGKILL). ``set_disk_stack(n)`` is the operator's action."""
+    """``rig sim --bus socketcan:vcan0 --realtime --control stdin`` as a separate process, paced
+    at :data:`TIME_SCALE` (``--time-scale``; 1 on a lab PC). With :data:`FORK_SIM` (in the
+    guest) the process is forked from the test process and runs ``rig.cli.main`` there,
+    which skips the minute of imports a new interpreter costs in the TCG guest; otherwise it is
+    the ``rig`` console script. Entering waits for its ``running`` line and its heartbeats on
+    vcan0; leaving stops it with SIGINT (then SIGTERM, SIGKILL). ``set_disk_stack(n)`` is the
+    operator's action, sent as a ``--control`` command."""
 
     def __init__(self, *extra_args: str, time_scale: float = TIME_SCALE,
                  ready_timeout_s: float | None = None) -> None:
-        # --max-lag: catch up at most 50 ms of rig time (0.5 s of wall time at 0.1) before
-        # the clock slips; well inside the drive's 0.2 s heartbeat watchdog
-        self.argv = [sys.executable, str(PACED_SIM), "--bus", BUS_SPEC,
-                     "--time-scale", str(time_scale), "--max-lag", str(0.05 / time_scale),
-                     *extra_args]
+        # --max-lag: catch up at most 50 ms of rig time (0.33 s of wall time at 0.15) before
+        # the schedule slips; well inside the drive's 0.2 s heartbeat watchdog
+        self.cli_args = ["sim", "--bus", BUS_SPEC, "--realtime", "--time-scale", f"{time_scale:g}",
+                         "--max-lag", f"{0.05 / time_scale:g}", "--control", "stdin",
+                         "--stack", "0", *extra_args]
+        self.argv = [*rig_executable(), *self.cli_args]
         self.time_scale = time_scale
         self.ready_timeout_s = ready_timeout_s or 30.0 * SLOWDOWN
         self.proc: subprocess.Popen[str] | None = None
@@ -462,14 +459,16 @@ class SimulatedRigProcess:
         start = time.monotonic()
         if FORK_SIM:
             warm_simulated_rig()
-            self.proc = ForkedProcess(_load_paced_sim().main, self.argv[2:])  # type: ignore[assignment]
+            import rig.cli
+
+            self.proc = ForkedProcess(rig.cli.main, self.cli_args)  # type: ignore[assignment]
         else:
             self.proc = subprocess.Popen(self.argv, cwd=PROJECT_DIR, stdin=subprocess.PIPE,
                                          stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                          text=True, bufsize=1)
         threading.Thread(target=self._read, daemon=True).start()
         try:
-            self.wait_for_line("paced_sim: ready", self.ready_timeout_s)
+            self.wait_for_line("rig sim: running", self.ready_timeout_s)
             with open_vcan() as bus:
                 if wait_for_frame(bus, HEARTBEAT_IDS, 5.0 / self.time_scale) is None:
                     raise RuntimeError("no heartbeat on vcan0")
@@ -487,8 +486,8 @@ class SimulatedRigProcess:
                 self._lines.append(line)
                 self._new_line.notify_all()
 
-    def wait_for_line(self, prefix: str, timeout_s: float, after: int = 0) -> str:
-        """The first output line (from index ``after``) starting with ``prefix``."""
+    def wait_for_line(self, prefix: str | tuple[str, ...], timeout_s: float, after: int = 0) -> str:
+        """The first output line (from index ``after``) starting with ``prefix`` (or one of)."""
         end = time.monotonic() + timeout_s
         with self._new_line:
             while True:
@@ -507,21 +506,23 @@ class SimulatedRigProcess:
         after = len(self._lines)
         self.proc.stdin.write(line + "\n")
         self.proc.stdin.flush()
-        self.wait_for_line(ack, timeout_s * SLOWDOWN, after)
+        answer = self.wait_for_line((ack, "rig sim: control error"), timeout_s * SLOWDOWN, after)
+        if not answer.startswith(ack):
+            raise RuntimeError(f"rig sim refused {line!r}: {answer.strip()}")
 
     def set_disk_stack(self, n_disks: int) -> None:
-        self.command(f"stack {n_disks}", f"paced_sim: stack {n_disks}")
+        self.command(f"stack {n_disks}", f"rig sim: stack {n_disks}")
 
     def pause(self) -> None:
         """Stop sending (simulated time stands still) until :meth:`resume`."""
-        self.command("pause", "paced_sim: paused")
+        self.command("pause", "rig sim: paused")
 
     def resume(self) -> None:
-        self.command("resume", "paced_sim: resumed")
+        self.command("resume", "rig sim: resumed")
 
     def add_fault(self, spec: str) -> None:
         """Inject a fault; ``NAME@+T...`` is T simulated seconds from now."""
-        self.command(f"fault {spec}", "paced_sim: fault")
+        self.command(f"fault {spec}", "rig sim: fault")
 
     @property
     def alive(self) -> bool:

@@ -20,7 +20,7 @@ import heapq
 import math
 import threading
 import time
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -83,6 +83,11 @@ class RealtimeReport:
     p50_lateness_s: float
     p99_lateness_s: float
     max_lateness_s: float
+    #: simulated seconds per wall second of the run
+    time_scale: float = 1.0
+    #: times the schedule slipped (``max_lag_s``) and the wall seconds it slipped by in all
+    slips: int = 0
+    slipped_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -386,35 +391,66 @@ class SimulatedRig:
         return sent
 
     def run_realtime(
-        self, duration_s: float | None = None, stop_event: threading.Event | None = None
+        self,
+        duration_s: float | None = None,
+        stop_event: threading.Event | None = None,
+        *,
+        time_scale: float = 1.0,
+        max_lag_s: float | None = None,
+        between: Callable[[], bool] | None = None,
     ) -> RealtimeReport:
         """Real-time mode: pace the frames to the wall clock until ``duration_s`` or ``stop_event``.
 
         Frames are produced 1 ms at a time and each one is sent when the wall clock reaches its
         sample time; its lateness is the send time minus that scheduled time.
+
+        ``time_scale`` is simulated seconds per wall second (1 = real time; 0.15 runs the rig
+        at 0.15x, for machines that cannot keep up, as the QEMU guest of the vcan tests).
+        ``max_lag_s`` (wall seconds): when the loop falls further behind its schedule than
+        this it slips the schedule instead of sending the backlog in a burst (counted in the
+        report); None never slips. ``between`` is called before every 1 ms of plant; when it
+        returns True time stood still meanwhile (a pause) and the schedule restarts from now.
         """
         self._check_open()
+        if not (math.isfinite(time_scale) and time_scale > 0.0):
+            raise ConfigError("run_realtime", "time_scale", "a finite number > 0", time_scale)
+        if max_lag_s is not None and not (max_lag_s > 0.0):
+            raise ConfigError("run_realtime", "max_lag_s", "a time > 0 or None", max_lag_s)
         tick = self._h_tick()
+        wall_per_sub = self._h / time_scale
         start_sub = int(self._Q[K.Q_SUB])
         wall0 = time.perf_counter()
+        schedule0 = wall0  # wall time at which substep start_sub is due (moves on a slip)
         self._realtime_epoch = time.time() - self.time_s
         lateness: list[float] = []
         n_ticks = None if duration_s is None else round(duration_s / tick)
         done = 0
+        slips, slipped = 0, 0.0
         try:
             while n_ticks is None or done < n_ticks:
+                if stop_event is not None and stop_event.is_set():
+                    break
+                if between is not None and between():
+                    schedule0 = time.perf_counter() - (int(self._Q[K.Q_SUB]) - start_sub) * wall_per_sub
                 if stop_event is not None and stop_event.is_set():
                     break
                 sub0 = int(self._Q[K.Q_SUB])
                 n = self._spt - (sub0 % self._spt)
                 if self.faults:
                     n = self._split_at_transitions(sub0, n)
-                due = wall0 + (sub0 + n - start_sub) * self._h
+                due = schedule0 + (sub0 + n - start_sub) * wall_per_sub
+                if max_lag_s is not None:
+                    behind = time.perf_counter() - due
+                    if behind > max_lag_s:
+                        schedule0 += behind
+                        due += behind
+                        slips += 1
+                        slipped += behind
                 self._receive_commands(self.time_s, self.time_s)
                 frames = self._run(n)
                 self._sleep_until(due)
-                self._emit(*frames, realtime=True, schedule_wall0=wall0, start_sub=start_sub,
-                           lateness=lateness)
+                self._emit(*frames, realtime=True, schedule_wall0=schedule0, start_sub=start_sub,
+                           lateness=lateness, wall_per_sub=wall_per_sub)
                 self._flush_late(self.time_s, realtime=True)
                 if int(self._Q[K.Q_SUB]) % self._spt == 0:
                     done += 1
@@ -429,6 +465,9 @@ class SimulatedRig:
             p50_lateness_s=float(np.percentile(arr, 50)),
             p99_lateness_s=float(np.percentile(arr, 99)),
             max_lateness_s=float(arr.max()),
+            time_scale=time_scale,
+            slips=slips,
+            slipped_s=slipped,
         )
 
     def close(self) -> None:
@@ -599,6 +638,7 @@ class SimulatedRig:
         schedule_wall0: float = 0.0,
         start_sub: int = 0,
         lateness: list[float] | None = None,
+        wall_per_sub: float | None = None,
     ) -> int:
         if n_out == 0:
             return 0
@@ -638,6 +678,7 @@ class SimulatedRig:
             self.frames_sent += sent
             return sent
         perf = time.perf_counter
+        wall_h = h if wall_per_sub is None else wall_per_sub
         send_counted = self._send_with_retry
         for i in range(n_out):
             m = msgs[i]
@@ -656,7 +697,7 @@ class SimulatedRig:
                 self._late_seq += 1
                 continue
             if realtime and lateness is not None:
-                lateness.append(perf() - (schedule_wall0 + (subs[i] - start_sub) * h))
+                lateness.append(perf() - (schedule_wall0 + (subs[i] - start_sub) * wall_h))
             sent += send_counted(frame)
         self.frames_sent += sent
         return sent
