@@ -628,8 +628,8 @@ class VcanRig:
             latest = self.motor.latest
             if latest is not None and latest.fault_code == 0:
                 return
-            if self.now() >= next_reset:  # a reset the drive missed (its edge came with a
-                self.motor.reset_fault()  # stale heartbeat, and the watchdog re-tripped)
+            if self.now() >= next_reset:  # again if the drive missed it (the fault was
+                self.motor.reset_fault()  # latched only after the first reset went out)
                 next_reset = self.now() + 0.1
             self.sleep(0.02)
         latest = self.motor.latest

@@ -47,6 +47,29 @@ def test_watchdog_trips_200_ms_after_the_heartbeat_stops_changing(db: Any, rig_r
         assert host.rig.plant_state().motor_speed_rad_s == pytest.approx(20.0 * RPM, rel=5e-3)
 
 
+def test_a_fault_reset_restarts_the_watchdog(db: Any, rig_raw: dict[str, Any]) -> None:
+    """A host that reconnects after a heartbeat loss: its first frame (the reset edge) repeats
+    the heartbeat value the drive saw last. The reset restarts the watchdog, so the fault
+    clears and stays clear once the counter moves again (it used to re-trip at once)."""
+    with SimRigHost(db, rig_raw) as host:
+        host.drive(10.0, 0.5)
+        host.commanding = False
+        host.run(0.3)
+        assert _state(host) == ("FAULT", "HEARTBEAT_LOST")
+        host.set(0.0, enable=0, fault_reset=1)
+        host.heartbeat_alive = False  # the reset frame carries the old counter
+        host.commanding = True
+        host.run(0.02)  # one command frame
+        host.heartbeat_alive = True
+        host.set(fault_reset=0)
+        host.run(0.5)
+        assert _state(host) == ("DISABLED", "NONE")
+        # and a reset whose heartbeat then stays frozen trips again after the watchdog time
+        host.heartbeat_alive = False
+        host.run(0.25)
+        assert _state(host) == ("FAULT", "HEARTBEAT_LOST")
+
+
 def test_watchdog_trips_when_commands_stop_altogether(db: Any, rig_raw: dict[str, Any]) -> None:
     with SimRigHost(db, rig_raw) as host:
         host.drive(10.0, 0.5)

@@ -172,6 +172,7 @@ def _apply_command(S: np.ndarray, Q: np.ndarray, P: np.ndarray, cmd: np.ndarray,
     if reset == 1 and Q[Q_RESET] == 0 and Q[Q_STATE] == ST_FAULT:
         Q[Q_STATE] = ST_DISABLED
         Q[Q_FAULT] = FAULT_NONE
+        S[S_HB_T] = t  # a reset restarts the heartbeat watchdog
         S[S_RAMP] = S[S_W_M]
         S[S_INTEG] = 0.0
     Q[Q_RESET] = reset
