@@ -224,3 +224,25 @@ def test_rig_sim_control_on_stdin_as_a_separate_process() -> None:
     assert proc.returncode == 0, err
     assert out.startswith("rig sim: quit\n") and "schedule slipped 0 times" in out
     assert "Traceback" not in err
+
+
+def test_rig_sim_stops_when_its_control_input_ends() -> None:
+    """The process feeding the commands is gone (its end of the pipe closed): no orphan."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rig.cli", "sim", "--bus", f"virtual:simctl-{uuid.uuid4().hex[:8]}",
+         "--realtime", "--control", "stdin"],
+        cwd=ROOT, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stderr is not None and proc.stdin is not None
+        assert "commands on stdin" in proc.stderr.readline()
+        time.sleep(0.3)
+        assert proc.poll() is None  # running while the input is open
+        proc.stdin.close()
+        proc.wait(timeout=30)
+        assert proc.stdout is not None
+        out, err = proc.stdout.read(), proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    assert out.startswith("rig sim: end of input: quit\n") and "rig sim: realtime on" in out

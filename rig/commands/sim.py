@@ -9,7 +9,7 @@ time; ``--realtime`` paces the frames to the wall clock and prints the p99 laten
 against their schedule at the end; ``--time-scale S`` paces them at S simulated seconds per
 wall second. ``--control stdin`` takes operator commands, one a line, each acknowledged on
 stdout: ``stack N`` (N disks on the BHA), ``fault SPEC`` (``NAME@+T...`` is T s from now),
-``pause``, ``resume``, ``status``, ``quit``. Ctrl-C (or SIGTERM) stops cleanly (the summary is
+``pause``, ``resume``, ``status``, ``quit`` (the end of stdin quits too). Ctrl-C (or SIGTERM) stops cleanly (the summary is
 still printed).
 """
 
@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "schedule slips instead of sending the backlog in a burst (default: never)")
     parser.add_argument("--control", choices=["stdin"], default=None,
                         help="take operator commands on stdin, one a line, acknowledged on "
-                        f"stdout: {CONTROL_COMMANDS}")
+                        f"stdout: {CONTROL_COMMANDS}; the end of stdin stops it")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="simulated seconds to run (default: until Ctrl-C)")
     parser.add_argument("--fault", action="append", default=[], metavar="SPEC",
@@ -179,7 +179,8 @@ class ControlChannel:
     ``rig sim: fault SPEC`` (the spec on the rig's clock), ``rig sim: paused``, ``rig sim:
     resumed``, ``rig sim: status ...``, ``rig sim: quit``; a bad line gets ``rig sim: control
     error: ...`` and the rig runs on. While paused, :meth:`between` blocks: no frame is sent
-    and simulated time stands still. The end of the input changes nothing (Ctrl-C stops).
+    and simulated time stands still. The end of the input (Ctrl-D, or the process that fed
+    it gone) stops the rig like ``quit``: no orphaned simulator keeps talking on the bus.
     """
 
     def __init__(self, rig: Any, lines: Iterable[str], reply: TextIO,
@@ -188,7 +189,7 @@ class ControlChannel:
         self.reply = reply
         self.stop = stop
         self.paused = False
-        self._lines: queue.Queue[str] = queue.Queue()
+        self._lines: queue.Queue[str | None] = queue.Queue()
         threading.Thread(target=self._read, args=(lines,), name="rig-sim-control",
                          daemon=True).start()
 
@@ -198,6 +199,7 @@ class ControlChannel:
                 self._lines.put(line)
         except (OSError, ValueError):  # the input closed under us
             pass
+        self._lines.put(None)  # end of input
 
     def _say(self, text: str) -> None:
         try:
@@ -216,18 +218,24 @@ class ControlChannel:
                     line = self._lines.get_nowait()
                 except queue.Empty:
                     break
-                self._execute(line.strip())
+                self._execute(line)
             if not self.paused or self.stop.is_set():
                 return stood_still
             stood_still = True
             try:
-                self._execute(self._lines.get(timeout=0.05).strip())
+                self._execute(self._lines.get(timeout=0.05))
             except queue.Empty:
                 pass
 
-    def _execute(self, line: str) -> None:
+    def _execute(self, line: str | None) -> None:
         from sim.rig import parse_fault_spec
 
+        if line is None:
+            self._say("end of input: quit")
+            self.paused = False
+            self.stop.set()
+            return
+        line = line.strip()
         word, _, rest = line.partition(" ")
         rest = rest.strip()
         try:
