@@ -69,12 +69,12 @@ def test_bad_pacing_arguments_are_refused(db: Any, rig_raw: dict[str, Any]) -> N
         host_bus.shutdown()
 
 
-def _stall_once(at_s: float, stall_s: float, rig_box: list[Any], *, paused: bool) -> Any:
+def _stall_once(rig: SimulatedRig, at_s: float, stall_s: float, *, paused: bool) -> Any:
     """A ``between`` hook that blocks once for ``stall_s`` when the rig passes ``at_s``."""
     done = [False]
 
     def between() -> bool:
-        if not done[0] and rig_box[0].time_s >= at_s:
+        if not done[0] and rig.time_s >= at_s:
             done[0] = True
             time.sleep(stall_s)
             return paused
@@ -89,7 +89,7 @@ def test_a_starved_loop_bursts_without_max_lag_and_slips_with_it(
     sim_bus, host_bus = _pair()
     try:
         with SimulatedRig(sim_bus, db, rig_raw) as rig:
-            between = _stall_once(0.05, 0.3, [rig], paused=False)
+            between = _stall_once(rig, 0.05, 0.3, paused=False)
             t0 = time.perf_counter()
             report = rig.run_realtime(duration_s=0.2, max_lag_s=max_lag_s, between=between)
             wall = time.perf_counter() - t0
@@ -110,7 +110,7 @@ def test_a_pause_restarts_the_schedule_instead_of_counting_as_late(db: Any, rig_
     sim_bus, host_bus = _pair()
     try:
         with SimulatedRig(sim_bus, db, rig_raw) as rig:
-            between = _stall_once(0.05, 0.3, [rig], paused=True)
+            between = _stall_once(rig, 0.05, 0.3, paused=True)
             report = rig.run_realtime(duration_s=0.2, between=between)
         assert report.slips == 0 and report.max_lateness_s < 0.1
         assert report.wall_s > 0.2 + 0.28

@@ -9,8 +9,8 @@ time; ``--realtime`` paces the frames to the wall clock and prints the p99 laten
 against their schedule at the end; ``--time-scale S`` paces them at S simulated seconds per
 wall second. ``--control stdin`` takes operator commands, one a line, each acknowledged on
 stdout: ``stack N`` (N disks on the BHA), ``fault SPEC`` (``NAME@+T...`` is T s from now),
-``pause``, ``resume``, ``status``, ``quit`` (the end of stdin quits too). Ctrl-C (or SIGTERM) stops cleanly (the summary is
-still printed).
+``pause``, ``resume``, ``status``, ``quit`` (the end of stdin quits too). Ctrl-C (or SIGTERM)
+stops cleanly (the summary is still printed).
 """
 
 from __future__ import annotations
@@ -210,22 +210,18 @@ class ControlChannel:
     def between(self) -> bool:
         """Carry out the commands that came in; block while paused. True if time stood still."""
         if self._lines.empty() and not self.paused:
-            return False
+            return False  # the common case, before every 1 ms of plant
         stood_still = self.paused
-        while True:
-            while True:
-                try:
-                    line = self._lines.get_nowait()
-                except queue.Empty:
-                    break
-                self._execute(line)
-            if not self.paused or self.stop.is_set():
-                return stood_still
-            stood_still = True
+        while not self.stop.is_set():
             try:
-                self._execute(self._lines.get(timeout=0.05))
+                line = self._lines.get(timeout=0.05) if self.paused else self._lines.get_nowait()
             except queue.Empty:
-                pass
+                if not self.paused:
+                    break
+                continue
+            self._execute(line)
+            stood_still = stood_still or self.paused
+        return stood_still
 
     def _execute(self, line: str | None) -> None:
         from sim.rig import parse_fault_spec

@@ -428,8 +428,6 @@ class SimulatedRig:
         slips, slipped = 0, 0.0
         try:
             while n_ticks is None or done < n_ticks:
-                if stop_event is not None and stop_event.is_set():
-                    break
                 if between is not None and between():
                     schedule0 = time.perf_counter() - (int(self._Q[K.Q_SUB]) - start_sub) * wall_per_sub
                 if stop_event is not None and stop_event.is_set():
