@@ -346,7 +346,7 @@ _warm = False
 
 def warm_simulated_rig() -> None:
     """Import the simulated rig and load its compiled kernel in this process, once, so that
-    forked children start at once (in the TCG guest this takes the better part of a minute)."""
+    forked children start at once (the imports and the kernel load are slow in the TCG guest)."""
     global _warm
     if _warm:
         return
@@ -367,7 +367,8 @@ def warm_simulated_rig() -> None:
 
 class ForkedProcess:
     """A child process forked from this one running ``main(argv)`` (the Popen methods the
-    tests use). Forking skips the child's imports, which cost a minute in the TCG guest."""
+    tests use). Forking skips the child's interpreter start-up and imports (slow in the TCG
+    guest: the whole guest suite took 229 s with them, 208 s without)."""
 
     def __init__(self, main: Any, argv: Sequence[str]) -> None:
         in_r, in_w = os.pipe()
@@ -434,7 +435,7 @@ class SimulatedRigProcess:
     """``rig sim --bus socketcan:vcan0 --realtime --control stdin`` as a separate process, paced
     at :data:`TIME_SCALE` (``--time-scale``; 1 on a lab PC). With :data:`FORK_SIM` (in the
     guest) the process is forked from the test process and runs ``rig.cli.main`` there,
-    which skips the minute of imports a new interpreter costs in the TCG guest; otherwise it is
+    which skips a new interpreter's start-up and imports in the slow TCG guest; otherwise it is
     the ``rig`` console script. Entering waits for its ``running`` line and its heartbeats on
     vcan0; leaving stops it with SIGINT (then SIGTERM, SIGKILL). ``set_disk_stack(n)`` is the
     operator's action, sent as a ``--control`` command."""
