@@ -34,7 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from drivers import DriverSet
-from rig.config import load_rig_config
+from rig.config.rig import load_rig_config
 
 TARGET_FRAMES_PER_S = 90_000
 
@@ -81,8 +81,8 @@ def bench_driverset(db: Any, raw: dict[str, Any], frames: list[can.Message]) -> 
 def bench_virtual_bus(db: Any, raw: dict[str, Any], frames: list[can.Message],
                       batched: bool = False) -> float:
     """Through a virtual bus: ``bus.recv()`` per frame (as ``can.Notifier`` does), or the
-    accelerated session's batched drain (:meth:`rig.clock.AcceleratedClock.drain`)."""
-    from rig.clock import AcceleratedClock
+    accelerated session's batched drain (:meth:`rig.session.clock.AcceleratedClock.drain`)."""
+    from rig.session.clock import AcceleratedClock
 
     channel = f"bench-{uuid.uuid4().hex}"
     with can.Bus(interface="virtual", channel=channel, ignore_config=True,

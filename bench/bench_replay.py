@@ -5,7 +5,7 @@ about 10 simulated minutes; ``--protocol`` for another), then replays it to an .
 
 1. ``rig replay REC --rrd OUT`` as a command (wall time from process start to exit: Python
    start-up and imports included);
-2. the same in-process (``rig.replay.replay_to_view``; start-up excluded);
+2. the same in-process (``rig.view.replay.replay_to_view``; start-up excluded);
 
 and checks the .rrd with ``rerun rrd verify``. The target is >= 100x real time.
 
@@ -67,9 +67,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
-    from rig.liveview import LiveView
-    from rig.recording import open_recording
-    from rig.replay import replay_to_view
+    from rig.view.liveview import LiveView
+    from rig.recording.reader import open_recording
+    from rig.view.replay import replay_to_view
 
     with tempfile.TemporaryDirectory() as tmp:
         d = Path(tmp)

@@ -129,7 +129,7 @@ def main() -> int:
     parser.add_argument("--sim-seconds", type=float, default=20.0)
     parser.add_argument("--realtime-seconds", type=float, default=3.0)
     parser.add_argument("--chunk-ms", type=float, default=5.0,
-                        help="simulated time per advance() call (rig.session uses 5 ms)")
+                        help="simulated time per advance() call (rig.session.core uses 5 ms)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     result = {

@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 def main() -> int:
     from rig.commands.run import TobRunOptions, run_tob
-    from rig.recording import open_recording
+    from rig.recording.reader import open_recording
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocol", default=str(ROOT / "config" / "protocols" / "tob.yaml"))

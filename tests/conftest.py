@@ -17,7 +17,7 @@ import can
 import can.interfaces.virtual as can_virtual
 import pytest
 
-from rig.config import RigConfig, load_dbc, load_rig_config
+from rig.config.rig import RigConfig, load_dbc, load_rig_config
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = ROOT / "config"

@@ -49,8 +49,8 @@ def record_sim(
     path: Path, duration_s: float = 3.0, speeds_rpm: tuple[float, ...] = (20.0, 40.0), seed: int = 1
 ) -> RecordedSession:
     """Record the simulated rig stepping through ``speeds_rpm``, with events and step results."""
-    from rig.recorder import record_session
-    from rig.session import Session
+    from rig.recording.writer import record_session
+    from rig.session.core import Session
 
     require_simulated_rig()
     collector = FrameCollector()

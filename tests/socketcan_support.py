@@ -320,8 +320,8 @@ class RigTimeListener(can.Listener):
 
 
 def scaled_wall_clock(rig_clock: RigClock, check: Any = None) -> Any:
-    """A :class:`rig.clock.WallClock` that runs on ``rig_clock`` (now, sleep and tick hooks)."""
-    from rig.clock import WallClock
+    """A :class:`rig.session.clock.WallClock` that runs on ``rig_clock`` (now, sleep and tick hooks)."""
+    from rig.session.clock import WallClock
 
     class ScaledWallClock(WallClock):
         def now(self) -> float:
@@ -352,7 +352,7 @@ def warm_simulated_rig() -> None:
         return
     import rig.cli
     import rig.commands.sim  # noqa: F401  (what the forked `rig sim` runs)
-    from rig.config import load_rig_config
+    from rig.config.rig import load_rig_config
     from sim.rig import SimulatedRig
 
     rig.cli.build_parser(only="sim")
@@ -575,16 +575,16 @@ class VcanRig:
     ``motor``, ``db``, ``clock``, ``sleep``, ``now``, ``add_listener``, ``set_disk_stack``,
     ``sim``) over socketcan:vcan0 with the simulated rig in another process.
 
-    At :data:`TIME_SCALE` 1 it is a plain :class:`rig.session.Session` (the code path a lab PC
+    At :data:`TIME_SCALE` 1 it is a plain :class:`rig.session.core.Session` (the code path a lab PC
     uses). Below 1 it builds the same parts (``open_bus``, ``DriverSet``, one ``can.Notifier``,
     ``send_periodic`` heartbeat) with frame receive times mapped onto the slowed rig clock."""
 
     def __init__(self, sim: SimulatedRigProcess | None, config: Any = None,
                  control: bool = True) -> None:
         from drivers import DriverSet
-        from rig.bus import open_bus
-        from rig.config import load_rig_config
-        from rig.session import Session
+        from rig.session.bus import open_bus
+        from rig.config.rig import load_rig_config
+        from rig.session.core import Session
 
         self.sim = sim
         self.config = config if config is not None else load_rig_config()
@@ -647,7 +647,7 @@ class VcanRig:
             raise RuntimeError(f"receiving stopped: {self.notifier.exception!r}")
 
     def add_listener(self, listener: can.Listener, *, include_sent: bool = True) -> None:
-        """Like :meth:`rig.session.Session.add_listener` (frames on the rig's clock)."""
+        """Like :meth:`rig.session.core.Session.add_listener` (frames on the rig's clock)."""
         if self.session is not None:
             self.session.add_listener(listener, include_sent=include_sent)
             return

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from rig.analysis.config import (
+from rig.config.analysis import (
     DEFAULT_ANALYSIS_CONFIG,
     ParameterSpec,
     RegenerativeSettings,
@@ -259,7 +259,7 @@ def test_frame_collector_keeps_arrival_order_per_id() -> None:
     import can
 
     from rig.analysis.frames import FrameCollector
-    from rig.recording import frame_dtype
+    from rig.recording.reader import frame_dtype
 
     batch = np.zeros(4, dtype=frame_dtype())
     batch["timestamp"] = [0.0, 0.1, 0.2, 0.3]

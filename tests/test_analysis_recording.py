@@ -21,7 +21,7 @@ import yaml
 from rig.analysis.report import analyze_recording
 from rig.analysis.tob_models import TOB_MODELS
 from rig.cli import main
-from rig.recorder import Recorder
+from rig.recording.writer import Recorder
 
 ROOT = Path(__file__).resolve().parents[1]
 DB = cantools.database.load_file(str(ROOT / "config" / "aberdeen.dbc"), database_format="dbc",

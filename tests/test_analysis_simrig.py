@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from rig.analysis.report import analyze_recording
-from rig.analysis.simrig import record_constant_speed_steps
+from rig.run.constant_speed import record_constant_speed_steps
 from rig.cli import main
 from sim.rig.config import load_plant_config
 

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 import yaml
 
-from rig.config import load_dbc, load_rig_config, parse_rig_config
+from rig.config.rig import load_dbc, load_rig_config, parse_rig_config
 from rig.errors import ConfigError
 from tests.conftest import CONFIG_DIR
 

@@ -22,7 +22,7 @@ from typing import Any
 
 import pytest
 
-from rig.session import Session
+from rig.session.core import Session
 from tests.conftest import FakeRig
 
 RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from mcap.writer import Writer
 
 from drivers.devices import DynamometerSample, EncoderSample
-from rig.recorder import SampleEncoder, _ChunkAppender, _runs_of_one_type
+from rig.recording.writer import SampleEncoder, _ChunkAppender, _runs_of_one_type
 
 
 @dataclass(slots=True)

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from mcap.writer import Writer
 
-from rig.recorder import SampleEncoder, _ChunkAppender, unit_of
+from rig.recording.writer import SampleEncoder, _ChunkAppender, unit_of
 
 
 @dataclass(slots=True)

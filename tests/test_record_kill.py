@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from rig.cli import main
-from rig.recording import open_recording
+from rig.recording.reader import open_recording
 from tests.record_helpers import require_simulated_rig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,8 +23,8 @@ ROOT = Path(__file__).resolve().parents[1]
 # printing the simulated time reached after each slice, until it is killed.
 CHILD = r"""
 import sys, time
-from rig.recorder import record_session
-from rig.session import Session
+from rig.recording.writer import record_session
+from rig.session.core import Session
 with Session("sim", seed=3) as s:
     rec = record_session(s, sys.argv[1])
     s.motor.enable()

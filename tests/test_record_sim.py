@@ -12,7 +12,7 @@ import pytest
 
 from rig.cli import main
 from rig.errors import RecordingError
-from rig.recording import FRAME_FLAGS, RAW_TOPIC, open_recording
+from rig.recording.reader import FRAME_FLAGS, RAW_TOPIC, open_recording
 from tests.record_helpers import RecordedSession, record_sim
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -287,7 +287,7 @@ def test_schema_mismatch_is_one_clear_message(
 
 
 def test_recorder_refuses_work_after_close(tmp_path: Path) -> None:
-    from rig.recorder import Recorder
+    from rig.recording.writer import Recorder
 
     rec = Recorder(tmp_path / "r.mcap")
     rec.close()
@@ -298,7 +298,7 @@ def test_recorder_refuses_work_after_close(tmp_path: Path) -> None:
 
 def test_flags_survive_the_round_trip(tmp_path: Path) -> None:
     """Extended, remote, error and short frames come back as they went in."""
-    from rig.recorder import Recorder
+    from rig.recording.writer import Recorder
 
     frames = [
         can.Message(timestamp=1.0, arbitration_id=0x1ABCDE, is_extended_id=True, data=b"\x01\x02"),

@@ -15,7 +15,7 @@ from pathlib import Path
 import can
 import pytest
 
-from rig.recording import open_recording
+from rig.recording.reader import open_recording
 from tests.socketcan_support import (
     BUS_SPEC,
     SLOWDOWN,

@@ -13,7 +13,7 @@ import can
 import pytest
 
 from rig.cli import main
-from rig.recording import RAW_TOPIC, open_recording
+from rig.recording.reader import RAW_TOPIC, open_recording
 from tests.record_helpers import RecordedSession, record_sim
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -70,7 +70,7 @@ def _replay_in_thread(argv: list[str]) -> tuple[list[int], threading.Thread]:
 def test_replay_to_bus_reproduces_frames_exactly(
     recorded: RecordedSession, receiver: _Receiver
 ) -> None:
-    from rig.replay import replay_to_bus
+    from rig.view.replay import replay_to_bus
 
     sender = can.Bus(interface="virtual", channel=receiver.channel, ignore_config=True)
     try:
@@ -101,7 +101,7 @@ def test_replay_refuses_motor_commands_without_the_flag(
 
 def test_replay_keeps_relative_timing(recorded: RecordedSession, receiver: _Receiver) -> None:
     """At speed 2, one second of recording takes half a second, frame gaps scaled alike."""
-    from rig.replay import replay_to_bus
+    from rig.view.replay import replay_to_bus
 
     sender = can.Bus(interface="virtual", channel=receiver.channel, ignore_config=True)
     try:
@@ -166,7 +166,7 @@ def test_replay_of_a_recording_without_our_metadata(
     """Only /can/raw, no metadata, no attachments: info and replay still work."""
     from mcap.writer import Writer
 
-    from rig.recording import RAW_MESSAGE_ENCODING, RAW_SCHEMA, RAW_SCHEMA_ENCODING, RAW_SCHEMA_NAME
+    from rig.recording.reader import RAW_MESSAGE_ENCODING, RAW_SCHEMA, RAW_SCHEMA_ENCODING, RAW_SCHEMA_NAME
 
     bare = tmp_path / "bare.mcap"
     with open_recording(recorded.path) as rec, open(bare, "wb") as f:

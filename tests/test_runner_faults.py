@@ -23,8 +23,8 @@ import yaml
 
 from rig.commands.run import CHECKPOINT_NAME, TobRunOptions, run_tob
 from rig.errors import ConfigError
-from rig.recording import open_recording
-from rig.results import read_results_json
+from rig.recording.reader import open_recording
+from rig.run.results import read_results_json
 
 ROOT = Path(__file__).resolve().parents[1]
 DBC = cantools.database.load_file(

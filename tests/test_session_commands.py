@@ -10,7 +10,7 @@ import pytest
 from rig.cli import main
 from rig.commands.bus_load import MAX_TOTAL_LOAD, bus_load, worst_case_bits
 from rig.commands.check import check_session
-from rig.session import Session
+from rig.session.core import Session
 from tests.conftest import FakeRig
 from tests.test_drivers_suite import _simulated_rig_available
 

@@ -10,9 +10,9 @@ import can
 import can.interfaces.virtual as can_virtual
 import pytest
 
-from rig.clock import AcceleratedClock
+from rig.session.clock import AcceleratedClock
 from rig.errors import BusError, RigError
-from rig.session import Session
+from rig.session.core import Session
 from tests.conftest import FakeRig
 from tests.test_drivers_suite import _simulated_rig_available
 

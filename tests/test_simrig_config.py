@@ -72,7 +72,7 @@ def test_bad_plant_faults_list(tmp_path: Path) -> None:
 
 
 def _db() -> Any:
-    from rig.config import load_dbc
+    from rig.config.rig import load_dbc
 
     return load_dbc(Path(__file__).resolve().parents[1] / "config" / "aberdeen.dbc")
 

@@ -25,7 +25,7 @@ CHUNK_S = 0.005
 
 
 class SimRigHost:
-    """Drive a SimulatedRig the way rig.session does in accelerated mode, and keep its frames."""
+    """Drive a SimulatedRig the way rig.session.core does in accelerated mode, and keep its frames."""
 
     def __init__(self, db: Any, rig_raw: dict[str, Any], *, seed: int = 0,
                  faults: Iterable[Any] = (), plant: dict[str, Any] | None = None,

@@ -1,7 +1,7 @@
 """The driver suite (tests/test_drivers_suite.py) on a real SocketCAN vcan0, against the
 simulated rig running as a separate process (tests.socketcan_support.SimulatedRigProcess).
 
-On a lab PC everything runs in real time through ``rig.session.Session("socketcan:vcan0")``;
+On a lab PC everything runs in real time through ``rig.session.core.Session("socketcan:vcan0")``;
 in the QEMU TCG guest the rig runs on a slowed clock (``TIME_SCALE``), see socketcan_support.
 """
 

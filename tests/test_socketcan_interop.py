@@ -156,8 +156,8 @@ def test_cansend_motor_command_drives_the_simulated_motor(vcan_sim: Any) -> None
 
 def _make_recording(path: Path) -> Path:
     """A short recording of the in-process simulated rig (accelerated) with motor commands."""
-    from rig.recorder import record_session
-    from rig.session import Session
+    from rig.recording.writer import record_session
+    from rig.session.core import Session
 
     with Session("sim", seed=2) as session:
         record_session(session, path)
@@ -189,7 +189,7 @@ def _replay(recording: Path, *extra: str) -> str:
 
 def test_replay_to_bus_reproduces_the_recording_frame_for_frame(quiet_vcan0: None,  # noqa: F811
                                                                 tmp_path: Path) -> None:
-    from rig.recording import open_recording
+    from rig.recording.reader import open_recording
 
     recording = _make_recording(tmp_path / "short.mcap")
     with open_recording(recording) as rec:

@@ -75,7 +75,7 @@ def test_short_tob_protocol_over_vcan0_in_real_time(tob_sim: Any, tmp_path: Path
                                                      monkeypatch: pytest.MonkeyPatch,
                                                      request: pytest.FixtureRequest) -> None:
     import rig.commands.run as run_command
-    from rig.recording import open_recording
+    from rig.recording.reader import open_recording
 
     protocol = tmp_path / "tob-vcan.yaml"
     protocol.write_text(yaml.safe_dump(PROTOCOL, sort_keys=False))
@@ -127,7 +127,7 @@ def test_short_tob_protocol_over_vcan0_in_real_time(tob_sim: Any, tmp_path: Path
     ids = {m.arbitration_id for m in frames}
     assert {0x080, 0x081, 0x100, 0x101, 0x110, 0x111, 0x120, 0x130, 0x140} <= ids
     # whatever ends a plan, the motor ends at zero: the last command sent is a zero target
-    from rig.config import load_rig_config
+    from rig.config.rig import load_rig_config
 
     db = load_rig_config().load_dbc()
     last_cmd = [m for m in frames if m.arbitration_id == 0x080][-1]

@@ -20,7 +20,7 @@ import can
 import pytest
 
 from drivers.errors import SendError
-from rig.session import Session
+from rig.session.core import Session
 from tests.socketcan_support import (
     SLOWDOWN,
     VCAN,

@@ -11,7 +11,7 @@ import pytest
 import yaml
 
 from rig.errors import ConfigError
-from rig.plans.config import (
+from rig.config.plan import (
     DEFAULT_PROTOCOL,
     QUICK_PROTOCOL,
     load_tob_plan_config,

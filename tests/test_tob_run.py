@@ -24,9 +24,9 @@ import numpy as np
 import pytest
 import yaml
 
-from rig.plans.config import QUICK_PROTOCOL
-from rig.recording import open_recording
-from rig.results import RESULT_COLUMNS, read_results_json
+from rig.config.plan import QUICK_PROTOCOL
+from rig.recording.reader import open_recording
+from rig.run.results import RESULT_COLUMNS, read_results_json
 
 ROOT = Path(__file__).resolve().parents[1]
 RIG = yaml.safe_load((ROOT / "config" / "rig.yaml").read_text())
@@ -143,7 +143,7 @@ def test_curves_show_the_seeds_features(quick: dict[str, Any]) -> None:
 
 
 def test_plot_has_one_curve_per_wob(quick: dict[str, Any]) -> None:
-    from rig.results import tob_curves
+    from rig.run.results import tob_curves
 
     _, steps = read_results_json(quick["results_json"])
     curves = tob_curves(steps)

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rig.plans.config import SettleCriteria, Tolerance
+from rig.config.plan import SettleCriteria, Tolerance
 from rig.plans.steady import (
     angle_at,
     check_settled,
@@ -20,7 +20,7 @@ from rig.plans.steady import (
     stick_fraction,
     window_stats,
 )
-from rig.results import (
+from rig.run.results import (
     RESULT_COLUMNS,
     StepResult,
     plot_tob_curves,

@@ -84,7 +84,7 @@ class BitResult:
 # ---------------------------------------------------------------------- part 1: the sim rig
 def sim_rig_part(bits: Sequence[Bit], settings: StudySettings, work: Path) -> list[BitResult]:
     from rig.analysis.report import analyze_recording
-    from rig.analysis.simrig import record_constant_speed_steps
+    from rig.run.constant_speed import record_constant_speed_steps
 
     results = []
     for bit in bits:
@@ -110,9 +110,9 @@ def decay_part(bits: Sequence[Bit], work: Path, rpm: float, n_disks: int, durati
                revs_per_window: float) -> dict[str, list[tuple[float, float | None]]]:
     """One long step from rest: the index in consecutive windows of ``revs_per_window``
     revolutions, against the revolutions since the speed command (does the line decay?)."""
-    from rig.analysis.config import load_analysis_config
+    from rig.config.analysis import load_analysis_config
     from rig.analysis.report import load_channels
-    from rig.analysis.simrig import record_constant_speed_steps
+    from rig.run.constant_speed import record_constant_speed_steps
     from rig.analysis.steps import StepWindow, analyze_step
 
     config = load_analysis_config()
@@ -152,7 +152,7 @@ def model_chart(bit: Bit, settings: StudySettings) -> Any:
 def model_time_runs(bit: Bit, settings: StudySettings, seed: int = 0) -> list[dict[str, Any]]:
     """Noise-driven simulations at the seed's points: index of the 5 f_rot line in the depth
     of cut (the cutting WOB and TOB are proportional to it) and in the bit speed."""
-    from rig.analysis.config import RegenerativeSettings, SpectralSettings
+    from rig.config.analysis import RegenerativeSettings, SpectralSettings
     from rig.analysis.spectra import regenerative_check, welch_spectrum
     from sim.model.params import load_model
     from sim.model.simulate import DrillStringSimulator
@@ -527,7 +527,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="short smoke-test settings")
     args = parser.parse_args(argv)
 
-    from rig.analysis.config import load_analysis_config
+    from rig.config.analysis import load_analysis_config
     from rig.commands.stability import plot_chart
     from sim.rig.config import load_plant_config
 

@@ -44,9 +44,9 @@ class FrameCollector:
         self.count = 0
 
     def add_batch(self, batch: Any) -> None:
-        """Add a structured array of frames (``rig.recording.frame_dtype``: timestamp,
+        """Add a structured array of frames (``rig.recording.reader.frame_dtype``: timestamp,
         arbitration_id, flags, dlc, data), the recording reader's fast path."""
-        from rig.recording import FRAME_FLAGS
+        from rig.recording.reader import FRAME_FLAGS
 
         bad = FRAME_FLAGS["is_error_frame"] | FRAME_FLAGS["is_remote_frame"]
         batch = batch[(batch["flags"] & bad) == 0]

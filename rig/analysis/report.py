@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.analysis.config import AnalysisConfig, load_analysis_config
+from rig.config.analysis import AnalysisConfig, load_analysis_config
 from rig.analysis.frames import ANALYSED_MESSAGES, Channels, FrameCollector, frames_to_channels
 from rig.analysis.steps import (
     StepAnalysis,
@@ -31,7 +31,7 @@ from rig.analysis.steps import (
 from rig.analysis.tob_models import TobFit, fit_tob_model
 from rig.errors import ConfigError, RecordingError
 
-REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
+from rig.config.paths import CONFIG_DIR as REPO_CONFIG  # noqa: E402
 DEFAULT_N_BLADES = 5          # the rig's drag bit (seed, Section 3.2 and Fig. 6)
 
 #: progress callback: (phase, done, total)
@@ -112,7 +112,7 @@ def _load_dbc_and_rig(attachments: Mapping[str, bytes]) -> tuple[Any, dict[str, 
     import cantools
     import yaml
 
-    from rig.config import load_dbc, load_yaml
+    from rig.config.rig import load_dbc, load_yaml
 
     dbc = None
     sources = []
@@ -150,7 +150,7 @@ def read_channels(reader: Any, dbc: Any, rig_raw: Mapping[str, Any],
     names = {m.name for m in dbc.messages}
     ids = {dbc.get_message_by_name(n).frame_id for n in ANALYSED_MESSAGES if n in names}
     collector = FrameCollector(ids)
-    from rig.recording import RAW_TOPIC
+    from rig.recording.reader import RAW_TOPIC
 
     total = max(1, reader.channels[RAW_TOPIC].messages)
     for i, batch in enumerate(reader.frame_batches()):
@@ -165,7 +165,7 @@ def read_channels(reader: Any, dbc: Any, rig_raw: Mapping[str, Any],
 def load_channels(path: str | Path) -> tuple[Channels, BitGeometry, list[StepWindow]]:
     """The calibrated channels of a recording, its bit and its step windows (for callers
     that choose their own windows, e.g. sliding windows over one long step)."""
-    from rig.recording import open_recording
+    from rig.recording.reader import open_recording
 
     with open_recording(path) as reader:
         attachments = reader.attachments()
@@ -177,7 +177,7 @@ def load_channels(path: str | Path) -> tuple[Channels, BitGeometry, list[StepWin
 
 def step_windows(reader: Any, channels: Channels) -> list[StepWindow]:
     """Windows from the live results, else the run events, else the commanded speed."""
-    from rig.recording import EVENTS_TOPIC, STEPS_TOPIC
+    from rig.recording.reader import EVENTS_TOPIC, STEPS_TOPIC
 
     if STEPS_TOPIC in reader.channels:
         wins = windows_from_results(m for _, m in reader.messages(STEPS_TOPIC))
@@ -298,7 +298,7 @@ def analyze_recording(path: str | Path, out_dir: str | Path | None = None,
                       figures: bool = True, progress: Progress | None = None) -> AnalysisReport:
     """Analyse one recording (see the module doc). Figures go to ``out_dir`` (default: beside
     the recording, ``<name>.analysis/``)."""
-    from rig.recording import open_recording
+    from rig.recording.reader import open_recording
 
     config = config or load_analysis_config()
     path = Path(path)

@@ -17,7 +17,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rig.analysis.config import RegenerativeSettings, SpectralSettings
+from rig.config.analysis import RegenerativeSettings, SpectralSettings
 
 Array = NDArray[np.float64]
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rig.analysis.config import AnalysisConfig
+from rig.config.analysis import AnalysisConfig
 from rig.analysis.dynamics import stick_slip_severity, whirl_indicators
 from rig.analysis.frames import Channels, window
 from rig.analysis.spectra import Spectrum, regenerative_check, revolution_spectrum, welch_spectrum

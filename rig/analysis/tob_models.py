@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from rig.analysis.config import ParameterSpec
+from rig.config.analysis import ParameterSpec
 
 Array = NDArray[np.float64]
 

@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from rig.analysis.config import load_analysis_config
+    from rig.config.analysis import load_analysis_config
     from rig.analysis.report import analyze_recording, summary_lines
     from rig.errors import ConfigError
 

@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rig.config import load_rig_config
+    from rig.config.rig import load_rig_config
     from rig.errors import ConfigError
 
     config = load_rig_config(args.config)

@@ -39,7 +39,7 @@ def open_listening_session(args: argparse.Namespace, *, realtime_sim: bool = Fal
     """A session that only listens (control=False) on ``args.bus``; with ``realtime_sim`` the
     built-in simulated rig (``sim``) paces itself to the wall clock."""
     from rig.errors import ConfigError
-    from rig.session import Session
+    from rig.session.core import Session
 
     spec = args.bus
     if args.fault and (spec or "") != "sim":

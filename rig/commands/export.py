@@ -6,7 +6,7 @@ import argparse
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from rig.export import FORMATS
+    from rig.recording.export import FORMATS
 
     parser.add_argument("path", help="the recording (.mcap)")
     parser.add_argument(
@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rig.export import export_csv, export_frames
+    from rig.recording.export import export_csv, export_frames
 
     if args.format == "csv":
         counts = export_csv(args.path, args.output, args.device)

@@ -12,7 +12,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rig.recording import open_recording
+    from rig.recording.reader import open_recording
 
     with open_recording(args.path) as rec:
         summary = rec.summary()

@@ -43,8 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rig.errors import RigError
-    from rig.recorder import record_session
-    from rig.session import Session
+    from rig.recording.writer import record_session
+    from rig.session.core import Session
 
     if args.duration is not None and args.duration <= 0:
         raise RigError(f"--duration: expected seconds > 0, found {args.duration}")
@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
             notes=args.notes,
         )
         if args.rrd or args.view or args.serve:
-            from rig.liveview import LiveView
+            from rig.view.liveview import LiveView
 
             sink = "serve" if args.serve else ("rrd" if args.rrd else "spawn")
             view = LiveView(str(args.out), sink=sink, rrd_path=args.rrd)

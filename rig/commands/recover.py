@@ -13,7 +13,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rig.recording import recover_recording
+    from rig.recording.reader import recover_recording
 
     report = recover_recording(args.path, args.output)
     if args.json:

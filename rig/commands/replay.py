@@ -60,14 +60,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rig.errors import RigError
-    from rig.replay import replay_to_bus, replay_to_view
+    from rig.view.replay import replay_to_bus, replay_to_view
 
     if args.speed is not None and not args.speed > 0:
         raise RigError(f"--speed: expected a factor > 0, found {args.speed}")
     if args.start_s is not None and args.end_s is not None and args.end_s < args.start_s:
         raise RigError(f"--to {args.end_s} is before --from {args.start_s}")
     if args.to_bus:
-        from rig.bus import open_bus
+        from rig.session.bus import open_bus
 
         bus = open_bus(args.to_bus)
         try:
@@ -93,14 +93,14 @@ def run(args: argparse.Namespace) -> int:
             )
         return 0
 
-    from rig.liveview import LiveView
+    from rig.view.liveview import LiveView
 
     if args.rrd:
         sink, speed = "rrd", args.speed
     elif args.serve:
         sink, speed = "serve", args.speed or 1.0
     else:
-        from rig.liveview import has_display
+        from rig.view.liveview import has_display
 
         if not has_display():
             raise RigError("no display for the viewer: use --rrd OUT or --serve")

@@ -115,7 +115,7 @@ class TobRunOptions:
     operator: str | None = None  # auto | terminal | unattended (None: auto with the sim)
     quiet: bool = True
     keyboard: bool = True  # pause/resume keys when stdin is a TTY
-    #: an object like rig.operator.KeyboardControl (pause_requested, stop_requested events)
+    #: an object like rig.run.operator.KeyboardControl (pause_requested, stop_requested events)
     #: to use instead of the terminal's keys (tests, other front ends)
     controls: Any = None
     #: test hook: called with the runner's RigHandle and session before the plan starts
@@ -133,7 +133,7 @@ class TobRunOutcome:
     results_json: Path
     plot: Path
     rrd: Path | None
-    summary: Any  # rig.runner.RunSummary
+    summary: Any  # rig.run.runner.RunSummary
 
     @property
     def exit_code(self) -> int:
@@ -171,7 +171,7 @@ class _ResumeState:
 def load_resume_state(path: str | Path) -> _ResumeState:
     """The checkpoint of an interrupted session (its folder, checkpoint.json or its .mcap)."""
     from rig.errors import ConfigError
-    from rig.results import StepResult
+    from rig.run.results import StepResult
 
     p = Path(path)
     candidates = [p] if p.is_file() and p.suffix == ".json" else []
@@ -216,18 +216,18 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     """Validate, open the rig, record, run the TOB plan, write the results. Motor ends at 0."""
     import yaml
 
-    from rig.config import load_rig_config
+    from rig.config.rig import load_rig_config
     from rig.errors import ConfigError
-    from rig.operator import KeyboardControl
-    from rig.plans.config import (
+    from rig.run.operator import KeyboardControl
+    from rig.config.plan import (
         DEFAULT_PROTOCOL,
         load_tob_plan_config,
         parse_tob_plan_config,
         rig_context,
     )
     from rig.plans.tob import plan_steps, tob_plan
-    from rig.results import plot_tob_curves, write_results_csv, write_results_json
-    from rig.runner import TobRunner
+    from rig.run.results import plot_tob_curves, write_results_csv, write_results_json
+    from rig.run.runner import TobRunner
 
     # 1. everything is validated before any bus is opened (the motor cannot move before)
     rig_config = load_rig_config(options.rig)
@@ -343,7 +343,7 @@ def _check_options(options: TobRunOptions, bus_spec: str) -> None:
 
 def _operator(kind: str | None, session: Any, cfg: Any, keyboard: Any) -> Any:
     from rig.errors import ConfigError
-    from rig.operator import AutomaticOperator, TerminalOperator, UnattendedOperator
+    from rig.run.operator import AutomaticOperator, TerminalOperator, UnattendedOperator
 
     sim = getattr(session, "sim", None)
     kind = kind or ("auto" if sim is not None else "terminal")
@@ -393,7 +393,7 @@ class _RunStack:
 
 
 def _open_session(bus_spec: str, rig_config: Any, options: TobRunOptions) -> Any:
-    from rig.session import Session
+    from rig.session.core import Session
 
     if bus_spec == "sim" and options.realtime:
         return _RealtimeSimSession(rig_config, options)
@@ -419,7 +419,7 @@ class _RealtimeSimSession:
 
         import can
 
-        from rig.session import Session
+        from rig.session.core import Session
         from sim.rig import SimulatedRig
 
         channel = f"rig-rt-{os.getpid()}-{uuid.uuid4().hex[:8]}"
@@ -453,7 +453,7 @@ def _open_recorder(
     path: Path, rig_config: Any, cfg: Any, protocol_bytes: bytes, session_id: str,
     bus_spec: str, options: TobRunOptions, resumed_from: str | None, session: Any,
 ) -> Any:
-    from rig.recorder import Recorder, session_metadata
+    from rig.recording.writer import Recorder, session_metadata
 
     metadata = {
         "rig": {"name": rig_config.rig, "config": str(rig_config.path), "bus": bus_spec},
@@ -491,7 +491,7 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
     if rrd is None and not _has_display():
         rrd = rec_dir / f"{rec_dir.name}.rrd"
     try:
-        from rig.liveview import LiveView  # owned by the recorder/live-view work
+        from rig.view.liveview import LiveView  # owned by the recorder/live-view work
 
         view = LiveView(session_id, sink="rrd" if rrd is not None else "auto", rrd_path=rrd)
         if not view.enabled:
@@ -507,7 +507,7 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
 
 
 def _rig_handle(session: Any) -> Any:
-    from rig.runner import DriverMotorControl, RigHandle
+    from rig.run.runner import DriverMotorControl, RigHandle
 
     drivers = session.drivers
     return RigHandle(

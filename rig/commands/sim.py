@@ -29,7 +29,7 @@ from typing import Any, TextIO
 from rig.errors import ConfigError, RigError
 from sim.errors import SimError
 
-CHUNK_S = 0.005  # accelerated mode advances the plant in 5 ms chunks, like rig.session
+CHUNK_S = 0.005  # accelerated mode advances the plant in 5 ms chunks, like rig.session.core
 CONTROL_COMMANDS = "stack N, fault SPEC, pause, resume, status, quit"
 
 
@@ -64,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _open(bus_spec: str, realtime: bool) -> Any:
-    from rig.bus import open_bus, parse_bus_spec
+    from rig.session.bus import open_bus, parse_bus_spec
     from rig.errors import BusError
 
     if bus_spec.strip() == "sim":
@@ -112,7 +112,7 @@ def run_sim(
         raise ConfigError("command line", "--max-lag", "--realtime as well", max_lag_s)
     if max_lag_s is not None and not (math.isfinite(max_lag_s) and max_lag_s > 0.0):
         raise ConfigError("command line", "--max-lag", "a time > 0 in s", max_lag_s)
-    from rig.config import load_rig_config
+    from rig.config.rig import load_rig_config
     from sim.rig import SimulatedRig, load_faults, load_plant_config, parse_fault_spec
 
     scale = 1.0 if time_scale is None else time_scale

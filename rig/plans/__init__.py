@@ -1,6 +1,6 @@
-"""Experiment plans: generators of messages that say what to do; ``rig.runner`` does it."""
+"""Experiment plans: generators of messages that say what to do; ``rig.run.runner`` does it."""
 
-from rig.plans.config import TobPlanConfig, load_tob_plan_config
+from rig.config.plan import TobPlanConfig, load_tob_plan_config
 from rig.plans.messages import StepSpec
 from rig.plans.tob import plan_steps, tob_plan
 

@@ -1,4 +1,4 @@
-"""Plan messages: what a plan asks for. The runner (``rig.runner``) decides how.
+"""Plan messages: what a plan asks for. The runner (``rig.run.runner``) decides how.
 
 A plan is a generator of these messages; it never touches hardware (the bluesky pattern). The
 runner sends back a reply for the messages that produce one (see each class).
@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rig.plans.config import StackSpec
+from rig.config.plan import StackSpec
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ class ChangeStack(Msg):
 class CheckWob(Msg):
     """Static WOB (dynamometer Fz, motor stopped, bit on rock) against nominal.
 
-    Reply: ``rig.runner.WobCheck``.
+    Reply: ``rig.run.runner.WobCheck``.
     """
 
     stack: StackSpec
@@ -79,7 +79,7 @@ class WaitSettled(Msg):
 
 @dataclass(frozen=True)
 class Average(Msg):
-    """Average over whole bit revolutions. Reply: ``rig.runner.StepMeasurement``."""
+    """Average over whole bit revolutions. Reply: ``rig.run.runner.StepMeasurement``."""
 
     step: StepSpec
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from rig.plans.config import SettleCriteria, Tolerance
+from rig.config.plan import SettleCriteria, Tolerance
 
 TWO_PI = 2.0 * math.pi
 

@@ -12,7 +12,7 @@ import math
 from collections.abc import Collection, Generator, Iterator
 from typing import Any
 
-from rig.plans.config import TobPlanConfig
+from rig.config.plan import TobPlanConfig
 from rig.plans.messages import (
     Average,
     ChangeStack,

@@ -19,7 +19,7 @@ def main() -> int:
     if os.environ.get("NUMBA_CPU_NAME") != "generic":
         print("warm_numba: set NUMBA_CPU_NAME=generic (the guest uses it)", file=sys.stderr)
         return 2
-    from rig.config import load_rig_config
+    from rig.config.rig import load_rig_config
     from sim.rig import SimulatedRig
 
     start = time.monotonic()

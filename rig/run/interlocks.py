@@ -22,7 +22,7 @@ from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from rig.plans.config import RigLimits
+from rig.config.plan import RigLimits
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Reading session recordings (MCAP files written by :mod:`rig.recorder`).
+"""Reading session recordings (MCAP files written by :mod:`rig.recording.writer`).
 
 A recording is one MCAP file with these channels (see ``docs/ARCHITECTURE.md``):
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from rig.errors import RecordingError
-from rig.recording import DEVICE_TOPIC_PREFIX, open_recording
+from rig.recording.reader import DEVICE_TOPIC_PREFIX, open_recording
 
 #: format name -> file suffix python-can knows it by
 FRAME_FORMATS = {"candump": ".log", "blf": ".blf", "asc": ".asc"}

@@ -7,7 +7,7 @@ Ctrl-C, a recorder failure, a bug) the motor is brought to zero and disabled bef
 returns or re-raises (``_motor_to_zero``).
 
 The runner sees the rig through a ``RigHandle`` (clock, motor and sensor drivers, the
-simulated rig when there is one); ``rig.commands.run`` builds it from a ``rig.session``.
+simulated rig when there is one); ``rig.commands.run`` builds it from a ``rig.session.core``.
 """
 
 from __future__ import annotations
@@ -26,9 +26,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from rig.errors import RigError, SafetyError
-from rig.interlocks import ForceTorqueLimits, MotorFault, SpindleTravel, StaleDevices, Trip
-from rig.operator import Operator, describe_stack
-from rig.plans.config import TobPlanConfig
+from rig.run.interlocks import ForceTorqueLimits, MotorFault, SpindleTravel, StaleDevices, Trip
+from rig.run.operator import Operator, describe_stack
+from rig.config.plan import TobPlanConfig
 from rig.plans.messages import (
     Average,
     ChangeStack,
@@ -53,9 +53,9 @@ from rig.plans.steady import (
     stick_fraction,
     window_stats,
 )
-from rig.results import StepResult
+from rig.run.results import StepResult
 
-log = logging.getLogger("rig.runner")
+log = logging.getLogger("rig.run.runner")
 
 RAD_S_TO_RPM = 60.0 / TWO_PI
 #: Devices the experiment cannot run without (a stale one pauses the run).
@@ -76,7 +76,7 @@ class Clock(Protocol):
 
 
 class MotorControl(Protocol):
-    """What the runner needs of the motor (``rig.session`` adapts the motor driver)."""
+    """What the runner needs of the motor (``rig.session.core`` adapts the motor driver)."""
 
     def set_speed(self, rpm: float, accel_rpm_per_s: float) -> None: ...
 

@@ -17,7 +17,7 @@ import yaml
 
 from rig.errors import ConfigError
 
-DEFAULT_PROTOCOL = Path(__file__).resolve().parents[2] / "config" / "protocols" / "tob.yaml"
+from rig.config.paths import DEFAULT_PROTOCOL  # noqa: E402
 QUICK_PROTOCOL = DEFAULT_PROTOCOL.with_name("tob-quick.yaml")
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
@@ -431,7 +431,7 @@ def _parse_interlocks(c: _Checker, value: object) -> InterlockSpec:
 def rig_context(rig_config: object) -> tuple[WobCatalogue, RigLimits]:
     """The disk catalogue and limits from a loaded rig config.
 
-    Accepts a ``rig.config.RigConfig`` (attribute ``raw``/``data`` holding the YAML mapping, or
+    Accepts a ``rig.config.rig.RigConfig`` (attribute ``raw``/``data`` holding the YAML mapping, or
     attributes ``wob``/``limits``) or the plain mapping of rig.yaml.
     """
     data = _as_mapping(rig_config)

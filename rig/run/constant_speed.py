@@ -15,7 +15,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-REPO_CONFIG = Path(__file__).resolve().parents[2] / "config"
+from rig.config.paths import CONFIG_DIR as REPO_CONFIG  # noqa: E402
 
 
 def record_constant_speed_steps(path: str | Path, blade_spacing_deg: Sequence[float],
@@ -26,8 +26,8 @@ def record_constant_speed_steps(path: str | Path, blade_spacing_deg: Sequence[fl
     the session to ``path``. Returns the wall time (s). The motor ends at zero."""
     import yaml
 
-    from rig.recorder import Recorder
-    from rig.session import Session
+    from rig.recording.writer import Recorder
+    from rig.session.core import Session
     from sim.rig.config import load_plant_config
 
     plant = copy.deepcopy(load_plant_config())

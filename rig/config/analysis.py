@@ -13,7 +13,7 @@ from typing import Any
 
 from rig.errors import ConfigError
 
-DEFAULT_ANALYSIS_CONFIG = Path(__file__).resolve().parents[2] / "config" / "analysis.yaml"
+from rig.config.paths import DEFAULT_ANALYSIS_CONFIG  # noqa: E402
 
 
 @dataclass(frozen=True, slots=True)

@@ -7,11 +7,11 @@
 
 Bus spec ``sim``: a private virtual channel (unique name), a host bus and a sim bus (both
 ``preserve_timestamps=True``: frames carry simulated time), the simulated rig from
-``sim.rig`` and an :class:`~rig.clock.AcceleratedClock`. With ``realtime=True`` the simulated
+``sim.rig`` and an :class:`~rig.session.clock.AcceleratedClock`. With ``realtime=True`` the simulated
 rig instead paces itself to the wall clock in a thread (``SimulatedRig.run_realtime``) and
 the session runs as on any real bus. Any other spec: the bus from
-:func:`rig.bus.open_bus`, a ``can.Notifier`` owned by the session feeding the listeners, the
-motor heartbeat with ``send_periodic`` and a :class:`~rig.clock.WallClock`.
+:func:`rig.session.bus.open_bus`, a ``can.Notifier`` owned by the session feeding the listeners, the
+motor heartbeat with ``send_periodic`` and a :class:`~rig.session.clock.WallClock`.
 
 With ``control=False`` (monitor, check) the session never sends a command frame.
 Closing (idempotent, also on errors) leaves the motor at zero: the motor driver sends a last
@@ -33,12 +33,12 @@ from typing import Any
 import can
 from can.interfaces.virtual import VirtualBus
 
-from rig.bus import SIM_SPEC, open_bus
-from rig.clock import AcceleratedClock, Clock, TickHook, WallClock
-from rig.config import RigConfig, load_rig_config
+from rig.session.bus import SIM_SPEC, open_bus
+from rig.session.clock import AcceleratedClock, Clock, TickHook, WallClock
+from rig.config.rig import RigConfig, load_rig_config
 from rig.errors import BusError, RigError
 
-log = logging.getLogger("rig.session")
+log = logging.getLogger("rig.session.core")
 
 #: ``factory(bus, db, rig_config_dict, plant_config, seed, faults)`` -> a simulated rig with
 #: ``advance(dt_s)``, ``time_s``, ``set_disk_stack(n)``, ``close()`` (``sim.rig.SimulatedRig``).
@@ -53,7 +53,7 @@ class AcceleratedVirtualBus(VirtualBus):
     on), but appends to the receivers' (unbounded) queues without taking their locks or
     notifying waiters: in accelerated mode one thread sends (the motor driver's ``poll``,
     ``SimulatedRig.advance``) and then reads (the simulator with ``recv(0)``, the clock by
-    taking the host queue whole, :meth:`rig.clock.AcceleratedClock.drain`); nobody blocks
+    taking the host queue whole, :meth:`rig.session.clock.AcceleratedClock.drain`); nobody blocks
     in ``recv``. ``recv(0)`` on an empty queue returns None at once (no lock, no
     ``queue.Empty`` raised and caught): the simulator asks once per 5 ms chunk.
     """

@@ -17,8 +17,7 @@ from typing import Any
 from rig.errors import ConfigError
 
 #: The repository's config directory (``config/`` beside the packages).
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "config"
-DEFAULT_RIG_CONFIG = CONFIG_DIR / "rig.yaml"
+from rig.config.paths import CONFIG_DIR, DEFAULT_RIG_CONFIG  # noqa: E402,F401
 
 #: Devices the software knows, and the calibration keys each needs (all finite floats).
 CALIBRATION_KEYS: dict[str, tuple[str, ...]] = {

@@ -1,6 +1,6 @@
 """Opening a CAN bus from one spec string: ``virtual:NAME``, ``socketcan:vcan0``, ``INTERFACE:CHANNEL``.
 
-``sim`` (the in-process simulated rig) is not a bus of its own: :mod:`rig.session` handles it.
+``sim`` (the in-process simulated rig) is not a bus of its own: :mod:`rig.session.core` handles it.
 Buses are always opened with ``ignore_config=True`` so a stray python-can config file on a lab
 PC changes nothing. Any failure is a :class:`rig.errors.BusError` with one line naming the
 spec and the cause.
@@ -37,7 +37,7 @@ def parse_bus_spec(spec: str) -> BusSpec:
         raise BusError(f"bus spec {spec!r}: expected INTERFACE:CHANNEL, e.g. socketcan:vcan0")
     spec = spec.strip()
     if spec == SIM_SPEC:
-        raise BusError("bus spec 'sim': the simulated rig is opened by rig.session.Session")
+        raise BusError("bus spec 'sim': the simulated rig is opened by rig.session.core.Session")
     interface, sep, channel = spec.partition(":")
     if not sep or not interface or not channel:
         raise BusError(f"bus spec {spec!r}: expected INTERFACE:CHANNEL "

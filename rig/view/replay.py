@@ -4,7 +4,7 @@ To rerun: the raw frames are read in batches (``RecordingReader.frame_batches``)
 all frames of a time window at once with the analysis layer's vectorised DBC decoder
 (``rig.analysis.frames``, calibration from the rig config attached to the recording, else
 ``config/rig.yaml``), and sent with ``rr.send_columns`` to the same entities as the live view
-(:mod:`rig.liveview`); run events and step results come from ``/events`` and
+(:mod:`rig.view.liveview`); run events and step results come from ``/events`` and
 ``/results/steps``. A recording without raw frames is shown from its ``/devices/*`` channels.
 A recording without our metadata or attachments still replays (default config and DBC).
 
@@ -27,7 +27,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from rig.errors import RecordingError
-from rig.recording import (
+from rig.recording.reader import (
     DEVICE_TOPIC_PREFIX,
     EVENTS_TOPIC,
     STEPS_TOPIC,
@@ -67,7 +67,7 @@ def recording_config(rec: RecordingReader) -> tuple[Any, Any]:
     From the recording's attachments (the rig YAML and the DBC) when present, else the
     project's ``config/rig.yaml`` and the DBC it names.
     """
-    from rig.config import load_dbc, load_rig_config, parse_rig_config
+    from rig.config.rig import load_dbc, load_rig_config, parse_rig_config
 
     attachments = rec.attachments()
     yaml_name = next((n for n in attachments if n.endswith((".yaml", ".yml")) and "rig" in n), None)
@@ -129,7 +129,7 @@ def _rop_m_per_h(
 
 
 def _send_channels(view: Any, ch: Any, display_hz: float | None, report: ReplayReport) -> None:
-    from rig.liveview import ORBIT_ENTITY, ROP_ENTITY, ROP_WINDOW_S, RPM_PER_RAD_S
+    from rig.view.liveview import ORBIT_ENTITY, ROP_ENTITY, ROP_WINDOW_S, RPM_PER_RAD_S
 
     series = (
         ("speed/top", ch.top_t_s, ch.top_speed_rad_s, RPM_PER_RAD_S),
@@ -159,7 +159,7 @@ def _windows(
 ) -> Iterator[list[np.ndarray]]:
     """Frame batches grouped into windows of about WINDOW_S seconds of recording; the JSON
     messages of the topics in ``messages`` are collected on the way (one pass over the file)."""
-    from rig.recording import RAW_TOPIC
+    from rig.recording.reader import RAW_TOPIC
 
     group: list[np.ndarray] = []
     window_end: float | None = None
@@ -195,15 +195,15 @@ def replay_to_view(
     speed: float | None = None,
     display_rate_hz: float | None = 200.0,
 ) -> ReplayReport:
-    """Send a recording to a :class:`rig.liveview.LiveView` (any sink).
+    """Send a recording to a :class:`rig.view.liveview.LiveView` (any sink).
 
     ``start_s``/``end_s``: seconds from the start of the recording. ``speed``: None = as fast
     as possible (for ``--rrd``); else the recording's seconds per wall second, paced in slices
     of 0.1 s of recording.
     """
     from rig.analysis.frames import frames_to_channels
-    from rig.config import load_dbc  # noqa: F401 - imports (cantools) before the clock starts
-    from rig.liveview import ORBIT_ENTITY  # noqa: F401
+    from rig.config.rig import load_dbc  # noqa: F401 - imports (cantools) before the clock starts
+    from rig.view.liveview import ORBIT_ENTITY  # noqa: F401
 
     wall0 = time.monotonic()
     report = ReplayReport()
@@ -243,7 +243,7 @@ def _by_id(frames: np.ndarray) -> dict[int, Any]:
     """Frames grouped by id as ``rig.analysis.frames.FrameArrays`` (data frames only), in one
     stable sort (radix sort for 11-bit ids) rather than a pass per id."""
     from rig.analysis.frames import FrameArrays
-    from rig.recording import FRAME_FLAGS
+    from rig.recording.reader import FRAME_FLAGS
 
     bad = FRAME_FLAGS["is_error_frame"] | FRAME_FLAGS["is_remote_frame"]
     flagged = (frames["flags"] & bad) != 0
@@ -291,7 +291,7 @@ def _replay_device_channels(
     report: ReplayReport,
 ) -> tuple[float | None, float | None]:
     """No raw frames: show the decoded ``/devices/*`` channels (slower, JSON)."""
-    from rig.liveview import ORBIT_DEVICE, ORBIT_ENTITY, SERIES
+    from rig.view.liveview import ORBIT_DEVICE, ORBIT_ENTITY, SERIES
 
     first: float | None = None
     last: float | None = None

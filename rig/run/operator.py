@@ -11,7 +11,7 @@ import threading
 from collections.abc import Callable
 from typing import Any, TextIO
 
-from rig.plans.config import StackSpec
+from rig.config.plan import StackSpec
 
 
 def describe_stack(stack: StackSpec) -> str:

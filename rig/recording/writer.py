@@ -4,8 +4,8 @@ One :class:`Recorder` writes one MCAP file (zstd chunks). It is a ``can.Listener
 session adds it beside the drivers, so the bus thread (or the accelerated clock) hands it
 every frame. The listener only appends the frame to a deque; ONE writer thread owns the
 ``mcap`` ``Writer`` and does the work in batches: it packs up to
-:data:`rig.recording.FRAMES_PER_BATCH` frames into one ``/can/raw`` message with a
-precompiled ``struct`` (layout in :mod:`rig.recording`), and encodes decoded samples with a
+:data:`rig.recording.reader.FRAMES_PER_BATCH` frames into one ``/can/raw`` message with a
+precompiled ``struct`` (layout in :mod:`rig.recording.reader`), and encodes decoded samples with a
 precompiled format string per sample class.
 
 Nothing is lost wholesale: the writer closes its chunk and flushes the file at least every
@@ -41,7 +41,7 @@ from typing import Any, Callable, Iterable, Mapping
 import can
 
 from rig.errors import RecordingError
-from rig.recording import (
+from rig.recording.reader import (
     DEVICE_TOPIC_PREFIX,
     EVENTS_TOPIC,
     FRAME_FLAGS,
@@ -1060,7 +1060,7 @@ def record_session(
     attachments: Iterable[str | os.PathLike[str]] = (),
     **recorder_kwargs: Any,
 ) -> Recorder:
-    """A :class:`Recorder` wired to a :class:`rig.session.Session`.
+    """A :class:`Recorder` wired to a :class:`rig.session.core.Session`.
 
     Writes the ``rig``, ``session``, ``software`` (and ``protocol`` if given) metadata,
     attaches the rig config, its DBC and ``attachments`` (e.g. the protocol file), adds the

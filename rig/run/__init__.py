@@ -1,0 +1,1 @@
+"""Running experiments: the run engine, its interlocks, operators and per-step results."""
