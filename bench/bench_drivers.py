@@ -33,8 +33,8 @@ import can
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from drivers import DriverSet
-from rig.config.rig import load_rig_config
+from drivers import DriverSet  # noqa: E402
+from rig.config.rig import load_rig_config  # noqa: E402
 
 TARGET_FRAMES_PER_S = 90_000
 

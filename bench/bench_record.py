@@ -39,8 +39,8 @@ sys.path.insert(0, str(ROOT))
 
 from drivers import DriverSet  # noqa: E402
 from rig.config.rig import load_rig_config  # noqa: E402
-from rig.recording.writer import Recorder  # noqa: E402
 from rig.recording.reader import open_recording  # noqa: E402
+from rig.recording.writer import Recorder  # noqa: E402
 
 TARGET_FRAMES_PER_S = 90_000
 

@@ -67,8 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
 
-    from rig.view.liveview import LiveView
     from rig.recording.reader import open_recording
+    from rig.view.liveview import LiveView
     from rig.view.replay import replay_to_view
 
     with tempfile.TemporaryDirectory() as tmp:

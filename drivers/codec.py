@@ -174,7 +174,7 @@ class MessageCodec:
         else:
             lines.append(f"    return ({values}{',' if len(layouts) == 1 else ''})")
         namespace: dict[str, Any] = {}
-        exec(compile("\n".join(lines), f"<codec {self.name}>", "exec"), namespace)  # noqa: S102
+        exec(compile("\n".join(lines), f"<codec {self.name}>", "exec"), namespace)
         fn = namespace["decode"]
         fn.__doc__ = f"Decode {self.name} -> ({', '.join(names)}{', out_of_range' if range_flag else ''})"
         return fn  # type: ignore[no-any-return]

@@ -16,7 +16,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from typing import Sequence
+from collections.abc import Sequence
 
 # name -> (module under rig.commands, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {

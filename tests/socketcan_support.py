@@ -206,7 +206,7 @@ class Candump:
         self._proc: subprocess.Popen[bytes] | None = None
         self.frames: list[can.Message] = []
 
-    def __enter__(self) -> Candump:  # noqa: PYI034
+    def __enter__(self) -> Candump:
         candump = require_tool("candump")
         stdbuf = shutil.which("stdbuf")
         argv = [candump, "-L", "-r", str(RECEIVE_BUFFER_BYTES), self.filters]
@@ -351,7 +351,7 @@ def warm_simulated_rig() -> None:
     if _warm:
         return
     import rig.cli
-    import rig.commands.sim  # noqa: F401  (what the forked `rig sim` runs)
+    import rig.commands.sim
     from rig.config.rig import load_rig_config
     from sim.rig import SimulatedRig
 
@@ -384,13 +384,13 @@ class ForkedProcess:
                 os.dup2(out_w, 2)
                 for fd in (in_r, in_w, out_r, out_w):
                     os.close(fd)
-                sys.stdin = open(0, encoding="utf-8", closefd=False)  # noqa: SIM115
-                sys.stdout = sys.stderr = open(1, "w", buffering=1,  # noqa: SIM115
+                sys.stdin = open(0, encoding="utf-8", closefd=False)
+                sys.stdout = sys.stderr = open(1, "w", buffering=1,
                                                encoding="utf-8", closefd=False)
                 for sig in (signal.SIGINT, signal.SIGTERM):
                     signal.signal(sig, signal.SIG_DFL)
                 code = int(main(list(argv)) or 0)
-            except BaseException:  # noqa: BLE001  (report, never unwind into the parent)
+            except BaseException:
                 import traceback
 
                 traceback.print_exc()
@@ -399,8 +399,8 @@ class ForkedProcess:
         os.close(in_r)
         os.close(out_w)
         self.pid = pid
-        self.stdin = open(in_w, "w", buffering=1, encoding="utf-8")  # noqa: SIM115 (kept)
-        self.stdout = open(out_r, encoding="utf-8")  # noqa: SIM115 (kept)
+        self.stdin = open(in_w, "w", buffering=1, encoding="utf-8")
+        self.stdout = open(out_r, encoding="utf-8")
         self.returncode: int | None = None
 
     def poll(self) -> int | None:
@@ -456,7 +456,7 @@ class SimulatedRigProcess:
         self._lines: list[str] = []
         self._new_line = threading.Condition()
 
-    def __enter__(self) -> SimulatedRigProcess:  # noqa: PYI034
+    def __enter__(self) -> SimulatedRigProcess:
         start = time.monotonic()
         if FORK_SIM:
             warm_simulated_rig()
@@ -582,8 +582,8 @@ class VcanRig:
     def __init__(self, sim: SimulatedRigProcess | None, config: Any = None,
                  control: bool = True) -> None:
         from drivers import DriverSet
-        from rig.session.bus import open_bus
         from rig.config.rig import load_rig_config
+        from rig.session.bus import open_bus
         from rig.session.core import Session
 
         self.sim = sim
@@ -693,7 +693,7 @@ class VcanRig:
             self.bus.shutdown()
             self.bus = None
 
-    def __enter__(self) -> VcanRig:  # noqa: PYI034
+    def __enter__(self) -> VcanRig:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -9,6 +9,10 @@ import numpy as np
 import pytest
 import yaml
 
+from rig.analysis.dynamics import stick_slip_severity, whirl_indicators
+from rig.analysis.frames import FrameArrays, decode_signals, device_times
+from rig.analysis.spectra import line_prominence, regenerative_check, welch_spectrum
+from rig.analysis.tob_models import TOB_MODELS, fit_tob_model
 from rig.config.analysis import (
     DEFAULT_ANALYSIS_CONFIG,
     ParameterSpec,
@@ -17,10 +21,6 @@ from rig.config.analysis import (
     load_analysis_config,
     parse_analysis_config,
 )
-from rig.analysis.dynamics import stick_slip_severity, whirl_indicators
-from rig.analysis.frames import FrameArrays, decode_signals, device_times
-from rig.analysis.spectra import line_prominence, regenerative_check, welch_spectrum
-from rig.analysis.tob_models import TOB_MODELS, fit_tob_model
 from rig.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -93,7 +93,8 @@ def write_synthetic_recording(path: Path) -> list[dict[str, Any]]:
     t_enc = np.arange(int(total * 500)) / 500.0
     t_lv = np.arange(int(total * 100)) / 100.0
     ends = np.array([st["window"][1] for st in steps])
-    which = lambda t: np.minimum(np.searchsorted(ends, t, side="right"), len(steps) - 1)
+    def which(t):
+        return np.minimum(np.searchsorted(ends, t, side="right"), len(steps) - 1)
     w_of = np.array([s["w"] for s in steps])
     wob_of = np.array([s["wob_N"] for s in steps])
     tob_of = np.array([s["tob"] for s in steps])

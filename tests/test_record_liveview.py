@@ -16,8 +16,8 @@ import can
 import pytest
 
 from rig.cli import main
-from rig.view.liveview import LiveView
 from rig.recording.reader import open_recording
+from rig.view.liveview import LiveView
 from tests.record_helpers import require_simulated_rig
 
 ROOT = Path(__file__).resolve().parents[1]

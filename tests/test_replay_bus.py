@@ -166,7 +166,12 @@ def test_replay_of_a_recording_without_our_metadata(
     """Only /can/raw, no metadata, no attachments: info and replay still work."""
     from mcap.writer import Writer
 
-    from rig.recording.reader import RAW_MESSAGE_ENCODING, RAW_SCHEMA, RAW_SCHEMA_ENCODING, RAW_SCHEMA_NAME
+    from rig.recording.reader import (
+        RAW_MESSAGE_ENCODING,
+        RAW_SCHEMA,
+        RAW_SCHEMA_ENCODING,
+        RAW_SCHEMA_NAME,
+    )
 
     bare = tmp_path / "bare.mcap"
     with open_recording(recorded.path) as rec, open(bare, "wb") as f:

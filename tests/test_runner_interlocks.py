@@ -14,9 +14,9 @@ from typing import Any
 
 import pytest
 
+from rig.config.plan import RigLimits, StackSpec
 from rig.run.interlocks import ForceTorqueLimits, MotorFault, SpindleTravel, StaleDevices
 from rig.run.operator import AutomaticOperator, KeyboardControl, TerminalOperator, describe_stack
-from rig.config.plan import RigLimits, StackSpec
 
 LIMITS = RigLimits()
 STACK = StackSpec(index=3, n_disks=3, wob_nominal_N=1352.5)

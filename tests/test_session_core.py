@@ -10,8 +10,8 @@ import can
 import can.interfaces.virtual as can_virtual
 import pytest
 
-from rig.session.clock import AcceleratedClock
 from rig.errors import BusError, RigError
+from rig.session.clock import AcceleratedClock
 from rig.session.core import Session
 from tests.conftest import FakeRig
 from tests.test_drivers_suite import _simulated_rig_available

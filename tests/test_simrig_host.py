@@ -63,7 +63,7 @@ class SimRigHost:
         self.sim_bus.shutdown()
         self.bus.shutdown()
 
-    def __enter__(self) -> SimRigHost:  # noqa: PYI034
+    def __enter__(self) -> SimRigHost:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 import yaml
 
-from rig.errors import ConfigError
 from rig.config.plan import (
     DEFAULT_PROTOCOL,
     QUICK_PROTOCOL,
@@ -18,6 +17,7 @@ from rig.config.plan import (
     parse_tob_plan_config,
     rig_context,
 )
+from rig.errors import ConfigError
 from rig.plans.messages import (
     Average,
     ChangeStack,

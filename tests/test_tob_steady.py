@@ -112,7 +112,7 @@ def test_stick_fraction() -> None:
 
 
 def _result(stack: int, speed: float, tob: float, **kw) -> StepResult:
-    base: dict = dict(  # noqa: C408 - keyword form reads like the dataclass
+    base: dict = dict(
         session="s1", stack_index=stack, n_disks=stack, wob_nominal_N=850.0 + 167.5 * stack,
         wob_mean_N=850.0 + 167.5 * stack, wob_std_N=5.0, speed_cmd_rpm=speed,
         top_speed_mean_rpm=speed, bottom_speed_mean_rpm=speed, tob_mean_Nm=tob, tob_std_Nm=1.0,

@@ -110,10 +110,10 @@ def decay_part(bits: Sequence[Bit], work: Path, rpm: float, n_disks: int, durati
                revs_per_window: float) -> dict[str, list[tuple[float, float | None]]]:
     """One long step from rest: the index in consecutive windows of ``revs_per_window``
     revolutions, against the revolutions since the speed command (does the line decay?)."""
-    from rig.config.analysis import load_analysis_config
     from rig.analysis.report import load_channels
-    from rig.run.constant_speed import record_constant_speed_steps
     from rig.analysis.steps import StepWindow, analyze_step
+    from rig.config.analysis import load_analysis_config
+    from rig.run.constant_speed import record_constant_speed_steps
 
     config = load_analysis_config()
     out = {}
@@ -152,8 +152,8 @@ def model_chart(bit: Bit, settings: StudySettings) -> Any:
 def model_time_runs(bit: Bit, settings: StudySettings, seed: int = 0) -> list[dict[str, Any]]:
     """Noise-driven simulations at the seed's points: index of the 5 f_rot line in the depth
     of cut (the cutting WOB and TOB are proportional to it) and in the bit speed."""
-    from rig.config.analysis import RegenerativeSettings, SpectralSettings
     from rig.analysis.spectra import regenerative_check, welch_spectrum
+    from rig.config.analysis import RegenerativeSettings, SpectralSettings
     from sim.model.params import load_model
     from sim.model.simulate import DrillStringSimulator
     from sim.model.stability import rightmost_roots
@@ -527,8 +527,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="short smoke-test settings")
     args = parser.parse_args(argv)
 
-    from rig.config.analysis import load_analysis_config
     from rig.commands.stability import plot_chart
+    from rig.config.analysis import load_analysis_config
     from sim.rig.config import load_plant_config
 
     start = time.perf_counter()

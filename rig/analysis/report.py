@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 
-from rig.config.analysis import AnalysisConfig, load_analysis_config
 from rig.analysis.frames import ANALYSED_MESSAGES, Channels, FrameCollector, frames_to_channels
 from rig.analysis.steps import (
     StepAnalysis,
@@ -29,9 +28,10 @@ from rig.analysis.steps import (
     windows_from_results,
 )
 from rig.analysis.tob_models import TobFit, fit_tob_model
+from rig.config.analysis import AnalysisConfig, load_analysis_config
+from rig.config.paths import CONFIG_DIR as REPO_CONFIG
 from rig.errors import ConfigError, RecordingError
 
-from rig.config.paths import CONFIG_DIR as REPO_CONFIG  # noqa: E402
 DEFAULT_N_BLADES = 5          # the rig's drag bit (seed, Section 3.2 and Fig. 6)
 
 #: progress callback: (phase, done, total)

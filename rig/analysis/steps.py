@@ -18,10 +18,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rig.config.analysis import AnalysisConfig
 from rig.analysis.dynamics import stick_slip_severity, whirl_indicators
 from rig.analysis.frames import Channels, window
 from rig.analysis.spectra import Spectrum, regenerative_check, revolution_spectrum, welch_spectrum
+from rig.config.analysis import AnalysisConfig
 
 Array = NDArray[np.float64]
 RAD_S_PER_RPM = 2 * np.pi / 60.0

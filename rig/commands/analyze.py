@@ -27,8 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from rig.config.analysis import load_analysis_config
     from rig.analysis.report import analyze_recording, summary_lines
+    from rig.config.analysis import load_analysis_config
     from rig.errors import ConfigError
 
     config = load_analysis_config(args.config)

@@ -216,16 +216,16 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     """Validate, open the rig, record, run the TOB plan, write the results. Motor ends at 0."""
     import yaml
 
-    from rig.config.rig import load_rig_config
-    from rig.errors import ConfigError
-    from rig.run.operator import KeyboardControl
     from rig.config.plan import (
         DEFAULT_PROTOCOL,
         load_tob_plan_config,
         parse_tob_plan_config,
         rig_context,
     )
+    from rig.config.rig import load_rig_config
+    from rig.errors import ConfigError
     from rig.plans.tob import plan_steps, tob_plan
+    from rig.run.operator import KeyboardControl
     from rig.run.results import plot_tob_curves, write_results_csv, write_results_json
     from rig.run.runner import TobRunner
 
@@ -385,7 +385,7 @@ class _RunStack:
             item = self._items.pop()
             try:
                 item.close()
-            except Exception as err:  # noqa: BLE001 - keep closing the rest
+            except Exception as err:
                 logging.getLogger("rig.run").error("closing %r failed: %s", item, err)
                 errors.append(err)
         if errors:
@@ -500,7 +500,7 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
             return None, None
         for device, driver in session.drivers.drivers.items():
             driver.subscribe(view.sample_callback(device))
-    except Exception as err:  # noqa: BLE001 - never fatal here
+    except Exception as err:
         logging.getLogger("rig.run").warning("live view failed to start: %s", err)
         return None, None
     return view, rrd

@@ -64,8 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _open(bus_spec: str, realtime: bool) -> Any:
-    from rig.session.bus import open_bus, parse_bus_spec
     from rig.errors import BusError
+    from rig.session.bus import open_bus, parse_bus_spec
 
     if bus_spec.strip() == "sim":
         raise BusError("rig sim --bus 'sim': give a bus other nodes can join, "

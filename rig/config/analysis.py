@@ -11,9 +11,8 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
+from rig.config.paths import DEFAULT_ANALYSIS_CONFIG
 from rig.errors import ConfigError
-
-from rig.config.paths import DEFAULT_ANALYSIS_CONFIG  # noqa: E402
 
 
 @dataclass(frozen=True, slots=True)

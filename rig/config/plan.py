@@ -15,9 +15,9 @@ from typing import Any
 
 import yaml
 
+from rig.config.paths import DEFAULT_PROTOCOL
 from rig.errors import ConfigError
 
-from rig.config.paths import DEFAULT_PROTOCOL  # noqa: E402
 QUICK_PROTOCOL = DEFAULT_PROTOCOL.with_name("tob-quick.yaml")
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 

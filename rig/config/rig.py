@@ -14,10 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rig.errors import ConfigError
-
 #: The repository's config directory (``config/`` beside the packages).
-from rig.config.paths import CONFIG_DIR, DEFAULT_RIG_CONFIG  # noqa: E402,F401
+from rig.config.paths import CONFIG_DIR, DEFAULT_RIG_CONFIG  # noqa: F401
+from rig.errors import ConfigError
 
 #: Devices the software knows, and the calibration keys each needs (all finite floats).
 CALIBRATION_KEYS: dict[str, tuple[str, ...]] = {
@@ -253,7 +252,7 @@ def _load_calibration(
         path = f"calibration.{device}"
         inner = v.mapping(v.get(node, device, path), path)
         values: dict[str, float] = {}
-        for key, value in inner.items():
+        for key, _value in inner.items():
             values[key] = v.number(inner, key, f"{path}.{key}", nonzero=key in _NONZERO_KEYS)
         for key in keys:
             if key not in values:

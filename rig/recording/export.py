@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import csv
 import os
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 from rig.errors import RecordingError
 from rig.recording.reader import DEVICE_TOPIC_PREFIX, open_recording

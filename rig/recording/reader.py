@@ -27,9 +27,10 @@ import io
 import json
 import os
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any, Iterable, Iterator
+from typing import IO, TYPE_CHECKING, Any
 
 from rig.errors import RecordingError
 
@@ -742,7 +743,7 @@ def recover_recording(
                     report["stopped"] = "the file was complete"
                     offset = end
                     break
-            except Exception as err:  # noqa: BLE001 - any damage ends the recovery here
+            except Exception as err:
                 report["stopped"] = (
                     f"{name} record at byte {offset} is damaged ({err or type(err).__name__})"
                 )

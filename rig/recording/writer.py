@@ -35,8 +35,9 @@ import subprocess
 import threading
 import time
 import weakref
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any
 
 import can
 
@@ -248,7 +249,8 @@ class SampleEncoder:
             return None  # type: ignore[return-value]
         row_getter = operator.attrgetter(*(names[i] for i in keep))
         if len(keep) == 1:
-            row_getter = (lambda obj, g=row_getter: (g(obj),))  # type: ignore[misc]
+            def row_getter(obj, g=row_getter):
+                return ((g(obj),))  # type: ignore[misc]
 
         def fmt(literal: str | None) -> str:
             parts = [
@@ -267,7 +269,8 @@ class SampleEncoder:
         if floats:
             picker = operator.itemgetter(*floats)
             if len(floats) == 1:
-                picker = (lambda v, p=picker: (p(v),))  # type: ignore[misc]
+                def picker(v, p=picker):
+                    return ((p(v),))  # type: ignore[misc]
         time_index = None
         if self._time_index is not None:
             time_index = keep.index(self._time_index)
@@ -629,7 +632,7 @@ def _close_open_recorders() -> None:  # pragma: no cover - exercised at interpre
     for recorder in list(_open_recorders):
         try:
             recorder.close()
-        except Exception:  # noqa: BLE001 - exit path: report, never raise
+        except Exception:
             log.exception("closing recording %s at exit failed", recorder.path)
 
 
@@ -891,7 +894,7 @@ class Recorder(can.Listener):
                     self._drain()
                     self._finish()
                     return
-        except BaseException as err:  # noqa: BLE001 - reported through failed/flush/close
+        except BaseException as err:
             self._failure = err
             log.error("recorder %s: writer thread stopped: %s", self.path, err)
             try:

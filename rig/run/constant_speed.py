@@ -15,7 +15,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from rig.config.paths import CONFIG_DIR as REPO_CONFIG  # noqa: E402
+from rig.config.paths import CONFIG_DIR as REPO_CONFIG
 
 
 def record_constant_speed_steps(path: str | Path, blade_spacing_deg: Sequence[float],

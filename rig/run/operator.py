@@ -128,7 +128,7 @@ class KeyboardControl:
             fd = self.stream.fileno()
             self._saved = termios.tcgetattr(fd)
             tty.setcbreak(fd)
-        except Exception:  # noqa: BLE001 - no termios (not a real terminal): keys are off
+        except Exception:
             self.active = False
             return self
         self._thread = threading.Thread(target=self._read_keys, name="keyboard", daemon=True)

@@ -25,10 +25,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from rig.errors import RigError, SafetyError
-from rig.run.interlocks import ForceTorqueLimits, MotorFault, SpindleTravel, StaleDevices, Trip
-from rig.run.operator import Operator, describe_stack
 from rig.config.plan import TobPlanConfig
+from rig.errors import RigError, SafetyError
 from rig.plans.messages import (
     Average,
     ChangeStack,
@@ -53,6 +51,8 @@ from rig.plans.steady import (
     stick_fraction,
     window_stats,
 )
+from rig.run.interlocks import ForceTorqueLimits, MotorFault, SpindleTravel, StaleDevices, Trip
+from rig.run.operator import Operator, describe_stack
 from rig.run.results import StepResult
 
 log = logging.getLogger("rig.run.runner")
@@ -460,7 +460,7 @@ class TobRunner:
         for unsubscribe in self._unsubscribe:
             try:
                 unsubscribe()
-            except Exception:  # noqa: BLE001, S110 - best effort on the way out
+            except Exception:
                 pass
         self._unsubscribe.clear()
 
@@ -477,7 +477,7 @@ class TobRunner:
         self._trip_stop_t_s = self.clock.now()
         try:
             self.motor.quick_stop()
-        except Exception as err:  # noqa: BLE001 - the main loop will abort
+        except Exception as err:
             log.error("quick stop failed: %s", err)
 
     def _poll_interlocks(self) -> None:
@@ -507,7 +507,7 @@ class TobRunner:
             driver = self.rig.drivers[name]
             try:
                 out[name] = bool(driver.is_stale(now))
-            except Exception:  # noqa: BLE001 - never fatal here
+            except Exception:
                 out[name] = True
         return out
 
@@ -604,7 +604,7 @@ class TobRunner:
         try:
             try:
                 self.motor.set_speed(0.0, self.cfg.limits.acceleration_rpm_per_s)
-            except Exception as err:  # noqa: BLE001 - never fatal here
+            except Exception as err:
                 log.error("could not command zero speed: %s", err)
             timeout = self.cfg.interlocks.stop_timeout_s
             try:
@@ -617,14 +617,14 @@ class TobRunner:
                     stopped = self._wait_stopped(timeout)
                 except KeyboardInterrupt:
                     stopped = False
-        except Exception as err:  # noqa: BLE001 - never fatal here
+        except Exception as err:
             log.error("bringing the motor to zero failed: %s", err)
         finally:
             try:
                 self.motor.set_speed(0.0, self.cfg.limits.acceleration_rpm_per_s)
                 self.motor.disable()
                 self.clock.sleep(0.05)  # the disabled command goes out (and is recorded)
-            except BaseException as err:  # noqa: BLE001 - the way out must finish
+            except BaseException as err:
                 log.error("could not disable the motor: %s", err)
         return stopped
 
@@ -687,7 +687,7 @@ class TobRunner:
                     tripped=summary.tripped,
                 )
                 self._flush()
-            except Exception as err:  # noqa: BLE001 - never fatal here
+            except Exception as err:
                 log.error("finishing the run record failed: %s", err)
         return summary
 
@@ -741,7 +741,7 @@ class TobRunner:
             except _StepTripped as tripped:
                 self._record_trip(tripped.trip, self.clock.now())
                 self._pending_trip = None
-                raise AbortRun(f"interlock between steps: {tripped.trip.message}", tripped.trip)
+                raise AbortRun(f"interlock between steps: {tripped.trip.message}", tripped.trip) from None
         raise AbortRun("paused too often between steps")
 
     # ------------------------------------------------------------------ steps
@@ -754,7 +754,7 @@ class TobRunner:
             except _StepRestart:
                 restarts += 1
                 if restarts > 5:
-                    raise AbortRun(f"step {step.step_id} restarted {restarts} times")
+                    raise AbortRun(f"step {step.step_id} restarted {restarts} times") from None
             except _StepTripped as tripped:
                 result = self._handle_trip(step, tripped.trip)
                 break

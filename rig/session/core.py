@@ -33,10 +33,10 @@ from typing import Any
 import can
 from can.interfaces.virtual import VirtualBus
 
-from rig.session.bus import SIM_SPEC, open_bus
-from rig.session.clock import AcceleratedClock, Clock, TickHook, WallClock
 from rig.config.rig import RigConfig, load_rig_config
 from rig.errors import BusError, RigError
+from rig.session.bus import SIM_SPEC, open_bus
+from rig.session.clock import AcceleratedClock, Clock, TickHook, WallClock
 
 log = logging.getLogger("rig.session.core")
 

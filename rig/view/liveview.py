@@ -44,8 +44,9 @@ import time
 import uuid
 import warnings
 from collections import deque
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -209,7 +210,7 @@ class LiveView:
             ) else None
             self._open_sink(sink, rrd_path, grpc_port, web_port)
             self._log_static()
-        except Exception as err:  # noqa: BLE001 - a view failure never stops a run
+        except Exception as err:
             self._fail(err)
 
     # -- setup -------------------------------------------------------------------------------
@@ -336,7 +337,7 @@ class LiveView:
             self._last_t = t
             if time.monotonic() - self._last_send >= self._send_interval_s:
                 self.send()
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self._fail(err)
 
     def sample_callback(self, device: str) -> Any:
@@ -385,7 +386,7 @@ class LiveView:
             if self._orbit.times:
                 self.orbit(self._orbit.times, self._orbit.values, self._orbit_y)
                 self._orbit.times, self._orbit.values, self._orbit_y = [], [], []
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self._fail(err)
 
     flush = send  # the runner's sink API: flush() at step boundaries
@@ -408,7 +409,7 @@ class LiveView:
                 columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
                 recording=self._rec,
             )
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self._fail(err)
 
     def orbit(
@@ -433,7 +434,7 @@ class LiveView:
                 ),
                 recording=self._rec,
             )
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self._fail(err)
 
     # -- run events and step results --------------------------------------------------------
@@ -449,7 +450,7 @@ class LiveView:
             self._rec.log(EVENTS_ENTITY, rr.TextLog(f"{kind} {details}".strip(), level=level))
             if kind in ("step_done", "run_ended", "interlock_tripped"):
                 self.send()
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self._fail(err)
 
     def step_result(self, result: Mapping[str, Any]) -> None:
@@ -474,7 +475,7 @@ class LiveView:
                 points.sort()
                 self._log_curve(stack, points, wob)
             self.send()
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self._fail(err)
 
     def _log_curve(self, stack: Any, points: list[tuple[float, float]], wob: Any) -> None:
@@ -502,7 +503,7 @@ class LiveView:
                 self.send()
                 self._rec.flush()
                 self._rec.disconnect()
-        except Exception as err:  # noqa: BLE001
+        except Exception as err:
             self._fail(err)
         finally:
             self.enabled = False

@@ -20,9 +20,10 @@ import math
 import os
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
@@ -90,7 +91,7 @@ def recording_config(rec: RecordingReader) -> tuple[Any, Any]:
                     raw = dict(raw)
                     raw["dbc"] = str(dbc_path)
                     raw = parse_rig_config(raw, f"{rec.path}:{yaml_name}", check_dbc=False).raw
-            except Exception as err:  # noqa: BLE001 - fall back to the project's config
+            except Exception as err:
                 log.warning(
                     "%s: attached %s unusable (%s); using config/rig.yaml", rec.path, yaml_name, err
                 )

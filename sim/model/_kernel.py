@@ -21,13 +21,40 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the callers
-    D_CONTACT, D_DEPTH, D_TOB, D_WOB, NDIAG, NPAR, NSTATS, O_BLADES, O_PAR, O_STATS, O_WORK, O_Y,
-    P_BETA, P_H, P_INV_H, P_KAPPA, P_LOAD, P_PSI, P_TF, P_TOP_SPEED, P_TOP_V, P_WF, P_ZETA,
-    S_BOUNCE, S_FIRST_MAX, S_FIRST_MIN, S_LAST_MAX, S_LAST_MIN, S_STICK, WORK, packed_size,
+    D_CONTACT,
+    D_DEPTH,
+    D_TOB,
+    D_WOB,
+    NDIAG,
+    NPAR,
+    NSTATS,
+    O_BLADES,
+    O_PAR,
+    O_STATS,
+    O_WORK,
+    O_Y,
+    P_BETA,
+    P_H,
+    P_INV_H,
+    P_KAPPA,
+    P_LOAD,
+    P_PSI,
+    P_TF,
+    P_TOP_SPEED,
+    P_TOP_V,
+    P_WF,
+    P_ZETA,
+    S_BOUNCE,
+    S_FIRST_MAX,
+    S_FIRST_MIN,
+    S_LAST_MAX,
+    S_LAST_MIN,
+    S_STICK,
+    WORK,
+    packed_size,
 )
 
 

@@ -123,6 +123,6 @@ def build() -> ModuleType | None:
         for stale in target.parent.glob("_drill_kernel_*"):  # builds of older sources
             if stale.name != target.name and stale.is_file():
                 stale.unlink(missing_ok=True)
-    except Exception:  # noqa: BLE001 - no compiler, read-only tree...: the jit path works
+    except Exception:
         return None
     return load()

@@ -187,7 +187,7 @@ class PhysicalParams:
     I_dp: float  # kg m^2
     lumped_fraction: float  # fraction of the pipe lumped with the BHA
     a: float  # bit radius, m
-    l: float  # total wear-flat length, m
+    l: float  # total wear-flat length, m  # noqa: E741 (the paper's symbol)
     eps: float  # rock intrinsic specific energy, Pa
     sigma: float  # wear-flat contact pressure, Pa
     mu: float  # friction coefficient
@@ -205,7 +205,7 @@ class PhysicalParams:
         return self.M_bha + self.lumped_fraction * self.M_dp
 
     @property
-    def I(self) -> float:
+    def I(self) -> float:  # noqa: E743 (the paper's symbol)
         """Lumped polar moment of inertia, kg m^2."""
         return self.I_bha + self.lumped_fraction * self.I_dp
 

@@ -473,7 +473,7 @@ class SimulatedRig:
         self._closed = True
         self._late.clear()
 
-    def __enter__(self) -> SimulatedRig:  # noqa: PYI034
+    def __enter__(self) -> SimulatedRig:
         return self
 
     def __exit__(self, *exc: object) -> None:
