@@ -31,6 +31,7 @@ from rig.analysis.tob_models import TobFit, fit_tob_model
 from rig.config.analysis import AnalysisConfig, load_analysis_config
 from rig.config.paths import CONFIG_DIR as REPO_CONFIG
 from rig.errors import ConfigError, RecordingError
+from rig.values import json_safe
 
 DEFAULT_N_BLADES = 5          # the rig's drag bit (seed, Section 3.2 and Fig. 6)
 
@@ -278,21 +279,6 @@ class AnalysisReport:
                 "sources": self.sources}
 
 
-def _clean(value: Any) -> Any:
-    """JSON-safe copy: NaN/inf to None, numpy scalars to Python."""
-    if isinstance(value, Mapping):
-        return {str(k): _clean(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_clean(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
-
-
 def analyze_recording(path: str | Path, out_dir: str | Path | None = None,
                       config: AnalysisConfig | None = None, n_blades: int | None = None,
                       figures: bool = True, progress: Progress | None = None) -> AnalysisReport:
@@ -319,7 +305,7 @@ def analyze_recording(path: str | Path, out_dir: str | Path | None = None,
         analyses.append(analyze_step(win, channels, bit.n_blades, config))
         if progress is not None:
             progress("analysing steps", i + 1, len(windows))
-    steps = [_clean(a.stats) for a in analyses]
+    steps = [json_safe(a.stats) for a in analyses]
     fits_json, fits = fit_groups(steps, config)
     indices = [s["regenerative_index_dB"] for s in steps if s["regenerative_index_dB"] is not None]
     regenerative = {
@@ -340,7 +326,7 @@ def analyze_recording(path: str | Path, out_dir: str | Path | None = None,
     sources = {"calibration": cal_source, "windows": windows[0].source,
                "frames_decoded": channels.frames_used, "analysis_config": config.source,
                "tob_model": config.tob_fit.model}
-    return AnalysisReport(str(path), steps, _clean(fits_json), _clean(regenerative),
+    return AnalysisReport(str(path), steps, json_safe(fits_json), json_safe(regenerative),
                           figure_paths, sources, analyses)
 
 

@@ -22,6 +22,7 @@ from rig.analysis.dynamics import stick_slip_severity, whirl_indicators
 from rig.analysis.frames import Channels, window
 from rig.analysis.spectra import Spectrum, regenerative_check, revolution_spectrum, welch_spectrum
 from rig.config.analysis import AnalysisConfig
+from rig.values import finite_or_none, rop_m_per_h
 
 Array = NDArray[np.float64]
 RAD_S_PER_RPM = 2 * np.pi / 60.0
@@ -61,9 +62,9 @@ class StepAnalysis:
 
 
 def _num(value: Any) -> float | None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
         return None
-    return float(value) if np.isfinite(value) else None
+    return finite_or_none(value)
 
 
 def windows_from_results(results: Iterable[Mapping[str, Any]]) -> list[StepWindow]:
@@ -155,9 +156,7 @@ def analyze_step(win: StepWindow, ch: Channels, n_blades: int,
     bot_mean = float(np.mean(w_bot)) if w_bot.size else None
     top_mean = float(np.mean(w_top)) if w_top.size else None
     revolutions = float((a_bot[-1] - a_bot[0]) / (2 * np.pi)) if a_bot.size > 1 else None
-    rop = None
-    if t_lv.size > 2 and t_lv[-1] > t_lv[0]:
-        rop = float(np.polyfit(t_lv - t_lv[0], pos, 1)[0] * 3600.0)
+    rop = finite_or_none(rop_m_per_h(t_lv, pos))
     f_rot = (bot_mean if bot_mean is not None else 0.0) / (2 * np.pi)
     fs_dyn = _rate(t_dyn)
     fz_spec = welch_spectrum(fz, fs_dyn, f_rot, config.spectra) if fz.size else \

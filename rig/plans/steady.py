@@ -13,21 +13,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from rig.config.plan import SettleCriteria, Tolerance
+from rig.values import fitted_slope
 
 TWO_PI = 2.0 * math.pi
-
-
-def fitted_slope(t: ArrayLike, y: ArrayLike) -> float:
-    """Least-squares slope dy/dt (0 for fewer than two samples or no time spread)."""
-    ta = np.asarray(t, dtype=float)
-    ya = np.asarray(y, dtype=float)
-    if ta.size < 2:
-        return 0.0
-    tc = ta - ta.mean()
-    denom = float(np.dot(tc, tc))
-    if denom <= 0.0:
-        return 0.0
-    return float(np.dot(tc, ya - ya.mean()) / denom)
 
 
 @dataclass(frozen=True)

@@ -43,12 +43,13 @@ import sys
 import time
 import uuid
 import warnings
-from collections import deque
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from rig.values import ROP_INTERVAL_S, ROP_WINDOW_S, TrailingRop
 
 log = logging.getLogger(__name__)
 
@@ -69,7 +70,6 @@ SERIES: dict[str, tuple[tuple[str, str, float], ...]] = {
 ORBIT_DEVICE = "eddy_probes"
 ORBIT_ENTITY = "orbit/bha"
 ROP_ENTITY = "spindle/rop"
-ROP_WINDOW_S = 1.0
 EVENTS_ENTITY = "events"
 CURVES_ORIGIN = "tob_vs_speed"
 
@@ -192,8 +192,7 @@ class LiveView:
         self._series: dict[str, _Series] = {}
         self._orbit = _Series(self._min_dt, max_buffered)
         self._orbit_y: list[float] = []
-        self._rop_history: deque[tuple[float, float]] = deque()
-        self._rop_next_t = -math.inf
+        self._rop_estimator = TrailingRop(ROP_WINDOW_S, self.rop_interval_s)
         self._curves: dict[Any, list[tuple[float, float]]] = {}
         self._last_send = time.monotonic()
         self._last_t = 0.0
@@ -357,21 +356,17 @@ class LiveView:
             del series.times[:drop], series.values[:drop]
 
     def _rop(self, t: float, position_m: float) -> None:
-        hist = self._rop_history
-        hist.append((t, position_m))
-        while hist and hist[0][0] < t - ROP_WINDOW_S:
-            hist.popleft()
-        if (
-            t >= self._rop_next_t
-            and len(hist) > 1
-            and hist[-1][0] - hist[0][0] > 0.5 * ROP_WINDOW_S
-        ):
-            self._rop_next_t = t + max(self._min_dt, 0.05)
-            (t0, p0), (t1, p1) = hist[0], hist[-1]
+        value = self._rop_estimator.add(t, position_m)
+        if value is not None:
             series = self._series.get(ROP_ENTITY)
             if series is None:
                 series = self._series[ROP_ENTITY] = _Series(0.0, self._max_buffered)
-            self._append(series, t, (p1 - p0) / (t1 - t0) * 3600.0)
+            self._append(series, t, value)
+
+    @property
+    def rop_interval_s(self) -> float:
+        """How often the ROP curve gets a point (the replay uses the same)."""
+        return max(self._min_dt, ROP_INTERVAL_S)
 
     def send(self) -> None:
         """Send what is buffered (called by :meth:`sample` a few times a second)."""

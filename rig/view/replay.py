@@ -116,21 +116,9 @@ def _rate(t: np.ndarray) -> float:
     return 1.0 / float(np.median(np.diff(t))) if t.size > 2 else math.inf
 
 
-def _rop_m_per_h(
-    t: np.ndarray, position_m: np.ndarray, window_s: float
-) -> tuple[np.ndarray, np.ndarray]:
-    if t.size < 3:
-        return t[:0], t[:0]
-    n = max(1, int(round(window_s * _rate(t))))
-    if t.size <= n:
-        return t[:0], t[:0]
-    dt = t[n:] - t[:-n]
-    ok = dt > 0
-    return t[n:][ok], ((position_m[n:] - position_m[:-n])[ok] / dt[ok]) * 3600.0
-
-
 def _send_channels(view: Any, ch: Any, display_hz: float | None, report: ReplayReport) -> None:
-    from rig.view.liveview import ORBIT_ENTITY, ROP_ENTITY, ROP_WINDOW_S, RPM_PER_RAD_S
+    from rig.values import ROP_INTERVAL_S, ROP_WINDOW_S, trailing_rop_m_per_h
+    from rig.view.liveview import ORBIT_ENTITY, ROP_ENTITY, RPM_PER_RAD_S
 
     series = (
         ("speed/top", ch.top_t_s, ch.top_speed_rad_s, RPM_PER_RAD_S),
@@ -145,7 +133,8 @@ def _send_channels(view: Any, ch: Any, display_hz: float | None, report: ReplayR
             sel = _decimate(t.size, _rate(t), display_hz)
             view.columns(entity, t[sel], values[sel] * scale)
             report.points[entity] = report.points.get(entity, 0) + len(t[sel])
-    t_rop, rop = _rop_m_per_h(ch.lvdt_t_s, ch.lvdt_position_m, ROP_WINDOW_S)
+    interval = float(getattr(view, "rop_interval_s", ROP_INTERVAL_S))
+    t_rop, rop = trailing_rop_m_per_h(ch.lvdt_t_s, ch.lvdt_position_m, ROP_WINDOW_S, interval)
     if t_rop.size:
         view.columns(ROP_ENTITY, t_rop, rop)
         report.points[ROP_ENTITY] = report.points.get(ROP_ENTITY, 0) + t_rop.size
