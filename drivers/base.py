@@ -134,8 +134,8 @@ class Route:
     def __init__(
         self,
         codec: MessageCodec,
-        decode: Callable[[bytes], tuple],
-        hook: Callable[[Route, tuple, can.Message], None],
+        decode: Callable[[bytes | bytearray], tuple[Any, ...]],
+        hook: Callable[[Route, tuple[Any, ...], can.Message], None],
         clock: SampleClock | None,
         kind: str,
     ) -> None:
@@ -226,7 +226,7 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self,
         message: str,
         suffixes: Sequence[str],
-        hook: Callable[[Route, tuple, can.Message], None],
+        hook: Callable[[Route, tuple[Any, ...], can.Message], None],
         *,
         kind: str = "data",
         range_flag: bool = True,
@@ -244,7 +244,7 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self._routes[codec.frame_id] = route
         return route
 
-    def _decode_heartbeat(self, route: Route, values: tuple, msg: can.Message) -> None:
+    def _decode_heartbeat(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         self.health.heartbeats += 1
         self.node_state = values[0]
         self.last_heartbeat_rx_s = msg.timestamp

@@ -115,7 +115,7 @@ class MessageCodec:
         self.signals: dict[str, SignalLayout] = {
             s.name: _layout(s, message.length) for s in message.signals
         }
-        self._decoders: dict[tuple[tuple[str, ...], bool], Callable[[bytes], tuple]] = {}
+        self._decoders: dict[tuple[tuple[str, ...], bool], Callable[[bytes | bytearray], tuple[Any, ...]]] = {}
         self._all = tuple(self.signals)
 
     def __repr__(self) -> str:
@@ -129,7 +129,7 @@ class MessageCodec:
 
     def decoder(
         self, names: Sequence[str] | None = None, *, range_flag: bool = True
-    ) -> Callable[[bytes], tuple]:
+    ) -> Callable[[bytes | bytearray], tuple[Any, ...]]:
         """A function ``payload -> (value_1, ..., value_n[, out_of_range])``.
 
         ``names`` chooses the signals and their order (default: all, in DBC order). Integral
@@ -142,7 +142,7 @@ class MessageCodec:
             cached = self._decoders[key] = self._compile_decoder(*key)
         return cached
 
-    def _compile_decoder(self, names: tuple[str, ...], range_flag: bool) -> Callable[[bytes], tuple]:
+    def _compile_decoder(self, names: tuple[str, ...], range_flag: bool) -> Callable[[bytes | bytearray], tuple[Any, ...]]:
         layouts = [self.signal(n) for n in names]
         lines = ["def decode(data, _from_bytes=int.from_bytes):"]
         if any(not s.big_endian for s in layouts):
@@ -251,3 +251,10 @@ class Codec:
 
     def __iter__(self) -> Iterator[MessageCodec]:
         return iter(self.messages.values())
+
+
+def value_table(db: Any, message: str, signal: str) -> dict[int, str]:
+    """The DBC's ``VAL_`` table of ``message.signal`` as ``{code: name}`` (the one source of
+    state, status and fault names)."""
+    choices = db.get_message_by_name(message).get_signal_by_name(signal).choices or {}
+    return {int(code): str(name) for code, name in choices.items()}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import can
 
@@ -125,7 +126,7 @@ class DynamometerDriver(DeviceDriver[DynamometerSample]):
         # (counter, fx_N, fy_N, saturated, out_of_range) of the last DYN_FXY
         self._pending_fxy: tuple[int, float, float, bool, bool] | None = None
 
-    def _decode_fxy(self, route: Route, values: tuple, msg: can.Message) -> None:
+    def _decode_fxy(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         fx_pC, fy_pC, sat, status, counter, oor = values
         if self._time(route, counter, msg) is None:
             return
@@ -138,7 +139,7 @@ class DynamometerDriver(DeviceDriver[DynamometerSample]):
             self._flag(oor, saturated, status)
         self._pending_fxy = (counter, fx, fy, saturated or status == 3, oor)
 
-    def _decode_fzmz(self, route: Route, values: tuple, msg: can.Message) -> None:
+    def _decode_fzmz(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         fz_pC, mz_pC, sat, status, counter, oor = values
         t_s = self._time(route, counter, msg)
         if t_s is None:
@@ -173,7 +174,7 @@ class EncoderDriver(DeviceDriver[EncoderSample]):
         self._last_count: int | None = None
         self._total_counts = 0
 
-    def _decode_encoder(self, route: Route, values: tuple, msg: can.Message) -> None:
+    def _decode_encoder(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         count, speed, status, counter, oor = values
         t_s = self._time(route, counter, msg)
         if t_s is None:
@@ -220,7 +221,7 @@ class EddyProbeDriver(DeviceDriver[EddyProbeSample]):
         (frame,) = self.frames
         self._route(frame, ("XVoltage", "YVoltage", "_Status", "_Counter"), self._decode_eddy)
 
-    def _decode_eddy(self, route: Route, values: tuple, msg: can.Message) -> None:
+    def _decode_eddy(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         x_V, y_V, status, counter, oor = values
         t_s = self._time(route, counter, msg)
         if t_s is None:
@@ -253,7 +254,7 @@ class LvdtDriver(DeviceDriver[LvdtSample]):
         (frame,) = self.frames
         self._route(frame, ("_Voltage", "_Status", "_Counter"), self._decode_lvdt)
 
-    def _decode_lvdt(self, route: Route, values: tuple, msg: can.Message) -> None:
+    def _decode_lvdt(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         volts, status, counter, oor = values
         t_s = self._time(route, counter, msg)
         if t_s is None:
@@ -278,7 +279,7 @@ class LoadCellDriver(DeviceDriver[LoadCellSample]):
         (frame,) = self.frames
         self._route(frame, ("_Signal", "_Status", "_Counter"), self._decode_load)
 
-    def _decode_load(self, route: Route, values: tuple, msg: can.Message) -> None:
+    def _decode_load(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         mV, status, counter, oor = values
         t_s = self._time(route, counter, msg)
         if t_s is None:

@@ -31,12 +31,9 @@ from typing import Any
 import can
 
 from drivers.base import DeviceDriver, Route, config_number
+from drivers.codec import value_table
 from drivers.devices import RPM_PER_RAD_S
 from drivers.errors import DriverError, LimitError, SendError
-
-#: Drive states of ``Motor_State``.
-MOTOR_DISABLED, MOTOR_READY, MOTOR_RUNNING, MOTOR_QUICK_STOP, MOTOR_FAULT = range(5)
-MOTOR_STATE_NAMES = {0: "DISABLED", 1: "READY", 2: "RUNNING", 3: "QUICK_STOP", 4: "FAULT"}
 
 
 @dataclass(slots=True)
@@ -96,6 +93,10 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
                             "_Counter"), self._decode_status)
         command = self.config.get("command", "MOTOR_CMD")
         self._cmd_codec = self.codec.message(command)
+        #: ``{code: name}`` of the drive's state and fault code, from the DBC's VAL_ tables
+        self.state_names = value_table(self.db, frame, self._signal_named(frame, "_State"))
+        self.fault_names = value_table(self.db, frame, self._signal_named(frame, "_FaultCode"))
+        self._state_codes = {name: code for code, name in self.state_names.items()}
         self._route(command, ("_TargetSpeed",), self._decode_command_seen, kind="command",
                     range_flag=False)
         self._cmd_signals = {
@@ -122,6 +123,28 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         #: once (quick stop) carries the simulated time it was sent at.
         self.time_source: Callable[[], float] | None = None
 
+    def _signal_named(self, frame: str, suffix: str) -> str:
+        from drivers.base import find_signals
+
+        (name,) = find_signals(self.codec.message(frame), (suffix,))
+        return name
+
+    def state_code(self, name: str) -> int:
+        """The ``Motor_State`` code of ``name`` (e.g. ``"FAULT"``), from the DBC."""
+        try:
+            return self._state_codes[name]
+        except KeyError:
+            raise DriverError(f"motor driver: the DBC has no drive state {name!r} "
+                              f"(it has {', '.join(self._state_codes)})") from None
+
+    def state_name(self, code: int) -> str:
+        """The DBC's name of a ``Motor_State`` code (the number itself when it has none)."""
+        return self.state_names.get(int(code), str(int(code)))
+
+    def fault_name(self, code: int) -> str:
+        """The DBC's name of a ``Motor_FaultCode`` (the number itself when it has none)."""
+        return self.fault_names.get(int(code), str(int(code)))
+
     def _find_cmd_signals(self) -> list[str]:
         from drivers.base import find_signals
 
@@ -129,7 +152,7 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
                                               "_FaultReset", "_Accel", "_Heartbeat"))
 
     # ----- receiving ------------------------------------------------------------------
-    def _decode_status(self, route: Route, values: tuple, msg: can.Message) -> None:
+    def _decode_status(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         rpm, torque, state, status, fault, counter, oor = values
         t_s = self._time(route, counter, msg)
         if t_s is None:
@@ -138,7 +161,7 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         self._publish(MotorStatusSample(t_s, msg.timestamp, counter, rpm / RPM_PER_RAD_S,
                                         torque, state, status, fault))
 
-    def _decode_command_seen(self, route: Route, values: tuple, msg: can.Message) -> None:
+    def _decode_command_seen(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         self.health.commands_seen += 1
         self._note("command_seen", "%s: a MOTOR_CMD from another sender is on the bus",
                    self.name)
@@ -306,7 +329,7 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
             # ThreadBasedCyclicSendTask reads on_error each failure: keep going on a full
             # queue (the next period retries), stop on anything else (the drive then stops
             # itself: its heartbeat watchdog).
-            task.on_error = self._periodic_error
+            task.on_error = self._periodic_error  # type: ignore[attr-defined]
             self._task = task
 
     def suspend_heartbeat(self) -> None:

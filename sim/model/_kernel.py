@@ -1,3 +1,5 @@
+# mypy: disallow-untyped-defs=False, disallow-incomplete-defs=False
+# (numba kernels: their types are numba's signatures, see _kernel_aot.SIGNATURES)
 """Compiled (numba) kernel of the drill-string simulation. Imported only when a simulation runs.
 
 Everything here works on plain arrays; ``sim.model.simulate`` owns the Python API and the
@@ -59,7 +61,7 @@ from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the calle
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def surface_ahead(psi_b, k, ov, os, prof_v, prof_s, h, inv_h):  # type: ignore[no-untyped-def]
+def surface_ahead(psi_b, k, ov, os, prof_v, prof_s, h, inv_h):
     """Profile height just ahead of a blade at rock angle ``psi_b`` (unwrapped)."""
     mask = prof_v.shape[0] - 1  # the grid size is a power of two
     u = psi_b * inv_h
@@ -82,7 +84,7 @@ def surface_ahead(psi_b, k, ov, os, prof_v, prof_s, h, inv_h):  # type: ignore[n
 
 
 @njit(cache=True, error_model="numpy")
-def blade_depths(x, phi, theta, kidx, old_v, old_s, prof_v, prof_s, h, out):  # type: ignore[no-untyped-def]
+def blade_depths(x, phi, theta, kidx, old_v, old_s, prof_v, prof_s, h, out):
     """Depth of cut of each blade (may be negative: blade above the surface) into ``out``."""
     for j in range(theta.shape[0]):
         out[j] = x - surface_ahead(phi + theta[j], kidx[j], old_v[j], old_s[j], prof_v, prof_s, h,
@@ -90,7 +92,7 @@ def blade_depths(x, phi, theta, kidx, old_v, old_s, prof_v, prof_s, h, out):  # 
 
 
 @njit(cache=True, error_model="numpy")
-def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dy, diag):  # type: ignore[no-untyped-def]
+def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dy, diag):
     """Right-hand side with set-valued friction/contact at exactly zero velocities."""
     x = y[0]
     xd = y[1]
@@ -164,7 +166,7 @@ def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dy, diag):  # type: i
 
 @njit(cache=True, error_model="numpy")
 def update_profile(phi_a, phi_b, dphi_a, dphi_b, x_a, x_b, dx_a, dx_b,
-                   theta, kidx, old_v, old_s, prof_v, prof_s, h):  # type: ignore[no-untyped-def]
+                   theta, kidx, old_v, old_s, prof_v, prof_s, h):
     """Let every blade cut the grid points it passed between two states.
 
     ``dphi_*``/``dx_*`` are the derivatives times the interval (cubic Hermite in time; pass
@@ -213,7 +215,7 @@ def update_profile(phi_a, phi_b, dphi_a, dphi_b, x_a, x_b, dx_a, dx_b,
 
 @njit(cache=True, error_model="numpy")
 def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, dt, nsteps,
-              sample_every, samples, stats, first_end, last_start):  # type: ignore[no-untyped-def]
+              sample_every, samples, stats, first_end, last_start):
     """Advance ``nsteps`` RK4 steps of ``dt``; returns the number of samples written.
 
     ``samples`` rows: x, x', phi, phi', depth of cut, stick flag, bounce flag, wob, tob at the
@@ -278,7 +280,7 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, dt, nstep
 
 
 @njit(cache=True, error_model="numpy")
-def run_packed(buf, ib, dt, nsteps, sample_every, samples, first_end, last_start):  # type: ignore[no-untyped-def]
+def run_packed(buf, ib, dt, nsteps, sample_every, samples, first_end, last_start):
     """:func:`run_steps` on a packed state (see above)."""
     n = ib[0]
     npts = ib[1]
@@ -291,13 +293,13 @@ def run_packed(buf, ib, dt, nsteps, sample_every, samples, first_end, last_start
 
 
 @njit(cache=True, error_model="numpy")
-def step_packed(buf, ib, dt, nsteps, samples):  # type: ignore[no-untyped-def]
+def step_packed(buf, ib, dt, nsteps, samples):
     """``nsteps`` steps of ``dt`` on a packed state, no sampling (the rig loop)."""
     run_packed(buf, ib, dt, nsteps, 0, samples, 0, 0)
 
 
 @njit(cache=True, error_model="numpy")
-def capture(y, y0, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, diag):  # type: ignore[no-untyped-def]
+def capture(y, y0, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, diag):
     """Karnopp-type capture at the end of a step.
 
     phi' that changed sign is set to exactly 0 when the torque at rest lies within the static
@@ -327,7 +329,7 @@ def capture(y, y0, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, diag): 
 
 
 @njit(cache=True, error_model="numpy")
-def steady_profile(x_now, phi_now, v, theta, kidx, old_v, old_s, prof_v, prof_s, h):  # type: ignore[no-untyped-def]
+def steady_profile(x_now, phi_now, v, theta, kidx, old_v, old_s, prof_v, prof_s, h):
     """Fill the profile as left by steady drilling (slope v: x = v * angle) up to now."""
     n = prof_v.shape[0]
     nb = theta.shape[0]

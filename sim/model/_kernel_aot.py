@@ -112,11 +112,11 @@ def build() -> ModuleType | None:
 
             name = target.name.split(".")[0]
             with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
-                cc = CC(name)
+                cc = CC(name)  # type: ignore[no-untyped-call]
                 cc.output_dir = tmp
                 cc.verbose = False
                 for fn, sig in SIGNATURES.items():
-                    cc.export(fn, sig)(getattr(_kernel, fn).py_func)
+                    cc.export(fn, sig)(getattr(_kernel, fn).py_func)  # type: ignore[no-untyped-call]
                 cc.compile()
                 built = next(Path(tmp).glob(name + "*"))
                 os.replace(built, target)

@@ -66,7 +66,7 @@ def _v_on_axis(model: LinearModel, omega: np.ndarray, inv_s: np.ndarray) -> np.n
     lam = 1j * omega
     a = lam * lam + 2.0 * model.zeta * model.beta * lam + model.beta**2
     b = lam * lam + 2.0 * model.kappa * lam + 1.0
-    return b * inv_s + model.psi * b / a
+    return np.asarray(b * inv_s + model.psi * b / a)
 
 
 def boundary_points_for_u(

@@ -280,7 +280,7 @@ class DrillStringSimulator:
     @property
     def state(self) -> np.ndarray:
         """Copy of (x, x', phi, phi')."""
-        return self._y[:4].copy()
+        return np.array(self._y[:4])
 
     @property
     def stuck(self) -> bool:
@@ -308,7 +308,7 @@ class DrillStringSimulator:
     @property
     def profile(self) -> np.ndarray:
         """Copy of the bottom-hole profile (deepest cut per grid angle)."""
-        return self._prof_v.copy()
+        return np.array(self._prof_v)
 
     def snapshot(self) -> SimulatorSnapshot:
         """The whole explicit state (state, inputs, profile, time), to restore later."""

@@ -341,7 +341,7 @@ def _lagrange_row(nodes: int, xi: float) -> np.ndarray:
     if hit.any():
         return hit.astype(float)
     q = w / diff
-    return q / q.sum()
+    return np.asarray(q / q.sum())
 
 
 @lru_cache(maxsize=256)

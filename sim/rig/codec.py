@@ -158,3 +158,10 @@ def layout_tables(
             f[m, k] = (sig.scale, sig.offset)
             i[m, k] = (sig.start, sig.length, sig.raw_min, sig.raw_max, 1)
     return f, i
+
+
+def value_table(db: Any, message: str, signal: str) -> dict[int, str]:
+    """The DBC's ``VAL_`` table of ``message.signal`` as ``{code: name}`` (the one source of
+    state, status and fault names)."""
+    choices = db.get_message_by_name(message).get_signal_by_name(signal).choices or {}
+    return {int(code): str(name) for code, name in choices.items()}

@@ -31,7 +31,7 @@ from can.interfaces.virtual import VirtualBus
 from sim.errors import ConfigError
 from sim.model import _kernel as model_kernel
 from sim.rig import kernel as K
-from sim.rig.codec import build_layouts, layout_tables
+from sim.rig.codec import build_layouts, layout_tables, value_table
 from sim.rig.config import GRAVITY_M_PER_S2, PlantParams, RigCalibration, load_plant_config
 from sim.rig.faults import DEVICE_NAMES, Fault, coerce_faults, faults_from_config
 from sim.rig.frames import FAST_PATH, make_frame, make_handed_over_frame
@@ -66,8 +66,13 @@ SEND_RETRIES = 200  # a full socketcan transmit queue (errno 105): retry every 0
 SEND_RETRY_SLEEP_S = 0.0005
 NOISE_BLOCK_TICKS = 2000  # noise rows drawn at once (2 s of ticks)
 MAX_CHUNK_TICKS = 10  # the kernel is called for at most 10 ms of simulated time at once
-STATE_NAMES = {0: "DISABLED", 1: "READY", 2: "RUNNING", 3: "QUICK_STOP", 4: "FAULT"}
-FAULT_CODE_NAMES = {0: "NONE", 1: "HEARTBEAT_LOST", 2: "OVERCURRENT", 3: "OVERSPEED", 4: "BUS_OFF"}
+#: the kernel's integer codes, by the DBC's names (VAL_ tables of MOTOR_STATUS); checked
+#: against the DBC when a rig is built, so the DBC stays the one source of the names
+KERNEL_STATES = {"DISABLED": K.ST_DISABLED, "READY": K.ST_READY, "RUNNING": K.ST_RUNNING,
+                 "QUICK_STOP": K.ST_QUICK_STOP, "FAULT": K.ST_FAULT}
+KERNEL_FAULTS = {"NONE": K.FAULT_NONE, "HEARTBEAT_LOST": K.FAULT_HEARTBEAT_LOST,
+                 "OVERCURRENT": K.FAULT_OVERCURRENT, "OVERSPEED": K.FAULT_OVERSPEED,
+                 "BUS_OFF": K.FAULT_BUS_OFF}
 _VALUE_FAULTS = ("stuck_sensor", "noise_burst", "torque_spike")
 _FRAME_FAULTS = ("dropped_frames", "silent_node", "late_frames", "bus_off")
 _INF = math.inf
@@ -145,6 +150,10 @@ class SimulatedRig:
         self._dlcs = [self._layouts[name].length for name, _ in BINDINGS]
         self._periods = np.array([self._period_ticks(name) for name, _ in BINDINGS], dtype=np.int64)
         self._cmd_layout = self._layouts["MOTOR_CMD"]
+        self.state_names = value_table(db, "MOTOR_STATUS", "Motor_State")
+        self.fault_names = value_table(db, "MOTOR_STATUS", "Motor_FaultCode")
+        _check_codes(self.state_names, KERNEL_STATES, "MOTOR_STATUS.Motor_State")
+        _check_codes(self.fault_names, KERNEL_FAULTS, "MOTOR_STATUS.Motor_FaultCode")
         for name in COMMAND_SIGNALS:
             if name not in self._cmd_layout.signals:
                 raise ConfigError("aberdeen.dbc", f"MOTOR_CMD.{name}", "a signal of MOTOR_CMD", "missing")
@@ -358,8 +367,8 @@ class SimulatedRig:
             axial_speed_m_s=float(S[K.S_V]),
             lateral_force_x_N=float(S[K.S_FX]),
             lateral_force_y_N=float(S[K.S_FY]),
-            motor_state=STATE_NAMES.get(int(Q[K.Q_STATE]), str(int(Q[K.Q_STATE]))),
-            fault_code=FAULT_CODE_NAMES.get(int(Q[K.Q_FAULT]), str(int(Q[K.Q_FAULT]))),
+            motor_state=self.state_names.get(int(Q[K.Q_STATE]), str(int(Q[K.Q_STATE]))),
+            fault_code=self.fault_names.get(int(Q[K.Q_FAULT]), str(int(Q[K.Q_FAULT]))),
         )
 
     def advance(self, dt_s: float) -> int:
@@ -744,3 +753,11 @@ class SimulatedRig:
             sent += self._send_with_retry(frame)
         self.frames_sent += sent
         return sent
+
+
+def _check_codes(names: Mapping[int, str], kernel: Mapping[str, int], where: str) -> None:
+    """Every code the kernel uses has the DBC's name for it."""
+    for name, code in kernel.items():
+        if names.get(code) != name:
+            raise ConfigError("aberdeen.dbc", f"VAL_ {where}", f"{code} \"{name}\"",
+                              f"{code} {names.get(code)!r}")
