@@ -125,6 +125,59 @@ class SampleClock:
         self.last_rx_s = rx_s
         return self.t_first_s + self.k * self.period_s, step - 1
 
+    def update_many(self, counters: Any, rx_s: Any) -> tuple[Any, Any]:
+        """:meth:`update` for a whole array of frames: ``(t_s, kept)`` where ``kept`` marks the
+        frames :meth:`update` would time (the others are repeated or out-of-order counters) and
+        ``t_s`` holds their sample times. Vectorised (numpy) when no frame is rejected, else
+        frame by frame through :meth:`update`; both give the same numbers (tested)."""
+        import numpy as np
+
+        c = np.asarray(counters, dtype=np.int64)
+        rx = np.asarray(rx_s, dtype=np.float64)
+        n = c.size
+        if n == 0:
+            return np.zeros(0), np.zeros(0, dtype=bool)
+        modulo = self.modulo
+        half = modulo // 2
+        if self.t_first_s is None:
+            prev_c = np.concatenate(([c[0]], c[:-1]))
+            prev_rx = np.concatenate(([rx[0]], rx[:-1]))
+        else:
+            prev_c = np.concatenate(([self.last_counter], c[:-1]))
+            prev_rx = np.concatenate(([self.last_rx_s], rx[:-1]))
+        step = (c - prev_c) % modulo
+        elapsed = (rx - prev_rx) / self.period_s
+        wrap = elapsed > step + half
+        step = np.where(wrap, step + modulo * np.round((elapsed - step) / modulo).astype(np.int64),
+                        step)
+        rejected = ~wrap & ((step == 0) | ((step > half) & (elapsed < step - half)))
+        first = self.t_first_s is None
+        if first:
+            rejected[0] = False
+            step[0] = 0
+        if rejected.any():  # the reference frame changes after a rejection: go one by one
+            times = np.empty(n)
+            kept = np.zeros(n, dtype=bool)
+            for i, (ci, ri) in enumerate(zip(c.tolist(), rx.tolist())):
+                timed = self.update(ci, ri)
+                if timed is not None:
+                    times[i] = timed[0]
+                    kept[i] = True
+            return times[kept], kept
+        if first:
+            self.t_first_s = float(rx[0])
+            self.k = 0
+        k = self.k + np.cumsum(step)
+        t_first = self.t_first_s
+        assert t_first is not None
+        self.k = int(k[-1])
+        self.last_counter = int(c[-1])
+        self.last_rx_s = float(rx[-1])
+        times = t_first + k * self.period_s
+        if first:
+            times[0] = rx[0]  # update() returns the receive time itself for the first frame
+        return times, np.ones(n, dtype=bool)
+
 
 class Route:
     """How a driver handles one frame id: expected length, decoder, hook, sample clock."""

@@ -210,8 +210,9 @@ def test_vectorised_decode_equals_cantools() -> None:
 
 def test_device_times_unwrap_the_counter_and_skip_lost_frames() -> None:
     counter = np.array([250, 251, 253, 254, 255, 0, 1, 5], dtype=float)   # 252, 2-4 lost
-    t = device_times(counter, np.linspace(10.0, 10.1, counter.size), 0.002)
+    t, kept = device_times(counter, np.linspace(10.0, 10.1, counter.size), 0.002)
     k = np.array([0, 1, 3, 4, 5, 6, 7, 11])
+    assert kept.all()
     assert t == pytest.approx(10.0 + 0.002 * k)
 
 

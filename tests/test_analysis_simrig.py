@@ -111,3 +111,30 @@ def test_rig_run_tob_recording_recomputed_equals_live(tmp_path: Path) -> None:
         assert step["regenerative_index_dB"] is not None
     assert report.fits["stack_0"]["success"] is False      # two speeds: no fit
     assert report.regenerative["n_blades"] == 5
+
+
+def test_recomputed_steps_match_the_runner_across_lost_frames_and_a_silence(tmp_path: Path) -> None:
+    """``rig analyze`` times the samples as the drivers do, so after half the dynamometer's
+    frames are dropped and it falls silent for 0.6 s (600 frames: more than two counter wraps)
+    its step means still equal the runner's within 0.5 %."""
+    import yaml
+
+    from rig.commands.run import TobRunOptions, run_tob
+
+    root = Path(__file__).resolve().parents[1]
+    doc = yaml.safe_load((root / "config" / "protocols" / "tob-quick.yaml").read_text())
+    doc.update(stacks={"n_disks": [STACK]}, speeds_rpm=[20.0, RPM])
+    protocol = tmp_path / "tiny.yaml"
+    protocol.write_text(yaml.safe_dump(doc, sort_keys=False))
+    faults = ["dropped_frames@0:10000:dynamometer", "silent_node@4:0.6:dynamometer",
+              "dropped_frames@0:10000:lvdt"]
+    outcome = run_tob(TobRunOptions(protocol=str(protocol), out=str(tmp_path / "rec"),
+                                    live=False, keyboard=False, quiet=True, faults=faults))
+    assert outcome.status == "finished", outcome.reason
+    report = analyze_recording(outcome.recording, tmp_path / "out", figures=False)
+    assert report.sources["windows"] == "results" and len(report.steps) == 2
+    for step in report.steps:
+        diff = step["live_difference"]
+        for name in ("wob_mean_N", "tob_mean_Nm", "bottom_speed_mean_rpm"):
+            live = diff[name]["live"]
+            assert abs(diff[name]["difference"]) <= 0.005 * abs(live), (name, diff[name])

@@ -3,9 +3,10 @@
 The analysis recomputes every per-step number from the raw frames of a recording, so it does
 not reuse the drivers' codec: frames are grouped by id into arrays and each DBC signal is
 unpacked for all frames at once (little-endian signals vectorised with numpy; others through
-cantools frame by frame). Sample times are rebuilt like the drivers do (ARCHITECTURE.md, Time):
-the rolling 8-bit counter is unwrapped and ``t_s = t_first + k * period`` with the period from
-the DBC's ``GenMsgCycleTime``. Calibration comes from the rig config's ``calibration`` section.
+cantools frame by frame). Sample times are rebuilt by the drivers' own algorithm
+(``drivers.base.SampleClock``, vectorised; ARCHITECTURE.md, Time): the rolling 8-bit counter is
+unwrapped and ``t_s = t_first + k * period`` with the period from the DBC's
+``GenMsgCycleTime``, the receive times trusted across a silence longer than a counter wrap. Calibration comes from the rig config's ``calibration`` section.
 """
 
 from __future__ import annotations
@@ -116,13 +117,16 @@ def decode_signals(message: Any, frames: FrameArrays,
     return out
 
 
-def device_times(counter: Array, timestamp_s: Array, period_s: float) -> Array:
-    """Sample times from the rolling 8-bit counter: ``t_first + k * period``, k unwrapped."""
-    if counter.size == 0:
-        return np.zeros(0)
-    steps = np.diff(counter.astype(np.int64)) % 256
-    k = np.concatenate([[0], np.cumsum(steps)])
-    return timestamp_s[0] + k * period_s
+def device_times(counter: Array, timestamp_s: Array, period_s: float
+                 ) -> tuple[Array, NDArray[np.bool_]]:
+    """Sample times from the rolling 8-bit counter by the drivers' own algorithm
+    (:meth:`drivers.base.SampleClock.update_many`: ``t_first + k * period``, the receive times
+    trusted across a silence of more than a counter wrap). Returns ``(t_s, kept)``: ``kept``
+    marks the frames the drivers time (repeated or out-of-order counters are dropped)."""
+    from drivers.base import SampleClock
+
+    times, kept = SampleClock(period_s).update_many(counter, timestamp_s)
+    return np.asarray(times, dtype=float), np.asarray(kept, dtype=bool)
 
 
 @dataclass(slots=True)
@@ -206,7 +210,10 @@ def frames_to_channels(frames: dict[int, FrameArrays], db: Any,
         ch.frames_used += arrays.data.shape[0]
         if counter is None:
             return signals, arrays.timestamp_s
-        return signals, device_times(signals[counter], arrays.timestamp_s, _cycle_time_s(msg))
+        times, kept = device_times(signals[counter], arrays.timestamp_s, _cycle_time_s(msg))
+        if not kept.all():
+            signals = {k: v[kept] for k, v in signals.items()}
+        return signals, times
 
     def linear(value: Array, device: str, axis: str) -> Array:
         """``gain * value + offset`` with ``<axis>gain_m_per_V`` / ``<axis>offset_m``."""
