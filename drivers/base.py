@@ -156,7 +156,7 @@ class SampleClock:
             rejected[0] = False
             step[0] = 0
         if rejected.any():  # the reference frame changes after a rejection: go one by one
-            times = np.empty(n)
+            times: Any = np.empty(n)
             kept = np.zeros(n, dtype=bool)
             for i, (ci, ri) in enumerate(zip(c.tolist(), rx.tolist())):
                 timed = self.update(ci, ri)

@@ -69,7 +69,7 @@ def _num(value: Any) -> float | None:
 
 def windows_from_results(results: Iterable[Mapping[str, Any]]) -> list[StepWindow]:
     """Step windows from ``/results/steps`` messages (those with a finite window)."""
-    out = []
+    out: list[StepWindow] = []
     for res in results:
         start, end = _num(res.get("window_start_s")), _num(res.get("window_end_s"))
         if start is None or end is None or not end > start:
