@@ -139,7 +139,9 @@ class Session:
                                           plant_config)
             else:
                 self.mode = "realtime"
-                self.bus = open_bus(self.spec, **(bus_kwargs or {}))
+                self.bus = open_bus(self.spec, bitrate_bps=self.config.bitrate_bps,
+                                    options=dict(getattr(self.config, "bus_options", None) or {}),
+                                    **(bus_kwargs or {}))
                 self._buses.append(self.bus)
             self.drivers = DriverSet.from_config(self.bus, self.db, self.config.raw)
             self._listeners.append(self.drivers)
