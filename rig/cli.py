@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("analyze", "TOB curves, fits, spectra and the regenerative-effect check"),
     "stability": ("stability", "rightmost characteristic roots and stability charts of the model"),
     "simulate": ("simulate", "time histories of the drill-string model"),
+    "config": ("config", "the configuration folder in use, and a copy of it to edit (config init)"),
 }
 
 
@@ -45,7 +46,22 @@ def _top_parser() -> argparse.ArgumentParser:
         "recording, the TOB experiment and the drill-string model.",
     )
     parser.add_argument("--version", action="version", version=f"rig {__version__}")
+    parser.add_argument("--config-dir", metavar="DIR",
+                        help="the folder with rig.yaml, sim.yaml, aberdeen.dbc, models/, "
+                        "protocols/, analysis.yaml (default: $RIG_CONFIG, else the checkout's "
+                        "config/, else the copy installed with the package); before the command")
     return parser
+
+
+def _take_config_dir(argv: list[str]) -> tuple[list[str], str | None]:
+    """Strip a leading ``--config-dir DIR`` (or ``--config-dir=DIR``) from ``argv``."""
+    if argv and argv[0] == "--config-dir":
+        if len(argv) < 2:
+            return argv, None  # argparse reports the missing value
+        return argv[2:], argv[1]
+    if argv and argv[0].startswith("--config-dir="):
+        return argv[1:], argv[0].split("=", 1)[1]
+    return argv, None
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
@@ -67,6 +83,12 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+def _config_dir_problem() -> str | None:
+    from rig.config import paths
+
+    return paths.config_dir_problem()
+
+
 def _project_errors() -> tuple[type[BaseException], ...]:
     from drivers.errors import DriverError
     from rig.errors import RigError
@@ -77,6 +99,15 @@ def _project_errors() -> tuple[type[BaseException], ...]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    argv, config_dir = _take_config_dir(argv)
+    if config_dir is not None:
+        import os
+
+        os.environ["RIG_CONFIG"] = config_dir
+    problem = _config_dir_problem()
+    if problem:
+        print(f"rig: error: {problem}", file=sys.stderr)
+        return 2
     chosen = argv[0] if argv and argv[0] in COMMANDS else None
     parser = build_parser(only=chosen or "")
     args = parser.parse_args(argv)
