@@ -7,18 +7,29 @@ class RigError(Exception):
     """Root of every error the ``rig`` package raises on purpose."""
 
 
+class Found(str):
+    """A description of what was found (printed as is, not as a quoted value)."""
+
+    def __repr__(self) -> str:
+        return str(self)
+
+
 class ConfigError(RigError, ValueError):
     """A configuration file is invalid.
 
-    The message names the file, the key path, what was expected and what was found.
+    The message reads ``FILE:LINE: KEY.PATH: expected ..., found ...`` (``FILE: ...`` when
+    there is no line, e.g. a file that cannot be read or data that came from no file).
     """
 
-    def __init__(self, file: object, key: str, expected: str, found: object) -> None:
+    def __init__(self, file: object, key: str, expected: str, found: object,
+                 line: int | None = None) -> None:
         self.file = str(file)
+        self.line = line
         self.key = key
         self.expected = expected
         self.found = found
-        super().__init__(f"{self.file}: {key}: expected {expected}, found {found!r}")
+        where = self.file if line is None else f"{self.file}:{line}"
+        super().__init__(f"{where}: {key}: expected {expected}, found {found!r}")
 
 
 class BusError(RigError, OSError):
