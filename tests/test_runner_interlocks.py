@@ -14,11 +14,12 @@ from typing import Any
 
 import pytest
 
-from rig.config.plan import RigLimits, StackSpec
+from rig.config.plan import StackSpec
+from rig.config.rig import load_rig_config
 from rig.run.interlocks import ForceTorqueLimits, MotorFault, SpindleTravel, StaleDevices
 from rig.run.operator import AutomaticOperator, KeyboardControl, TerminalOperator, describe_stack
 
-LIMITS = RigLimits()
+LIMITS = load_rig_config().limits
 STACK = StackSpec(index=3, n_disks=3, wob_nominal_N=1352.5)
 
 

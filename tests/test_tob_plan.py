@@ -107,7 +107,7 @@ def test_unreadable_and_non_yaml_files(tmp_path: Path) -> None:
         load_tob_plan_config(tmp_path / "missing.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("stacks: [unclosed\n")
-    with pytest.raises(ConfigError, match="bad.yaml: <yaml"):
+    with pytest.raises(ConfigError, match=r"bad.yaml:2: \(syntax\): expected valid YAML"):
         load_tob_plan_config(bad)
     bad.write_text("- a list\n")
     with pytest.raises(ConfigError, match="a mapping"):
