@@ -77,7 +77,7 @@ def bit_geometry(metadata: Mapping[str, Mapping[str, str]],
                  attachments: Mapping[str, bytes]) -> BitGeometry:
     """Number of blades: from the metadata, else a YAML attachment (sim config), else the
     repository's ``config/sim.yaml``, else the rig's 5-blade bit."""
-    import yaml
+    from rig.config.loader import parse_yaml
 
     for name, record in metadata.items():
         parsed: dict[str, Any] = {}
@@ -97,8 +97,8 @@ def bit_geometry(metadata: Mapping[str, Mapping[str, str]],
             candidates.append((str(local), local.read_bytes()))
     for name, data in candidates:
         try:
-            doc = yaml.safe_load(data)
-        except yaml.YAMLError:
+            doc = parse_yaml(data, name).data
+        except ConfigError:
             continue
         n, angles = _find_blades(doc)
         if n is not None:
@@ -110,9 +110,9 @@ def bit_geometry(metadata: Mapping[str, Mapping[str, str]],
 def _load_dbc_and_rig(attachments: Mapping[str, bytes]) -> tuple[Any, dict[str, Any], str]:
     """The DBC and the rig config as used by the recording (attachments), else the repo's."""
     import cantools
-    import yaml
 
-    from rig.config.rig import load_dbc, load_yaml
+    from rig.config.loader import parse_yaml, read_yaml
+    from rig.config.rig import load_dbc
 
     dbc = None
     sources = []
@@ -133,11 +133,11 @@ def _load_dbc_and_rig(attachments: Mapping[str, bytes]) -> tuple[Any, dict[str, 
     rig_raw = None
     for name, data in attachments.items():
         if Path(name).name == "rig.yaml":
-            rig_raw = yaml.safe_load(data)
+            rig_raw = parse_yaml(data, f"attachment {name}").data
             sources.append(f"calibration from attachment '{name}'")
             break
     if not isinstance(rig_raw, Mapping):
-        rig_raw = load_yaml(REPO_CONFIG / "rig.yaml")
+        rig_raw = read_yaml(REPO_CONFIG / "rig.yaml").data
         sources.append(f"calibration from {REPO_CONFIG / 'rig.yaml'}")
     return dbc, dict(rig_raw), "; ".join(sources)
 

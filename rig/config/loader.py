@@ -30,6 +30,8 @@ KeyPath = tuple[str | int, ...]
 # ----------------------------------------------------------------------------- value types
 #: Options of every config model: unknown keys are errors, values are read-only.
 STRICT = ConfigDict(extra="forbid", frozen=True)
+#: The same for pydantic dataclasses (frozen is the decorator's argument there).
+DATACLASS = ConfigDict(extra="forbid")
 Number = Annotated[float, Strict(), AllowInfNan(False)]  # an int or a float, finite, no bool
 Positive = Annotated[Number, Field(gt=0)]
 NonNegative = Annotated[Number, Field(ge=0)]

@@ -18,7 +18,7 @@ from pydantic import Field, model_validator
 from pydantic.dataclasses import dataclass as config_dataclass
 
 from rig.config.loader import (
-    STRICT,
+    DATACLASS,
     ConfigModel,
     Document,
     Fraction,
@@ -75,7 +75,7 @@ class SettleCriteria:
     bottom_speed: Tolerance  # rpm, rpm/s
 
 
-@config_dataclass(frozen=True, config=STRICT)
+@config_dataclass(frozen=True, config=DATACLASS)
 class AveragingSpec:
     min_revolutions: Annotated[Integer, Field(ge=1)]
     min_s: NonNegative
@@ -88,7 +88,7 @@ class AveragingSpec:
         return self
 
 
-@config_dataclass(frozen=True, config=STRICT)
+@config_dataclass(frozen=True, config=DATACLASS)
 class WobCheckSpec:
     settle_s: NonNegative
     average_s: Positive
@@ -104,7 +104,7 @@ class WobCheckSpec:
         return self
 
 
-@config_dataclass(frozen=True, config=STRICT)
+@config_dataclass(frozen=True, config=DATACLASS)
 class InterlockSpec:
     on_trip: Literal["continue", "abort"]
     stale_timeout_s: Positive

@@ -83,10 +83,10 @@ def recording_config(rec: RecordingReader) -> tuple[Any, Any]:
         else:
             db = default.load_dbc()
         if yaml_name is not None:
-            import yaml
+            from rig.config.loader import parse_yaml
 
             try:
-                raw = yaml.safe_load(attachments[yaml_name].decode())
+                raw = parse_yaml(attachments[yaml_name], f"{rec.path}:{yaml_name}").data
                 if dbc_name is not None:
                     raw = dict(raw)
                     raw["dbc"] = str(dbc_path)
