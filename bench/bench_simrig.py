@@ -23,7 +23,6 @@ from typing import Any
 
 import can
 import cantools
-import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -42,15 +41,17 @@ def _command(db: Any, t: float, rpm: float, heartbeat: int) -> can.Message:
 
 
 def bench_accelerated(sim_seconds: float, chunk_s: float = 0.005) -> dict[str, float]:
+    from rig.config.rig import load_rig_config
+    from rig.config.sim import load_plant_config
     from sim.rig import SimulatedRig
 
     db = cantools.database.load_file(ROOT / "config" / "aberdeen.dbc", database_format="dbc",
                                      strict=True)
-    rig_config = yaml.safe_load((ROOT / "config" / "rig.yaml").read_text())
+    rig_config = load_rig_config(ROOT / "config" / "rig.yaml").raw
     sim_bus = _open("bench-simrig", True)
     host_bus = _open("bench-simrig", True)
     try:
-        rig = SimulatedRig(sim_bus, db, rig_config, seed=1)
+        rig = SimulatedRig(sim_bus, db, rig_config, load_plant_config(), seed=1)
         rig.set_disk_stack(2)
         rig.advance(0.05)  # compile / load the kernel cache outside the timing
         while host_bus.recv(0) is not None:
@@ -96,15 +97,17 @@ def bench_accelerated(sim_seconds: float, chunk_s: float = 0.005) -> dict[str, f
 
 
 def bench_realtime(seconds: float) -> dict[str, float]:
+    from rig.config.rig import load_rig_config
+    from rig.config.sim import load_plant_config
     from sim.rig import SimulatedRig
 
     db = cantools.database.load_file(ROOT / "config" / "aberdeen.dbc", database_format="dbc",
                                      strict=True)
-    rig_config = yaml.safe_load((ROOT / "config" / "rig.yaml").read_text())
+    rig_config = load_rig_config(ROOT / "config" / "rig.yaml").raw
     sim_bus = _open("bench-simrig-rt", False)
     host_bus = _open("bench-simrig-rt", False)
     try:
-        rig = SimulatedRig(sim_bus, db, rig_config, seed=1)
+        rig = SimulatedRig(sim_bus, db, rig_config, load_plant_config(), seed=1)
         rig.advance(0.01)
         report = rig.run_realtime(duration_s=seconds)
         received = 0

@@ -353,13 +353,14 @@ def warm_simulated_rig() -> None:
     import rig.cli
     import rig.commands.sim
     from rig.config.rig import load_rig_config
+    from rig.config.sim import load_plant_config
     from sim.rig import SimulatedRig
 
     rig.cli.build_parser(only="sim")
 
     config = load_rig_config()
     with can.Bus(interface="virtual", channel=f"warm-{os.getpid()}", ignore_config=True) as bus:
-        sim = SimulatedRig(bus, config.load_dbc(), config.raw, seed=0)
+        sim = SimulatedRig(bus, config.load_dbc(), config.raw, load_plant_config(), seed=0)
         sim.advance(0.002)
         sim.close()
     _warm = True

@@ -16,7 +16,7 @@ import pytest
 from rig.analysis.report import analyze_recording
 from rig.cli import main
 from rig.run.constant_speed import record_constant_speed_steps
-from sim.rig.config import load_plant_config
+from rig.config.sim import load_plant_config
 
 STACK, RPM = 4, 54.0
 

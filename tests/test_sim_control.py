@@ -19,8 +19,11 @@ import pytest
 
 from rig.cli import main as rig_main
 from rig.commands.sim import run_sim
+from rig.config.sim import load_plant_config
 from sim.errors import ConfigError
 from sim.rig import SimulatedRig
+
+PLANT = load_plant_config()
 
 ROOT = Path(__file__).resolve().parents[1]
 FRAMES_PER_S = 3870  # every message of the DBC at its cycle time
@@ -42,7 +45,7 @@ def _drain(bus: can.BusABC) -> list[can.Message]:
 def test_time_scale_paces_simulated_time_slower_than_the_wall(db: Any, rig_raw: dict[str, Any]) -> None:
     sim_bus, host_bus = _pair()
     try:
-        with SimulatedRig(sim_bus, db, rig_raw) as rig:
+        with SimulatedRig(sim_bus, db, rig_raw, PLANT) as rig:
             t0 = time.perf_counter()
             report = rig.run_realtime(duration_s=0.2, time_scale=0.25)
             wall = time.perf_counter() - t0
@@ -59,7 +62,7 @@ def test_time_scale_paces_simulated_time_slower_than_the_wall(db: Any, rig_raw: 
 def test_bad_pacing_arguments_are_refused(db: Any, rig_raw: dict[str, Any]) -> None:
     sim_bus, host_bus = _pair()
     try:
-        with SimulatedRig(sim_bus, db, rig_raw) as rig:
+        with SimulatedRig(sim_bus, db, rig_raw, PLANT) as rig:
             for kwargs in ({"time_scale": 0.0}, {"time_scale": float("nan")}, {"max_lag_s": -1.0}):
                 with pytest.raises(ConfigError):
                     rig.run_realtime(duration_s=0.01, **kwargs)
@@ -88,7 +91,7 @@ def test_a_starved_loop_bursts_without_max_lag_and_slips_with_it(
         db: Any, rig_raw: dict[str, Any], max_lag_s: float | None) -> None:
     sim_bus, host_bus = _pair()
     try:
-        with SimulatedRig(sim_bus, db, rig_raw) as rig:
+        with SimulatedRig(sim_bus, db, rig_raw, PLANT) as rig:
             between = _stall_once(rig, 0.05, 0.3, paused=False)
             t0 = time.perf_counter()
             report = rig.run_realtime(duration_s=0.2, max_lag_s=max_lag_s, between=between)
@@ -109,7 +112,7 @@ def test_a_starved_loop_bursts_without_max_lag_and_slips_with_it(
 def test_a_pause_restarts_the_schedule_instead_of_counting_as_late(db: Any, rig_raw: dict[str, Any]) -> None:
     sim_bus, host_bus = _pair()
     try:
-        with SimulatedRig(sim_bus, db, rig_raw) as rig:
+        with SimulatedRig(sim_bus, db, rig_raw, PLANT) as rig:
             between = _stall_once(rig, 0.05, 0.3, paused=True)
             report = rig.run_realtime(duration_s=0.2, between=between)
         assert report.slips == 0 and report.max_lateness_s < 0.1

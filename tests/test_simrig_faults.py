@@ -8,8 +8,10 @@ import numpy as np
 import pytest
 import yaml
 
+from rig.errors import ConfigError as RigConfigError
 from sim.errors import ConfigError
-from sim.rig import Fault, faults_from_config, load_faults, load_plant_config, parse_fault_spec
+from rig.config.sim import load_faults, load_plant_config
+from sim.rig import Fault, faults_from_config, parse_fault_spec
 from tests.test_simrig_host import SimRigHost
 
 
@@ -174,5 +176,8 @@ def test_faults_from_a_separate_yaml_file(tmp_path: Any) -> None:
     path.write_text("- bus_off@2\n")
     assert load_faults(path)[0].device is None
     path.write_text("other: 1\n")
-    with pytest.raises(ConfigError, match="faults: expected a list of faults"):
+    with pytest.raises(RigConfigError, match=r"faults.yaml:1: other: expected one of the keys faults"):
+        load_faults(path)
+    path.write_text("faults:\n  - {name: meteor, at_s: 3}\n")
+    with pytest.raises(RigConfigError, match=r"faults.yaml:2: faults\[0\].name: expected one of"):
         load_faults(path)

@@ -18,6 +18,7 @@ from typing import Any
 import can
 import numpy as np
 
+from rig.config.sim import load_plant_config
 from sim.rig import SimulatedRig
 
 RPM = 2.0 * math.pi / 60.0
@@ -37,6 +38,8 @@ class SimRigHost:
         self.bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
                            preserve_timestamps=True)
         try:
+            if plant is None:
+                plant = load_plant_config()
             self.rig = SimulatedRig(self.sim_bus, db, rig_raw, plant_config=plant, seed=seed,
                                     faults=tuple(faults))
         except BaseException:

@@ -12,9 +12,12 @@ import pytest
 
 from rig.cli import main as rig_main
 from rig.commands.sim import run_sim
+from rig.config.sim import load_plant_config
 from sim.errors import ConfigError
 from sim.rig import SimulatedRig
 from tests.test_simrig_host import SimRigHost
+
+PLANT = load_plant_config()
 
 
 def _payloads(db: Any, rig_raw: dict[str, Any], seed: int) -> list[tuple[float, int, bytes]]:
@@ -62,7 +65,7 @@ def test_commands_stamped_on_another_clock_apply_at_once(db: Any, rig_raw: dict[
     host_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)  # wall-clock stamps
     cmd = db.get_message_by_name("MOTOR_CMD")
     try:
-        with SimulatedRig(sim_bus, db, rig_raw) as rig:
+        with SimulatedRig(sim_bus, db, rig_raw, PLANT) as rig:
             for k in range(100):
                 data = cmd.encode({"MotorCmd_TargetSpeed": 10.0, "MotorCmd_Enable": 1,
                                    "MotorCmd_QuickStop": 0, "MotorCmd_FaultReset": 0,
@@ -80,7 +83,7 @@ def test_commands_stamped_on_another_clock_apply_at_once(db: Any, rig_raw: dict[
 def test_close_is_idempotent_and_leaves_the_bus_to_its_owner(db: Any, rig_raw: dict[str, Any]) -> None:
     bus = can.Bus(interface="virtual", channel=f"simrig-close-{uuid.uuid4().hex[:8]}", ignore_config=True)
     try:
-        with SimulatedRig(bus, db, rig_raw) as rig:
+        with SimulatedRig(bus, db, rig_raw, PLANT) as rig:
             rig.advance(0.01)
         rig.close()
         with pytest.raises(RuntimeError):
@@ -95,7 +98,7 @@ def test_realtime_paces_to_the_wall_clock_and_reports_lateness(db: Any, rig_raw:
     sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     host_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     try:
-        with SimulatedRig(sim_bus, db, rig_raw) as rig:
+        with SimulatedRig(sim_bus, db, rig_raw, PLANT) as rig:
             t0 = time.perf_counter()
             report = rig.run_realtime(duration_s=0.5)
             wall = time.perf_counter() - t0
@@ -195,7 +198,7 @@ def test_every_receiver_gets_its_own_frames(db: Any, rig_raw: dict[str, Any]) ->
     sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True, preserve_timestamps=True)
     first = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     try:
-        with SimulatedRig(sim_bus, db, rig_raw) as rig:
+        with SimulatedRig(sim_bus, db, rig_raw, PLANT) as rig:
             rig.advance(0.01)
             alone = [first.recv(0) for _ in range(38)]
             assert all(m is not None for m in alone) and first.recv(0) is None

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from sim.rig import load_plant_config
+from rig.config.sim import load_plant_config
 from tests.test_simrig_host import RPM, SimRigHost
 
 

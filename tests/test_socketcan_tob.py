@@ -136,7 +136,8 @@ def test_short_tob_protocol_over_vcan0_in_real_time(tob_sim: Any, tmp_path: Path
     assert opened and opened[0].motor.latest.speed_rpm == pytest.approx(0.0, abs=2.0)
 
     # the steady torque of the simulated plant's characteristic at the measured WOB and speed
-    from sim.rig.config import PlantParams, load_plant_config
+    from rig.config.sim import load_plant_config
+    from sim.rig.config import PlantParams
 
     plant = PlantParams.from_config(load_plant_config())
     for r in outcome.summary.results:

@@ -529,7 +529,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from rig.commands.stability import plot_chart
     from rig.config.analysis import load_analysis_config
-    from sim.rig.config import load_plant_config
+    from rig.config.sim import load_plant_config
 
     start = time.perf_counter()
     settings = StudySettings()

@@ -333,9 +333,9 @@ def _check_options(options: TobRunOptions, bus_spec: str) -> None:
         if bus_spec != "sim":
             raise ConfigError("rig run tob", "--plant", "the built-in simulated rig (--bus sim)",
                               bus_spec)
-        from sim.rig import load_plant_config
+        from rig.config.sim import load_plant_config
 
-        load_plant_config(options.plant)  # a bad file: sim.errors.ConfigError naming the key
+        load_plant_config(options.plant)  # a bad file: ConfigError naming the line and key
     if options.operator == "auto" and bus_spec != "sim":
         raise ConfigError("rig run tob", "--operator auto",
                           "the built-in simulated rig (--bus sim)", bus_spec)
@@ -404,7 +404,7 @@ def _open_session(bus_spec: str, rig_config: Any, options: TobRunOptions) -> Any
 def _plant_config(options: TobRunOptions) -> dict[str, Any] | None:
     if options.plant is None:
         return None
-    from sim.rig import load_plant_config
+    from rig.config.sim import load_plant_config
 
     return load_plant_config(options.plant)
 

@@ -113,7 +113,8 @@ def run_sim(
     if max_lag_s is not None and not (math.isfinite(max_lag_s) and max_lag_s > 0.0):
         raise ConfigError("command line", "--max-lag", "a time > 0 in s", max_lag_s)
     from rig.config.rig import load_rig_config
-    from sim.rig import SimulatedRig, load_faults, load_plant_config, parse_fault_spec
+    from rig.config.sim import load_faults, load_plant_config
+    from sim.rig import SimulatedRig, parse_fault_spec
 
     scale = 1.0 if time_scale is None else time_scale
     fault_list = [parse_fault_spec(spec) for spec in faults]

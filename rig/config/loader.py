@@ -172,6 +172,7 @@ _TYPES = {
     "model_attributes_type": "a mapping", "list_type": "a list", "tuple_type": "a list",
     "string_too_short": "a non-empty string", "missing": "a value (key missing)",
 }
+_UNKNOWN = ("extra_forbidden", "unexpected_keyword_argument")
 _BOUNDS = {"greater_than": (">", "gt"), "greater_than_equal": (">=", "ge"),
            "less_than": ("<", "lt"), "less_than_equal": ("<=", "le")}
 
@@ -216,7 +217,7 @@ def _convert(err: Mapping[str, Any], root: Any) -> tuple[KeyPath, str, object]:
     found: object = err.get("input")
     if kind == "config":
         return (*loc, *ctx.get("path", ())), str(ctx["expected"]), ctx.get("found", found)
-    if kind in ("extra_forbidden", "unexpected_keyword_argument"):
+    if kind in _UNKNOWN:
         known = _known_keys(root, loc[:-1])
         expected = f"one of the keys {', '.join(known)}" if known else "no such key"
         return loc, expected, Found(f"unknown key {loc[-1]!r}")
@@ -244,8 +245,10 @@ def validate(kind: type[T] | Any, data: Any, file: object = "<config>", *,
     try:
         return TypeAdapter(kind).validate_python(doc.data, context=dict(context or {}))  # type: ignore[no-any-return]
     except ValidationError as exc:
-        errors = [_convert(e, kind) for e in exc.errors(include_url=False)]
-        path, expected, found = min(errors, key=lambda e: doc.line_of(e[0]) or 0)
+        # the first by line; on one line an unknown key first (a typo explains a missing key)
+        errors = [(_convert(e, kind), e["type"] not in _UNKNOWN)
+                  for e in exc.errors(include_url=False)]
+        (path, expected, found), _ = min(errors, key=lambda e: (doc.line_of(e[0][0]) or 0, e[1]))
         raise doc.error(path, expected, found) from None
 
 

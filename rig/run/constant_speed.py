@@ -28,10 +28,11 @@ def record_constant_speed_steps(path: str | Path, blade_spacing_deg: Sequence[fl
 
     from rig.recording.writer import Recorder
     from rig.session.core import Session
-    from sim.rig.config import load_plant_config
+    from rig.config.sim import load_plant_config, validate_plant_config
 
     plant = copy.deepcopy(load_plant_config())
     plant["bit"]["blade_spacing_deg"] = [float(a) for a in blade_spacing_deg]
+    plant = validate_plant_config(plant, plant["_file"])
     start = time.perf_counter()
     session = Session("sim", plant_config=plant, seed=seed)
     recorder = None

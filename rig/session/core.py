@@ -95,6 +95,10 @@ def _default_rig_factory(bus: can.BusABC, db: Any, rig_config: dict[str, Any],
     except ImportError as err:
         raise RigError(f"bus spec 'sim': the simulated rig (sim.rig) is not available: {err}") \
             from err
+    if plant_config is None:
+        from rig.config.sim import load_plant_config
+
+        plant_config = load_plant_config()
     return SimulatedRig(bus, db, rig_config, plant_config=plant_config, seed=seed,
                         faults=tuple(faults))
 

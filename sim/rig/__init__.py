@@ -1,20 +1,23 @@
 """The simulated rig: a node that owns a rig plant and speaks ``config/aberdeen.dbc`` on a bus.
 
-Imports nothing of ``rig`` or ``drivers``; the frame codec is its own, built from the DBC.
+Imports nothing of ``rig`` or ``drivers`` and reads no file: the configuration arrives as
+validated mappings; the frame codec is its own, built from the DBC.
 
-    import can, cantools, yaml
+    import can
+    from rig.config.rig import load_rig_config     # the application validates the files
+    from rig.config.sim import load_plant_config
     from sim.rig import SimulatedRig
 
-    db = cantools.database.load_file("config/aberdeen.dbc", database_format="dbc", strict=True)
-    rig_config = yaml.safe_load(open("config/rig.yaml"))
+    rig = load_rig_config()
     bus = can.Bus(interface="virtual", channel="demo", ignore_config=True,
                   preserve_timestamps=True)
-    with SimulatedRig(bus, db, rig_config, seed=1, faults=["torque_spike@5"]) as sim:
+    with SimulatedRig(bus, rig.load_dbc(), rig.raw, load_plant_config(), seed=1,
+                      faults=["torque_spike@5"]) as sim:
         sim.set_disk_stack(4)       # operator action on the plant, not a frame
         sim.advance(0.005)          # accelerated: apply MOTOR_CMDs, step, send the frames
         sim.run_realtime(2.0)       # or pace to the wall clock (report: p99 lateness)
 
-Modules: :mod:`~sim.rig.config` (``config/sim.yaml`` and the rig calibration),
+Modules: :mod:`~sim.rig.config` (plant parameters and the rig calibration),
 :mod:`~sim.rig.codec` (DBC layouts), :mod:`~sim.rig.kernel` (compiled plant, sensors and
 packing), :mod:`~sim.rig.faults` (fault injection), :mod:`~sim.rig.frames` (cheap
 ``can.Message`` construction), :mod:`~sim.rig.node` (the node itself).
@@ -22,8 +25,8 @@ packing), :mod:`~sim.rig.faults` (fault injection), :mod:`~sim.rig.frames` (chea
 
 from __future__ import annotations
 
-from sim.rig.config import PlantParams, RigCalibration, load_plant_config
-from sim.rig.faults import FAULT_NAMES, Fault, faults_from_config, load_faults, parse_fault_spec
+from sim.rig.config import PlantParams, RigCalibration
+from sim.rig.faults import FAULT_NAMES, Fault, faults_from_config, parse_fault_spec
 from sim.rig.node import PlantState, RealtimeReport, SimulatedRig
 
 __all__ = [
@@ -35,7 +38,5 @@ __all__ = [
     "RigCalibration",
     "SimulatedRig",
     "faults_from_config",
-    "load_faults",
-    "load_plant_config",
     "parse_fault_spec",
 ]

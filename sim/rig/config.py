@@ -1,10 +1,10 @@
-"""Loading and validating the simulated plant's configuration (``config/sim.yaml``).
+"""The simulated plant's parameters (``config/sim.yaml``) and the rig calibration it needs.
 
 The plant file holds the physics of the simulated rig; calibration, limits and the WOB disk
-catalogue come from the rig configuration (``config/rig.yaml``, handed in as a dict), so the
-simulator and the drivers read the same numbers. Every invalid value raises
-:class:`sim.errors.ConfigError` naming the file, the key path, what was expected and what was
-found.
+catalogue come from the rig configuration (``config/rig.yaml``), so the simulator and the
+drivers read the same numbers. Both arrive as mappings that the application validated
+(``rig.config``: ``sim`` reads no file and does not check them again); this module only turns
+them into SI parameters.
 """
 
 from __future__ import annotations
@@ -12,89 +12,10 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
-import yaml
-
-from sim.errors import ConfigError
-
-DEFAULT_PLANT_PATH = Path(__file__).resolve().parents[2] / "config" / "sim.yaml"
-
-SHAFT_KINDS = ("rigid", "flexible")
 GRAVITY_M_PER_S2 = 9.80665
-
-
-def load_plant_config(path: str | Path | None = None) -> dict[str, Any]:
-    """Read ``config/sim.yaml`` (or ``path``) and return the validated mapping."""
-    file = Path(path) if path is not None else DEFAULT_PLANT_PATH
-    try:
-        text = file.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(file, "(file)", "a readable YAML file", str(err)) from err
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError(file, "(file)", "valid YAML", str(err).splitlines()[0]) from err
-    if not isinstance(raw, dict):
-        raise ConfigError(file, "(top level)", "a mapping", type(raw).__name__)
-    raw.setdefault("_file", str(file))
-    PlantParams.from_config(raw)  # validate now
-    return raw
-
-
-class _Reader:
-    """Typed access to a nested mapping with errors that name file and key path."""
-
-    def __init__(self, raw: Mapping[str, Any], file: str) -> None:
-        self.raw = raw
-        self.file = file
-
-    def node(self, path: str) -> Any:
-        node: Any = self.raw
-        for part in path.split("."):
-            if not isinstance(node, Mapping) or part not in node:
-                raise ConfigError(self.file, path, "a value (key missing)", None)
-            node = node[part]
-        return node
-
-    def number(
-        self,
-        path: str,
-        *,
-        minimum: float | None = None,
-        maximum: float | None = None,
-        positive: bool = False,
-    ) -> float:
-        value = self.node(path)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise ConfigError(self.file, path, "a finite number", value)
-        if positive and value <= 0:
-            raise ConfigError(self.file, path, "a number > 0", value)
-        if minimum is not None and value < minimum:
-            raise ConfigError(self.file, path, f"a number >= {minimum}", value)
-        if maximum is not None and value > maximum:
-            raise ConfigError(self.file, path, f"a number <= {maximum}", value)
-        return float(value)
-
-    def integer(self, path: str, *, minimum: int) -> int:
-        value = self.node(path)
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            raise ConfigError(self.file, path, f"an integer >= {minimum}", value)
-        return int(value)
-
-    def choice(self, path: str, choices: tuple[str, ...]) -> str:
-        value = self.node(path)
-        if value not in choices:
-            raise ConfigError(self.file, path, f"one of {', '.join(choices)}", value)
-        return str(value)
-
-
-def _power_of_two(r: _Reader, path: str) -> int:
-    value = r.integer(path, minimum=8)
-    if value & (value - 1):
-        raise ConfigError(r.file, path, "a power of two >= 8 (the model's profile grid)", value)
-    return value
+RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -123,44 +44,30 @@ class RigCalibration:
 
     @classmethod
     def from_rig_config(cls, rig_config: Mapping[str, Any]) -> RigCalibration:
-        file = str(rig_config.get("_file", "rig.yaml"))
-        r = _Reader(rig_config, file)
-        disks = r.node("wob.disks_N")
-        if not isinstance(disks, list) or not all(
-            isinstance(d, (int, float)) and not isinstance(d, bool) and d > 0 for d in disks
-        ):
-            raise ConfigError(file, "wob.disks_N", "a list of positive weights in N", disks)
-        devices = r.node("devices")
-        if not isinstance(devices, Mapping):
-            raise ConfigError(file, "devices", "a mapping of device names", devices)
-        sat = r.number("calibration.dynamometer.amplifier_range_pC", positive=True)
-
-        def nonzero(path: str) -> float:
-            value = r.number(path)
-            if value == 0:
-                raise ConfigError(file, path, "a non-zero number", value)
-            return value
-
+        """From a validated rig.yaml mapping."""
+        cal, wob = rig_config["calibration"], rig_config["wob"]
+        dyn, lvdt, eddy, load = (cal[k] for k in ("dynamometer", "lvdt", "eddy_probes",
+                                                  "load_cell"))
         return cls(
-            fx_pC_per_N=nonzero("calibration.dynamometer.fx_pC_per_N"),
-            fy_pC_per_N=nonzero("calibration.dynamometer.fy_pC_per_N"),
-            fz_pC_per_N=nonzero("calibration.dynamometer.fz_pC_per_N"),
-            mz_pC_per_Nm=nonzero("calibration.dynamometer.mz_pC_per_Nm"),
-            amplifier_range_pC=sat,
-            top_counts_per_rev=r.integer("calibration.top_encoder.counts_per_rev", minimum=1),
-            bottom_counts_per_rev=r.integer("calibration.bottom_encoder.counts_per_rev", minimum=1),
-            lvdt_gain_m_per_V=nonzero("calibration.lvdt.gain_m_per_V"),
-            lvdt_offset_m=r.number("calibration.lvdt.offset_m"),
-            eddy_x_gain_m_per_V=nonzero("calibration.eddy_probes.x_gain_m_per_V"),
-            eddy_x_offset_m=r.number("calibration.eddy_probes.x_offset_m"),
-            eddy_y_gain_m_per_V=nonzero("calibration.eddy_probes.y_gain_m_per_V"),
-            eddy_y_offset_m=r.number("calibration.eddy_probes.y_offset_m"),
-            load_gain_N_per_mV=nonzero("calibration.load_cell.gain_N_per_mV"),
-            load_offset_N=r.number("calibration.load_cell.offset_N"),
-            bha_weight_N=r.number("wob.bha_weight_N", positive=True),
-            disks_N=tuple(float(d) for d in disks),
-            tob_limit_Nm=r.number("limits.tob_Nm", positive=True),
-            device_names=tuple(str(k) for k in devices),
+            fx_pC_per_N=float(dyn["fx_pC_per_N"]),
+            fy_pC_per_N=float(dyn["fy_pC_per_N"]),
+            fz_pC_per_N=float(dyn["fz_pC_per_N"]),
+            mz_pC_per_Nm=float(dyn["mz_pC_per_Nm"]),
+            amplifier_range_pC=float(dyn["amplifier_range_pC"]),
+            top_counts_per_rev=int(cal["top_encoder"]["counts_per_rev"]),
+            bottom_counts_per_rev=int(cal["bottom_encoder"]["counts_per_rev"]),
+            lvdt_gain_m_per_V=float(lvdt["gain_m_per_V"]),
+            lvdt_offset_m=float(lvdt["offset_m"]),
+            eddy_x_gain_m_per_V=float(eddy["x_gain_m_per_V"]),
+            eddy_x_offset_m=float(eddy["x_offset_m"]),
+            eddy_y_gain_m_per_V=float(eddy["y_gain_m_per_V"]),
+            eddy_y_offset_m=float(eddy["y_offset_m"]),
+            load_gain_N_per_mV=float(load["gain_N_per_mV"]),
+            load_offset_N=float(load["offset_N"]),
+            bha_weight_N=float(wob["bha_weight_N"]),
+            disks_N=tuple(float(d) for d in wob["disks_N"]),
+            tob_limit_Nm=float(rig_config["limits"]["tob_Nm"]),
+            device_names=tuple(str(k) for k in rig_config["devices"]),
         )
 
     def stack_weight_N(self, n_disks: int) -> float:
@@ -170,7 +77,7 @@ class RigCalibration:
 
 @dataclass(frozen=True, slots=True)
 class PlantParams:
-    """The validated physical parameters of the simulated plant (SI units)."""
+    """The physical parameters of the simulated plant (SI units)."""
 
     file: str
     substep_s: float
@@ -240,95 +147,71 @@ class PlantParams:
 
     @classmethod
     def from_config(cls, raw: Mapping[str, Any]) -> PlantParams:
-        file = str(raw.get("_file", DEFAULT_PLANT_PATH))
-        r = _Reader(raw, file)
-        substep = r.number("time.substep_s", positive=True, maximum=0.001)
-        tick = r.number("time.tick_s", positive=True)
-        ratio = tick / substep
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
-            raise ConfigError(file, "time.tick_s", "an integer multiple of time.substep_s", tick)
-        if abs(tick - 0.001) > 1e-12:
-            raise ConfigError(file, "time.tick_s", "0.001 (the DBC cycle times are in ms)", tick)
-        rpm = 2.0 * math.pi / 60.0
-        spacing = r.node("bit.blade_spacing_deg")
-        if (
-            not isinstance(spacing, list)
-            or len(spacing) < 1
-            or not all(isinstance(a, (int, float)) and not isinstance(a, bool) and a > 0 for a in spacing)
-        ):
-            raise ConfigError(file, "bit.blade_spacing_deg", "a list of positive angles in deg", spacing)
-        if abs(sum(spacing) - 360.0) > 1e-6:
-            raise ConfigError(
-                file, "bit.blade_spacing_deg", "angles summing to 360 deg",
-                f"{spacing} (sum {sum(spacing)})",
-            )
-        kind = r.choice("shaft.kind", SHAFT_KINDS)
-        drift = r.node("sensors.dynamometer.drift_pC_per_s")
-        if not isinstance(drift, Mapping):
-            raise ConfigError(file, "sensors.dynamometer.drift_pC_per_s", "a mapping fx/fy/fz/mz", drift)
+        """From a validated sim.yaml mapping: unit conversions only."""
+        t, m, sh, bit, rock = (raw[k] for k in ("time", "motor", "shaft", "bit", "rock"))
+        tc, lat, sen = raw["torque_characteristic"], raw["lateral"], raw["sensors"]
+        dyn, drift = sen["dynamometer"], sen["dynamometer"]["drift_pC_per_s"]
         return cls(
-            file=file,
-            substep_s=substep,
-            substeps_per_tick=round(ratio),
-            motor_inertia=r.number("motor.inertia_kg_m2", positive=True),
-            max_speed_rad_s=r.number("motor.max_speed_rpm", positive=True) * rpm,
-            max_torque_Nm=r.number("motor.max_torque_Nm", positive=True),
-            max_accel_rad_s2=r.number("motor.max_accel_rpm_per_s", positive=True) * rpm,
-            quick_stop_decel_rad_s2=r.number("motor.quick_stop_decel_rpm_per_s", positive=True) * rpm,
-            speed_kp=r.number("motor.speed_kp_Nm_s_per_rad", positive=True),
-            speed_ki=r.number("motor.speed_ki_Nm_per_rad", minimum=0.0),
-            watchdog_timeout_s=r.number("motor.watchdog_timeout_s", positive=True),
-            motor_viscous=r.number("motor.viscous_loss_Nm_s_per_rad", minimum=0.0),
-            flexible=kind == "flexible",
-            pipe_inertia=r.number("shaft.pipe_inertia_kg_m2", minimum=0.0),
-            shaft_stiffness=r.number("shaft.flexible.stiffness_Nm_per_rad", positive=True),
-            shaft_damping=r.number("shaft.flexible.damping_Nm_s_per_rad", minimum=0.0),
-            bha_inertia=r.number("bha.inertia_kg_m2", positive=True),
-            disk_inertia=r.number("bha.disk_inertia_kg_m2", minimum=0.0),
-            bit_radius_m=r.number("bit.radius_m", positive=True),
-            blade_spacing_rad=tuple(math.radians(a) for a in spacing),
-            profile_cells=_power_of_two(r, "bit.profile_cells"),
-            eps_Pa=r.number("rock.intrinsic_specific_energy_Pa", positive=True),
-            xi=r.number("rock.cutter_inclination", positive=True),
-            sigma_Pa=r.number("rock.contact_strength_Pa", minimum=0.0),
-            wear_flat_m=r.number("rock.wear_flat_length_m", minimum=0.0),
-            mu=r.number("rock.friction_coefficient", minimum=0.0),
-            gamma=r.number("rock.cutter_orientation_gamma", positive=True),
-            contact_damping=r.number("rock.contact_damping_N_s_per_m", minimum=0.0),
-            mean_rop_filter_s=r.number("rock.mean_rop_filter_s", positive=True),
-            heterogeneity=r.number("rock.heterogeneity", minimum=0.0, maximum=0.5),
-            heterogeneity_time_s=r.number("rock.heterogeneity_time_s", minimum=0.002),
-            stribeck_dmu=r.number("torque_characteristic.stribeck_dmu", minimum=0.0),
-            stribeck_speed=r.number("torque_characteristic.stribeck_speed_rad_s", positive=True),
-            stribeck_exponent=r.number("torque_characteristic.stribeck_exponent", positive=True),
-            viscous_coefficient=r.number(
-                "torque_characteristic.viscous_coefficient_s_per_rad", minimum=0.0
-            ),
-            stick_speed=r.number("torque_characteristic.stick_speed_rad_s", positive=True),
-            spindle_initial_m=r.number("spindle.initial_position_m", minimum=0.0),
-            lat_cx=r.number("lateral.centre_x_m"),
-            lat_cy=r.number("lateral.centre_y_m"),
-            lat_eccentricity=r.number("lateral.imbalance_eccentricity_m", minimum=0.0),
-            lat_wn=r.number("lateral.natural_frequency_rad_s", positive=True),
-            lat_zeta=r.number("lateral.damping_ratio", positive=True),
-            lat_clearance=r.number("lateral.clearance_m", positive=True),
-            lat_compliance=r.number("lateral.compliance_m_per_N", minimum=0.0),
-            load_filter_s=r.number("load_cell.filter_s", positive=True),
-            noise_fx=r.number("sensors.dynamometer.fx_noise_N", minimum=0.0),
-            noise_fy=r.number("sensors.dynamometer.fy_noise_N", minimum=0.0),
-            noise_fz=r.number("sensors.dynamometer.fz_noise_N", minimum=0.0),
-            noise_mz=r.number("sensors.dynamometer.mz_noise_Nm", minimum=0.0),
-            drift_fx=r.number("sensors.dynamometer.drift_pC_per_s.fx"),
-            drift_fy=r.number("sensors.dynamometer.drift_pC_per_s.fy"),
-            drift_fz=r.number("sensors.dynamometer.drift_pC_per_s.fz"),
-            drift_mz=r.number("sensors.dynamometer.drift_pC_per_s.mz"),
-            noise_enc_speed=r.number("sensors.encoders.speed_noise_rad_s", minimum=0.0),
-            noise_eddy_V=r.number("sensors.eddy_probes.noise_V", minimum=0.0),
-            noise_lvdt_V=r.number("sensors.lvdt.noise_V", minimum=0.0),
-            noise_load_mV=r.number("sensors.load_cell.noise_mV", minimum=0.0),
-            noise_motor_rpm=r.number("sensors.motor.speed_noise_rpm", minimum=0.0),
-            noise_motor_Nm=r.number("sensors.motor.torque_noise_Nm", minimum=0.0),
-            initial_stack=r.integer("initial_stack", minimum=0),
+            file=str(raw.get("_file", "sim.yaml")),
+            substep_s=float(t["substep_s"]),
+            substeps_per_tick=round(t["tick_s"] / t["substep_s"]),
+            motor_inertia=float(m["inertia_kg_m2"]),
+            max_speed_rad_s=m["max_speed_rpm"] * RPM_TO_RAD_S,
+            max_torque_Nm=float(m["max_torque_Nm"]),
+            max_accel_rad_s2=m["max_accel_rpm_per_s"] * RPM_TO_RAD_S,
+            quick_stop_decel_rad_s2=m["quick_stop_decel_rpm_per_s"] * RPM_TO_RAD_S,
+            speed_kp=float(m["speed_kp_Nm_s_per_rad"]),
+            speed_ki=float(m["speed_ki_Nm_per_rad"]),
+            watchdog_timeout_s=float(m["watchdog_timeout_s"]),
+            motor_viscous=float(m["viscous_loss_Nm_s_per_rad"]),
+            flexible=sh["kind"] == "flexible",
+            pipe_inertia=float(sh["pipe_inertia_kg_m2"]),
+            shaft_stiffness=float(sh["flexible"]["stiffness_Nm_per_rad"]),
+            shaft_damping=float(sh["flexible"]["damping_Nm_s_per_rad"]),
+            bha_inertia=float(raw["bha"]["inertia_kg_m2"]),
+            disk_inertia=float(raw["bha"]["disk_inertia_kg_m2"]),
+            bit_radius_m=float(bit["radius_m"]),
+            blade_spacing_rad=tuple(math.radians(a) for a in bit["blade_spacing_deg"]),
+            profile_cells=int(bit["profile_cells"]),
+            eps_Pa=float(rock["intrinsic_specific_energy_Pa"]),
+            xi=float(rock["cutter_inclination"]),
+            sigma_Pa=float(rock["contact_strength_Pa"]),
+            wear_flat_m=float(rock["wear_flat_length_m"]),
+            mu=float(rock["friction_coefficient"]),
+            gamma=float(rock["cutter_orientation_gamma"]),
+            contact_damping=float(rock["contact_damping_N_s_per_m"]),
+            mean_rop_filter_s=float(rock["mean_rop_filter_s"]),
+            heterogeneity=float(rock["heterogeneity"]),
+            heterogeneity_time_s=float(rock["heterogeneity_time_s"]),
+            stribeck_dmu=float(tc["stribeck_dmu"]),
+            stribeck_speed=float(tc["stribeck_speed_rad_s"]),
+            stribeck_exponent=float(tc["stribeck_exponent"]),
+            viscous_coefficient=float(tc["viscous_coefficient_s_per_rad"]),
+            stick_speed=float(tc["stick_speed_rad_s"]),
+            spindle_initial_m=float(raw["spindle"]["initial_position_m"]),
+            lat_cx=float(lat["centre_x_m"]),
+            lat_cy=float(lat["centre_y_m"]),
+            lat_eccentricity=float(lat["imbalance_eccentricity_m"]),
+            lat_wn=float(lat["natural_frequency_rad_s"]),
+            lat_zeta=float(lat["damping_ratio"]),
+            lat_clearance=float(lat["clearance_m"]),
+            lat_compliance=float(lat["compliance_m_per_N"]),
+            load_filter_s=float(raw["load_cell"]["filter_s"]),
+            noise_fx=float(dyn["fx_noise_N"]),
+            noise_fy=float(dyn["fy_noise_N"]),
+            noise_fz=float(dyn["fz_noise_N"]),
+            noise_mz=float(dyn["mz_noise_Nm"]),
+            drift_fx=float(drift["fx"]),
+            drift_fy=float(drift["fy"]),
+            drift_fz=float(drift["fz"]),
+            drift_mz=float(drift["mz"]),
+            noise_enc_speed=float(sen["encoders"]["speed_noise_rad_s"]),
+            noise_eddy_V=float(sen["eddy_probes"]["noise_V"]),
+            noise_lvdt_V=float(sen["lvdt"]["noise_V"]),
+            noise_load_mV=float(sen["load_cell"]["noise_mV"]),
+            noise_motor_rpm=float(sen["motor"]["speed_noise_rpm"]),
+            noise_motor_Nm=float(sen["motor"]["torque_noise_Nm"]),
+            initial_stack=int(raw["initial_stack"]),
         )
 
     def steady_tob_Nm(self, wob_N: float, speed_rad_s: float) -> float:

@@ -1,7 +1,7 @@
 """Faults injected into the simulated rig by name and simulated time.
 
-A fault comes from the ``faults:`` list of ``config/sim.yaml`` (or any YAML list of the same
-shape) or from a command-line spec ``NAME@T[:DURATION][:DEVICE]`` (``torque_spike@12``,
+A fault comes from the ``faults:`` list of ``config/sim.yaml`` (or a fault file of the same
+shape, read by ``rig.config.sim.load_faults``) or from a command-line spec ``NAME@T[:DURATION][:DEVICE]`` (``torque_spike@12``,
 ``silent_node@3:2:lvdt``, ``stuck_sensor@5:bottom_encoder``). What each one does:
 
 - ``dropped_frames``: each frame of the device is lost with probability ``fraction``
@@ -25,10 +25,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
-
-import yaml
 
 from sim.errors import ConfigError
 
@@ -197,22 +194,6 @@ def faults_from_config(entries: Any, source: str, key: str = "faults") -> list[F
             )
         )
     return faults
-
-
-def load_faults(path: str | Path) -> list[Fault]:
-    """Faults from a YAML file: a ``faults:`` list (as in ``config/sim.yaml``) or a bare list."""
-    file = Path(path)
-    try:
-        raw = yaml.safe_load(file.read_text(encoding="utf-8"))
-    except OSError as err:
-        raise ConfigError(file, "(file)", "a readable YAML file", str(err)) from err
-    except yaml.YAMLError as err:
-        raise ConfigError(file, "(file)", "valid YAML", str(err).splitlines()[0]) from err
-    if isinstance(raw, Mapping):
-        if "faults" not in raw:
-            raise ConfigError(file, "faults", "a list of faults (key missing)", None)
-        raw = raw["faults"]
-    return faults_from_config(raw, str(file))
 
 
 def coerce_faults(faults: Iterable[Fault | str | Mapping[str, Any]], source: str = "faults") -> list[Fault]:

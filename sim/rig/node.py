@@ -32,7 +32,7 @@ from sim.errors import ConfigError
 from sim.model import _kernel as model_kernel
 from sim.rig import kernel as K
 from sim.rig.codec import build_layouts, layout_tables
-from sim.rig.config import GRAVITY_M_PER_S2, PlantParams, RigCalibration, load_plant_config
+from sim.rig.config import GRAVITY_M_PER_S2, PlantParams, RigCalibration
 from sim.rig.faults import DEVICE_NAMES, Fault, coerce_faults, faults_from_config
 from sim.rig.frames import FAST_PATH, make_frame, make_handed_over_frame
 
@@ -117,8 +117,9 @@ class PlantState:
 class SimulatedRig:
     """A simulated Aberdeen rig: plant and sensor models speaking the DBC on ``bus``.
 
-    ``rig_config`` is the parsed ``config/rig.yaml`` mapping (calibration, limits, WOB disks),
-    ``plant_config`` the parsed ``config/sim.yaml`` (loaded from there when None). Faults come
+    ``rig_config`` is the validated ``config/rig.yaml`` mapping (calibration, limits, WOB disks),
+    ``plant_config`` the validated ``config/sim.yaml`` (``rig.config.sim.load_plant_config``:
+    ``sim`` reads no file). Faults come
     from ``plant_config["faults"]`` plus ``faults`` (:class:`Fault`, spec strings or mappings).
     The bus and database belong to the caller; :meth:`close` does not shut the bus down.
     """
@@ -128,13 +129,13 @@ class SimulatedRig:
         bus: Any,
         db: Any,
         rig_config: Mapping[str, Any],
-        plant_config: Mapping[str, Any] | None = None,
+        plant_config: Mapping[str, Any],
         seed: int = 0,
         faults: Iterable[Fault | str | Mapping[str, Any]] = (),
     ) -> None:
         self._bus = bus
         self.calibration = RigCalibration.from_rig_config(rig_config)
-        raw = plant_config if plant_config is not None else load_plant_config()
+        raw = plant_config
         self.params = PlantParams.from_config(raw)
         source = str(raw.get("_file", "sim.yaml"))
         self.faults: list[Fault] = faults_from_config(raw.get("faults"), source)

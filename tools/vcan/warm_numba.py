@@ -20,13 +20,14 @@ def main() -> int:
         print("warm_numba: set NUMBA_CPU_NAME=generic (the guest uses it)", file=sys.stderr)
         return 2
     from rig.config.rig import load_rig_config
+    from rig.config.sim import load_plant_config
     from sim.rig import SimulatedRig
 
     start = time.monotonic()
     config = load_rig_config()
     db = config.load_dbc()
     with can.Bus(interface="virtual", channel=f"warm-{os.getpid()}", ignore_config=True) as bus:
-        sim = SimulatedRig(bus, db, config.raw, seed=0)
+        sim = SimulatedRig(bus, db, config.raw, load_plant_config(), seed=0)
         sim.set_disk_stack(1)
         sim.advance(0.05)
         sim.close()
