@@ -47,7 +47,7 @@ SAMPLE_DT = 0.5  # time between the samples compared (long run)
 
 
 def _model():  # type: ignore[no-untyped-def]
-    from sim.model.params import load_model
+    from rig.config.model import load_model
 
     return load_model().dimensionless()
 
@@ -228,7 +228,7 @@ def main() -> int:
                            float(atol), float(rtol))
         return 0
 
-    from sim.model.params import load_model
+    from rig.config.model import load_model
 
     physical = load_model()
     model = physical.dimensionless()

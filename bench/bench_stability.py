@@ -32,7 +32,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from sim.model.params import load_model
+from rig.config.model import load_model
 from sim.model.stability import (
     LinearModel,
     _abscissa_batch,

@@ -8,14 +8,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from sim.errors import ConfigError
-from sim.model.params import (
-    DEFAULT_MODEL_PATH,
-    from_physical,
-    load_model,
-    parse_blade_angles_deg,
-    to_physical,
-)
+from rig.config.model import load_model
+from rig.config.paths import DEFAULT_MODEL as DEFAULT_MODEL_PATH
+from rig.errors import ConfigError
+from sim.errors import ConfigError as SimConfigError
+from sim.model.params import from_physical, parse_blade_angles_deg, to_physical
 
 SEED_POINTS = [(7.336, 0.6417), (9.170, 1.401), (2.934, 1.099)]
 
@@ -142,7 +139,7 @@ def test_missing_key_and_missing_file(tmp_path: Path) -> None:
 
 def test_parse_blade_angles_cli() -> None:
     assert len(parse_blade_angles_deg("72,72,72,72,72")) == 5
-    with pytest.raises(ConfigError, match="--blades-deg"):
+    with pytest.raises(SimConfigError, match="--blades-deg"):
         parse_blade_angles_deg("90,90")
-    with pytest.raises(ConfigError):
+    with pytest.raises(SimConfigError):
         parse_blade_angles_deg("a,b")

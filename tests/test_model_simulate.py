@@ -13,7 +13,8 @@ import pytest
 import scipy.linalg
 
 from rig.cli import main as rig_main
-from sim.model.params import ModelParams, load_model, to_physical
+from rig.config.model import load_model
+from sim.model.params import ModelParams, to_physical
 from sim.model.simulate import (
     BitRockInteraction,
     DrillStringSimulator,
@@ -410,7 +411,7 @@ def test_cli_bad_flags_give_one_line(argv: list[str], fragment: str,
 
 def test_cli_bad_model_file_names_file_and_key(tmp_path: Path,
                                                capsys: pytest.CaptureFixture[str]) -> None:
-    from sim.model.params import DEFAULT_MODEL_PATH
+    from rig.config.paths import DEFAULT_MODEL as DEFAULT_MODEL_PATH
 
     bad = tmp_path / "bad.yaml"
     bad.write_text(DEFAULT_MODEL_PATH.read_text().replace("value: 940.0", "value: -940.0"))

@@ -11,7 +11,7 @@ import pytest
 
 from rig.cli import main
 from sim.model.dsub import boundary_curves, uniform_lobe
-from sim.model.params import load_model
+from rig.config.model import load_model
 from sim.model.stability import (
     LinearModel,
     characteristic_function,

@@ -140,7 +140,7 @@ def decay_part(bits: Sequence[Bit], work: Path, rpm: float, n_disks: int, durati
 
 # -------------------------------------------------------------------- part 2: the model
 def model_chart(bit: Bit, settings: StudySettings) -> Any:
-    from sim.model.params import load_model
+    from rig.config.model import load_model
     from sim.model.stability import stability_chart
 
     physical = load_model().with_blades(bit.blades_deg)
@@ -154,7 +154,7 @@ def model_time_runs(bit: Bit, settings: StudySettings, seed: int = 0) -> list[di
     of cut (the cutting WOB and TOB are proportional to it) and in the bit speed."""
     from rig.analysis.spectra import regenerative_check, welch_spectrum
     from rig.config.analysis import RegenerativeSettings, SpectralSettings
-    from sim.model.params import load_model
+    from rig.config.model import load_model
     from sim.model.simulate import DrillStringSimulator
     from sim.model.stability import rightmost_roots
 

@@ -86,7 +86,8 @@ def run(args: argparse.Namespace) -> int:
         raise SimulateUsageError("--perturb", "a number > -1 (the bit must start moving)",
                                  args.perturb)
 
-    from sim.model.params import load_model, parse_blade_angles_deg, to_physical
+    from rig.config.model import load_model
+    from sim.model.params import parse_blade_angles_deg, to_physical
     from sim.model.simulate import DEFAULT_DT, kernel_ready, simulate
 
     step = DEFAULT_DT if dt is None else dt

@@ -99,7 +99,8 @@ def parse_range(text: str, option: str, positive: bool = False) -> Any:
 
 def _load(args: argparse.Namespace) -> tuple[Any, Any]:
     """(PhysicalParams, ModelParams) from --model and --blades-deg."""
-    from sim.model.params import load_model, parse_blade_angles_deg
+    from rig.config.model import load_model
+    from sim.model.params import parse_blade_angles_deg
 
     physical = load_model(args.model)
     if args.blades_deg is not None:

@@ -31,7 +31,7 @@ from sim.model.params import validate_blade_angles_deg
 from sim.rig.faults import Fault, faults_from_config
 
 
-def _sim_rule(check: Any) -> Any:
+def sim_rule(check: Any) -> Any:
     """Run a rule of ``sim`` on a value; its error becomes this model's (path kept)."""
 
     def run(value: Any) -> Any:
@@ -52,8 +52,8 @@ def _power_of_two(value: int) -> int:
     return value
 
 
-BladeSpacing = Annotated[list[Number], _sim_rule(lambda v: validate_blade_angles_deg(v, "", "x"))]
-Faults = Annotated[list[Any], _sim_rule(lambda v: faults_from_config(v, "", "x"))]
+BladeSpacing = Annotated[list[Number], sim_rule(lambda v: validate_blade_angles_deg(v, "", "x"))]
+Faults = Annotated[list[Any], sim_rule(lambda v: faults_from_config(v, "", "x"))]
 
 
 class _Time(ConfigModel):

@@ -1,8 +1,8 @@
 """Drill-string model parameters: the physical set, its dimensionless form, unit conversions.
 
 The physical parameters (Table 1 of the seed, Nandakumar & Wiercigroch 2013) live in
-``config/models/nandakumar2013.yaml``; :func:`load_model` reads and validates such a file into
-:class:`PhysicalParams`. :meth:`PhysicalParams.dimensionless` gives the :class:`ModelParams`
+``config/models/nandakumar2013.yaml``; ``rig.config.model.load_model`` reads and validates
+such a file into :class:`PhysicalParams` (:meth:`PhysicalParams.from_mapping`). :meth:`PhysicalParams.dimensionless` gives the :class:`ModelParams`
 that the simulation (``sim.model.simulate``) and the stability analysis use.
 
 Scaling (reconstructed in ``MODEL.md``; it reproduces Table 1's psi = 13.90 and beta = 1.58)::
@@ -28,37 +28,30 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from fractions import Fraction
-from pathlib import Path
 from typing import Any
 
 from sim.errors import ConfigError
 
-DEFAULT_MODEL_PATH = (
-    Path(__file__).resolve().parents[2] / "config" / "models" / "nandakumar2013.yaml"
-)
-
 BLADE_ANGLE_SUM_TOLERANCE_DEG = 1e-6
 
-# key -> (attribute of PhysicalParams, rule, description of what is expected)
-_POSITIVE = "a number > 0"
-_NON_NEGATIVE = "a number >= 0"
-_FIELDS: dict[str, tuple[str, str]] = {
-    "axial_stiffness_N_per_m": ("Ka", _POSITIVE),
-    "torsional_stiffness_Nm_per_rad": ("Kt", _POSITIVE),
-    "bha_mass_kg": ("M_bha", _POSITIVE),
-    "drill_pipe_mass_kg": ("M_dp", _NON_NEGATIVE),
-    "bha_inertia_kg_m2": ("I_bha", _POSITIVE),
-    "drill_pipe_inertia_kg_m2": ("I_dp", _NON_NEGATIVE),
-    "bit_radius_m": ("a", _POSITIVE),
-    "wear_flat_length_m": ("l", _NON_NEGATIVE),
-    "rock_intrinsic_specific_energy_Pa": ("eps", _POSITIVE),
-    "contact_pressure_Pa": ("sigma", _NON_NEGATIVE),
-    "friction_coefficient": ("mu", _NON_NEGATIVE),
-    "cutter_inclination": ("xi", _POSITIVE),
-    "cutter_orientation_gamma": ("gamma", _NON_NEGATIVE),
-    "axial_damping_ratio": ("zeta", _NON_NEGATIVE),
-    "torsional_damping_ratio": ("kappa", _NON_NEGATIVE),
+#: Key of a model parameter file -> attribute of PhysicalParams.
+PARAMETER_KEYS: dict[str, str] = {
+    "axial_stiffness_N_per_m": "Ka",
+    "torsional_stiffness_Nm_per_rad": "Kt",
+    "bha_mass_kg": "M_bha",
+    "drill_pipe_mass_kg": "M_dp",
+    "bha_inertia_kg_m2": "I_bha",
+    "drill_pipe_inertia_kg_m2": "I_dp",
+    "drill_pipe_lumped_fraction": "lumped_fraction",
+    "bit_radius_m": "a",
+    "wear_flat_length_m": "l",
+    "rock_intrinsic_specific_energy_Pa": "eps",
+    "contact_pressure_Pa": "sigma",
+    "friction_coefficient": "mu",
+    "cutter_inclination": "xi",
+    "cutter_orientation_gamma": "gamma",
+    "axial_damping_ratio": "zeta",
+    "torsional_damping_ratio": "kappa",
 }
 
 
@@ -260,6 +253,16 @@ class PhysicalParams:
         """The same model with other blades: a count (uniform) or angles in degrees."""
         return replace(self, blade_angles_rad=_blades_rad(angles_deg))
 
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any], source_file: str = "<memory>",
+                     notes: Mapping[str, str] | None = None) -> PhysicalParams:
+        """From the validated values of a model file (keys as in the file, SI units):
+        ``blades`` (a count) or ``blade_angles_deg`` give the blade angles."""
+        fields = {attr: float(values[key]) for key, attr in PARAMETER_KEYS.items()}
+        blades = values["blades"] if "blades" in values else values["blade_angles_deg"]
+        return cls(**fields, blade_angles_rad=_blades_rad(blades), source_file=source_file,
+                   notes=dict(notes or {}))
+
 
 def to_physical(params: PhysicalParams, omega0: float, v: float) -> OperatingPoint:
     """Dimensionless operating point (omega0, v) -> rpm, WOB kN, ROP m/h, depth of cut mm/rev."""
@@ -300,96 +303,3 @@ def from_physical(
         depth_m = depth_of_cut_mm_per_rev * 1e-3
     v = depth_m / (2.0 * math.pi * params.L)
     return omega0, v
-
-
-def _value(file: Path, raw: Mapping[str, Any], key: str) -> object:
-    if key not in raw:
-        raise ConfigError(file, f"parameters.{key}", "a value (with a note)", "nothing")
-    entry = raw[key]
-    if isinstance(entry, Mapping):
-        if "value" not in entry:
-            raise ConfigError(file, f"parameters.{key}.value", "a value", "nothing")
-        return entry["value"]
-    return entry
-
-
-def _number(file: Path, key: str, value: object, rule: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ConfigError(file, f"parameters.{key}", rule, value)
-    if rule == _POSITIVE and value <= 0:
-        raise ConfigError(file, f"parameters.{key}", rule, value)
-    if rule == _NON_NEGATIVE and value < 0:
-        raise ConfigError(file, f"parameters.{key}", rule, value)
-    return float(value)
-
-
-def _fraction(file: Path, key: str, value: object) -> float:
-    expected = "a fraction in [0, 1] (number or 'p/q')"
-    try:
-        if isinstance(value, bool):
-            raise ValueError
-        if isinstance(value, str):
-            frac = float(Fraction(value))
-        else:
-            frac = float(value)  # type: ignore[arg-type]
-    except (ValueError, ZeroDivisionError, TypeError) as err:
-        raise ConfigError(file, f"parameters.{key}", expected, value) from err
-    if not 0.0 <= frac <= 1.0:
-        raise ConfigError(file, f"parameters.{key}", expected, value)
-    return frac
-
-
-def _blades_from_config(file: Path, raw: Mapping[str, Any]) -> tuple[float, ...]:
-    has_n = "blades" in raw
-    has_angles = "blade_angles_deg" in raw
-    if has_n == has_angles:
-        raise ConfigError(file, "parameters.blades", "exactly one of blades (count) or "
-                          "blade_angles_deg", "both" if has_n else "neither")
-    if has_n:
-        n = _value(file, raw, "blades")
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-            raise ConfigError(file, "parameters.blades", "an integer >= 1", n)
-        return uniform_blade_angles_rad(n)
-    angles = _value(file, raw, "blade_angles_deg")
-    return validate_blade_angles_deg(angles, file, "parameters.blade_angles_deg")
-
-
-def load_model(path: str | Path | None = None) -> PhysicalParams:
-    """Read and validate a model parameter file (default ``config/models/nandakumar2013.yaml``).
-
-    Raises :class:`sim.errors.ConfigError` naming the file, the key, what was expected and
-    what was found for a missing, unreadable or invalid file or value.
-    """
-    import yaml
-
-    file = Path(path) if path is not None else DEFAULT_MODEL_PATH
-    try:
-        text = file.read_text(encoding="utf-8")
-    except OSError as err:
-        raise ConfigError(file, "<file>", "a readable YAML file", err.strerror or str(err)) from err
-    try:
-        doc = yaml.safe_load(text)
-    except yaml.YAMLError as err:
-        raise ConfigError(file, "<file>", "valid YAML", str(err).splitlines()[0]) from err
-    if not isinstance(doc, Mapping):
-        raise ConfigError(file, "<top level>", "a mapping", type(doc).__name__)
-    raw = doc.get("parameters")
-    if not isinstance(raw, Mapping):
-        raise ConfigError(file, "parameters", "a mapping of parameter entries", raw)
-    known = set(_FIELDS) | {"drill_pipe_lumped_fraction", "blades", "blade_angles_deg"}
-    for key in raw:
-        if key not in known:
-            raise ConfigError(file, f"parameters.{key}", f"one of {sorted(known)}", key)
-    values: dict[str, Any] = {}
-    for key, (attr, rule) in _FIELDS.items():
-        values[attr] = _number(file, key, _value(file, raw, key), rule)
-    values["lumped_fraction"] = _fraction(
-        file, "drill_pipe_lumped_fraction", _value(file, raw, "drill_pipe_lumped_fraction")
-    )
-    values["blade_angles_rad"] = _blades_from_config(file, raw)
-    notes = {
-        key: str(entry.get("note", ""))
-        for key, entry in raw.items()
-        if isinstance(entry, Mapping)
-    }
-    return PhysicalParams(source_file=str(file), notes=notes, **values)
