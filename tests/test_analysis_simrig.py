@@ -15,8 +15,8 @@ import pytest
 
 from rig.analysis.report import analyze_recording
 from rig.cli import main
-from rig.run.constant_speed import record_constant_speed_steps
 from rig.config.sim import load_plant_config
+from rig.run.constant_speed import record_constant_speed_steps
 
 STACK, RPM = 4, 54.0
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from rig.cli import main
-from sim.model.dsub import boundary_curves, uniform_lobe
 from rig.config.model import load_model
+from sim.model.dsub import boundary_curves, uniform_lobe
 from sim.model.stability import (
     LinearModel,
     characteristic_function,

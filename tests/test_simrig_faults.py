@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 import yaml
 
+from rig.config.sim import load_faults, load_plant_config
 from rig.errors import ConfigError as RigConfigError
 from sim.errors import ConfigError
-from rig.config.sim import load_faults, load_plant_config
 from sim.rig import Fault, faults_from_config, parse_fault_spec
 from tests.test_simrig_host import SimRigHost
 

@@ -19,7 +19,16 @@ from pathlib import Path
 from typing import Annotated, Any, TypeVar, get_args, get_origin
 
 import yaml
-from pydantic import AllowInfNan, BaseModel, ConfigDict, Field, Strict, TypeAdapter, ValidationError
+from pydantic import (
+    AllowInfNan,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    Strict,
+    TypeAdapter,
+    ValidationError,
+)
 from pydantic_core import PydanticCustomError
 
 from rig.errors import ConfigError, Found
@@ -28,6 +37,10 @@ T = TypeVar("T")
 KeyPath = tuple[str | int, ...]
 
 # ----------------------------------------------------------------------------- value types
+def _integral(value: Any) -> Any:
+    return int(value) if isinstance(value, float) and value.is_integer() else value
+
+
 #: Options of every config model: unknown keys are errors, values are read-only.
 STRICT = ConfigDict(extra="forbid", frozen=True)
 #: The same for pydantic dataclasses (frozen is the decorator's argument there).
@@ -36,7 +49,7 @@ Number = Annotated[float, Strict(), AllowInfNan(False)]  # an int or a float, fi
 Positive = Annotated[Number, Field(gt=0)]
 NonNegative = Annotated[Number, Field(ge=0)]
 Fraction = Annotated[Number, Field(ge=0, le=1)]
-Integer = Annotated[int, Strict()]
+Integer = Annotated[int, Strict(), BeforeValidator(_integral)]  # 1e6 too, not 1.5 nor true
 Text = Annotated[str, Strict(), Field(min_length=1)]
 Flag = Annotated[bool, Strict()]
 

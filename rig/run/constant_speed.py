@@ -26,9 +26,9 @@ def record_constant_speed_steps(path: str | Path, blade_spacing_deg: Sequence[fl
     the session to ``path``. Returns the wall time (s). The motor ends at zero."""
     import yaml
 
+    from rig.config.sim import load_plant_config, validate_plant_config
     from rig.recording.writer import Recorder
     from rig.session.core import Session
-    from rig.config.sim import load_plant_config, validate_plant_config
 
     plant = copy.deepcopy(load_plant_config())
     plant["bit"]["blade_spacing_deg"] = [float(a) for a in blade_spacing_deg]
