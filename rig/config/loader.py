@@ -142,8 +142,9 @@ def parse_yaml(source: bytes | str, file: object) -> Document:
             raise ConfigError(name, "(file)", "UTF-8 text",
                               Found(f"byte 0x{source[err.start]:02x} at offset {err.start}"),
                               line=line) from None
-    loader = _Loader(source)
+    loader = None
     try:
+        loader = _Loader(source)
         root = loader.get_single_node()
         data = loader.construct_document(root) if root is not None else None
     except _DuplicateKey as dup:
@@ -158,7 +159,8 @@ def parse_yaml(source: bytes | str, file: object) -> Document:
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
         raise ConfigError(name, "(syntax)", "valid YAML", Found(problem), line=line) from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
     lines: dict[KeyPath, int] = {(): 1}
     if root is not None:
         _walk(root, (), lines)
