@@ -1,6 +1,6 @@
 # Settings of `rig analyze`: the torque-on-bit (TOB) model fitted to TOB against bottom speed
 # for each WOB, the spectral estimate, the regenerative-effect check, stick-slip and whirl.
-# Loaded and validated by rig.analysis.config. SI inside; keys carry their unit.
+# Loaded and validated by rig.config.analysis. SI inside; keys carry their unit.
 
 tob_fit:
   # Which model of `models` is fitted. The formula is an ASSUMPTION (the seed does not give

@@ -1,6 +1,6 @@
 # Simulated plant of the Aberdeen Drill-string Dynamics Experimental Rig (sim.rig.SimulatedRig).
 # SI units inside; keys carry their unit (rpm only where the key says so). Loaded and validated
-# by sim.rig.config.load_plant_config(). Calibration, limits and the WOB disk catalogue are NOT
+# by rig.config.sim.load_plant_config(). Calibration, limits and the WOB disk catalogue are NOT
 # here: they come from config/rig.yaml (the same numbers the drivers use).
 #
 # Sign conventions:

@@ -1,6 +1,6 @@
 # Drill-string model of Nandakumar & Wiercigroch (2013), Table 1 as reproduced in the seed
 # (Wiercigroch et al., Procedia IUTAM 22 (2017), Table 1). Physical units; keys carry the unit.
-# Loaded and validated by sim.model.params.load_model(). Each entry: value + note (its source).
+# Loaded and validated by rig.config.model.load_model(). Each entry: value + note (its source).
 # The lumped mass and inertia are BHA + one third of the drill-pipe (Table 1's M = 3.4e4 kg and
 # I = 115.3 kg m^2 are these, rounded); they are computed unrounded from the parts below, which
 # is what reproduces Table 1's psi = 13.90 and beta = 1.58.

@@ -1,6 +1,6 @@
 # The torque-on-bit (TOB) characteristic experiment (seed, Section 3.2): rigid shaft; for each
 # WOB disk stack the motor steps through the speeds, waits for steady state and averages TOB
-# over whole bit revolutions. Loaded and validated by rig.plans.config before the motor moves.
+# over whole bit revolutions. Loaded and validated by rig.config.plan before the motor moves.
 # SI inside the software; rpm and kN only here, and every key carries its unit.
 plan: tob
 description: TOB against bit speed for 9 WOB stacks (0.85-2.19 kN) and 11 speeds (0.5-54 rpm)
