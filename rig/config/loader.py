@@ -12,6 +12,7 @@ Every error is a :class:`rig.errors.ConfigError` reading
 
 from __future__ import annotations
 
+import functools
 import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -252,13 +253,18 @@ def _convert(err: Mapping[str, Any], root: Any) -> tuple[KeyPath, str, object]:
     return loc, _TYPES.get(kind, str(err["msg"])), found
 
 
+@functools.lru_cache(maxsize=64)
+def _adapter(kind: Any) -> TypeAdapter[Any]:
+    return TypeAdapter(kind)
+
+
 def validate(kind: type[T] | Any, data: Any, file: object = "<config>", *,
              doc: Document | None = None, context: Mapping[str, Any] | None = None) -> T:
     """Validate ``data`` (or ``doc.data``) as ``kind``; the first error, by line, raises."""
     if doc is None:
         doc = Document(str(file), data)
     try:
-        return TypeAdapter(kind).validate_python(doc.data, context=dict(context or {}))  # type: ignore[no-any-return]
+        return _adapter(kind).validate_python(doc.data, context=dict(context or {}))  # type: ignore[no-any-return]
     except ValidationError as exc:
         # the first by line; on one line an unknown key first (a typo explains a missing key)
         errors = [(_convert(e, kind), e["type"] not in _UNKNOWN)
