@@ -136,13 +136,13 @@ def parse_yaml(source: bytes | str, file: object) -> Document:
     """Parse YAML text or bytes (``file`` names it in errors) into a :class:`Document`."""
     name = str(file)
     if isinstance(source, bytes):
+        raw = source
         try:
-            source = source.decode("utf-8")
+            source = raw.decode("utf-8")
         except UnicodeDecodeError as err:
-            line = source[: err.start].count(b"\n") + 1
             raise ConfigError(name, "(file)", "UTF-8 text",
-                              Found(f"byte 0x{source[err.start]:02x} at offset {err.start}"),
-                              line=line) from None
+                              Found(f"byte 0x{raw[err.start]:02x} at offset {err.start}"),
+                              line=raw[: err.start].count(b"\n") + 1) from None
     loader = None
     try:
         loader = _Loader(source)
@@ -154,7 +154,7 @@ def parse_yaml(source: bytes | str, file: object) -> Document:
                           line=dup.line) from None
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
-        line = mark.line + 1 if mark is not None else None
+        line: int | None = mark.line + 1 if mark is not None else None
         if isinstance(err, yaml.reader.ReaderError):  # a control character in the text
             line = source[: err.position].count("\n") + 1
         problem = getattr(err, "problem", None) or str(err).splitlines()[0]
@@ -258,13 +258,13 @@ def _adapter(kind: Any) -> TypeAdapter[Any]:
     return TypeAdapter(kind)
 
 
-def validate(kind: type[T] | Any, data: Any, file: object = "<config>", *,
+def validate(kind: type[T], data: Any, file: object = "<config>", *,
              doc: Document | None = None, context: Mapping[str, Any] | None = None) -> T:
     """Validate ``data`` (or ``doc.data``) as ``kind``; the first error, by line, raises."""
     if doc is None:
         doc = Document(str(file), data)
     try:
-        return _adapter(kind).validate_python(doc.data, context=dict(context or {}))  # type: ignore[no-any-return]
+        return _adapter(kind).validate_python(doc.data, context=dict(context or {}))  # type: ignore[no-any-return, arg-type]
     except ValidationError as exc:
         # the first by line; on one line an unknown key first (a typo explains a missing key)
         errors = [(_convert(e, kind), e["type"] not in _UNKNOWN)

@@ -223,10 +223,10 @@ def parse_tob_plan_config(data: object, file: str = "<protocol>", *,
         wob, limits = wob or default.wob, limits or default.limits
     doc = doc or Document(file, data)
     top = validate(ProtocolFile, data, doc=doc)
-    for i, s in enumerate(top.speeds_rpm):
-        if s not in limits.speed_rpm:
+    for i, speed in enumerate(top.speeds_rpm):
+        if speed not in limits.speed_rpm:
             raise doc.error(("speeds_rpm", i), "a speed within the rig limits "
-                            f"{limits.speed_min_rpm:g}-{limits.speed_max_rpm:g} rpm", s)
+                            f"{limits.speed_min_rpm:g}-{limits.speed_max_rpm:g} rpm", speed)
     if top.ramp_rpm_per_s > limits.acceleration_rpm_per_s:
         raise doc.error(("ramp_rpm_per_s",), "a number <= limits.acceleration_rpm_per_s "
                         f"({limits.acceleration_rpm_per_s:g})", top.ramp_rpm_per_s)
@@ -240,7 +240,7 @@ def parse_tob_plan_config(data: object, file: str = "<protocol>", *,
         path=file, description=top.description, stacks=_stacks(doc, top.stacks, wob),
         speeds_rpm=top.speeds_rpm, order=top.order, repeats=top.repeats,
         ramp_rpm_per_s=top.ramp_rpm_per_s, settle=settle, averaging=top.averaging,
-        wob_check=top.wob_check, interlocks=top.interlocks, limits=limits, raw=dict(data),  # type: ignore[call-overload]
+        wob_check=top.wob_check, interlocks=top.interlocks, limits=limits, raw=dict(data),  # type: ignore[call-overload]  # a mapping: validated
     )
 
 

@@ -273,7 +273,8 @@ def parse_rig_config(raw: Any, path: Path | str = "<rig config>", *, check_dbc: 
     dbc_path = (path.parent / model.dbc).resolve()
     if not dbc_path.is_file():
         raise doc.error(("dbc",), f"an existing DBC file (relative to {path.name})", model.dbc)
-    devices = {name: DeviceConfig(name, spec.frames, spec.heartbeat, spec.command)
+    devices: dict[str, DeviceConfig] = {
+        name: DeviceConfig(name, spec.frames, spec.heartbeat, spec.command)
                for name, spec in model.devices.items()}
     if check_dbc:
         names = {m.name for m in load_dbc(dbc_path).messages}
@@ -284,8 +285,9 @@ def parse_rig_config(raw: Any, path: Path | str = "<rig config>", *, check_dbc: 
                     if frame is not None and frame not in names:
                         raise doc.error(("devices", device.name, key),
                                         f"a message of {dbc_path.name}", frame)
-    calibration = {name: (section.model_dump() if (section := getattr(model.calibration, name))
-                          else {}) for name in devices}
+    calibration: dict[str, dict[str, float]] = {
+        name: (section.model_dump() if (section := getattr(model.calibration, name)) else {})
+        for name in devices}
     return RigConfig(path=path, raw=dict(raw), rig=model.rig, bus_spec=model.bus.spec,
                      bitrate_bps=model.bus.bitrate_bps, dbc_path=dbc_path, devices=devices,
                      stale_periods=model.stale_periods, calibration=calibration,
