@@ -201,28 +201,33 @@ def dotted(path: KeyPath) -> str:
     return out or "(top level)"
 
 
+def _unwrap(node: Any) -> Any:
+    """The type inside ``Annotated[...]`` and ``X | None``."""
+    while True:
+        args = get_args(node)
+        if get_origin(node) is Annotated:
+            node = args[0]
+        elif type(None) in args and len(args) == 2:
+            node = next(a for a in args if a is not type(None))
+        else:
+            return node
+
+
 def _known_keys(root: Any, loc: KeyPath) -> list[str]:
     """The keys the model allows at ``loc`` (for 'unknown key' errors), best effort."""
-    node: Any = root
+    node = _unwrap(root)
     for part in loc:
-        while get_origin(node) is Annotated:
-            node = get_args(node)[0]
         fields = getattr(node, "__pydantic_fields__", None)
-        if fields is not None and isinstance(part, str) and part in fields:
+        if fields is not None:
+            if part not in fields:
+                return []
             node = fields[part].annotation
-            continue
-        args = [a for a in get_args(node) if a is not type(None)]
-        if get_origin(node) in (dict, Mapping) and len(args) == 2:
-            node = args[1]
-        elif args:
-            node = args[0]
-        else:
-            return []
-        fields = getattr(node, "__pydantic_fields__", None)
-        if fields is not None and isinstance(part, str) and part in fields:
-            node = fields[part].annotation
-    while get_origin(node) is Annotated or (get_args(node) and type(None) in get_args(node)):
-        node = [a for a in get_args(node) if a is not type(None)][0]
+        else:  # dict[K, V] -> V; list[X], tuple[X, ...] -> X
+            args = get_args(node)
+            if not args:
+                return []
+            node = args[-1] if get_origin(node) in (dict, Mapping) else args[0]
+        node = _unwrap(node)
     return list(getattr(node, "__pydantic_fields__", {}))
 
 
@@ -259,12 +264,12 @@ def _adapter(kind: Any) -> TypeAdapter[Any]:
 
 
 def validate(kind: type[T], data: Any, file: object = "<config>", *,
-             doc: Document | None = None, context: Mapping[str, Any] | None = None) -> T:
+             doc: Document | None = None) -> T:
     """Validate ``data`` (or ``doc.data``) as ``kind``; the first error, by line, raises."""
     if doc is None:
         doc = Document(str(file), data)
     try:
-        return _adapter(kind).validate_python(doc.data, context=dict(context or {}))  # type: ignore[no-any-return, arg-type]
+        return _adapter(kind).validate_python(doc.data)  # type: ignore[no-any-return, arg-type]
     except ValidationError as exc:
         # the first by line; on one line an unknown key first (a typo explains a missing key)
         errors = [(_convert(e, kind), e["type"] not in _UNKNOWN)
@@ -273,7 +278,7 @@ def validate(kind: type[T], data: Any, file: object = "<config>", *,
         raise doc.error(path, expected, found) from None
 
 
-def load(kind: type[T], path: Path | str, *, context: Mapping[str, Any] | None = None) -> T:
+def load(kind: type[T], path: Path | str) -> T:
     """Read ``path`` with the one loader and validate it as ``kind``."""
     doc = read_yaml(path)
-    return validate(kind, doc.data, doc=doc, context=context)
+    return validate(kind, doc.data, doc=doc)

@@ -275,7 +275,7 @@ def parse_rig_config(raw: Any, path: Path | str = "<rig config>", *, check_dbc: 
         raise doc.error(("dbc",), f"an existing DBC file (relative to {path.name})", model.dbc)
     devices: dict[str, DeviceConfig] = {
         name: DeviceConfig(name, spec.frames, spec.heartbeat, spec.command)
-               for name, spec in model.devices.items()}
+        for name, spec in model.devices.items()}
     if check_dbc:
         names = {m.name for m in load_dbc(dbc_path).messages}
         for device in devices.values():
