@@ -47,14 +47,6 @@ def rig_raw(rig_config: RigConfig) -> dict[str, Any]:
 
 
 @pytest.fixture(scope="session")
-def plant_raw() -> dict[str, Any]:
-    """The validated ``config/sim.yaml`` mapping (do not modify: deep-copy first)."""
-    from rig.config.sim import load_plant_config
-
-    return load_plant_config()
-
-
-@pytest.fixture(scope="session")
 def db(rig_config: RigConfig) -> Any:
     return load_dbc(rig_config.dbc_path)
 

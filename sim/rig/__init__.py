@@ -4,15 +4,14 @@ Imports nothing of ``rig`` or ``drivers`` and reads no file: the configuration a
 validated mappings; the frame codec is its own, built from the DBC.
 
     import can
-    from rig.config.rig import load_rig_config     # the application validates the files
-    from rig.config.sim import load_plant_config
     from sim.rig import SimulatedRig
 
-    rig = load_rig_config()
+    # db: the cantools database; rig_raw, plant_raw: the rig.yaml and sim.yaml mappings as
+    # validated by the application (rig.config.rig.load_rig_config().raw,
+    # rig.config.sim.load_plant_config())
     bus = can.Bus(interface="virtual", channel="demo", ignore_config=True,
                   preserve_timestamps=True)
-    with SimulatedRig(bus, rig.load_dbc(), rig.raw, load_plant_config(), seed=1,
-                      faults=["torque_spike@5"]) as sim:
+    with SimulatedRig(bus, db, rig_raw, plant_raw, seed=1, faults=["torque_spike@5"]) as sim:
         sim.set_disk_stack(4)       # operator action on the plant, not a frame
         sim.advance(0.005)          # accelerated: apply MOTOR_CMDs, step, send the frames
         sim.run_realtime(2.0)       # or pace to the wall clock (report: p99 lateness)
