@@ -24,6 +24,8 @@ demo: $(STAMP)
 	$(RIG) check --bus sim --duration 2
 
 test: $(STAMP)
+	$(PY) -m ruff check rig drivers sim tests bench tools
+	$(PY) -m mypy
 	$(PY) -m pytest -q -m "not socketcan"
 	@if command -v qemu-system-x86_64 >/dev/null 2>&1 || ip link show vcan0 >/dev/null 2>&1; then \
 		$(MAKE) test-vcan; \
