@@ -12,6 +12,7 @@ import pytest
 
 from drivers import MotorDriver, device_config
 from drivers.errors import DriverError
+from rig.config.sim import load_plant_config
 from sim.errors import ConfigError
 from sim.rig import SimulatedRig
 
@@ -46,7 +47,7 @@ def test_the_simulated_rig_takes_its_names_from_the_dbc(db, rig_raw):
     bus = can.Bus(interface="virtual", channel=f"vt-{uuid.uuid4().hex[:8]}", ignore_config=True,
                   preserve_timestamps=True)
     try:
-        sim = SimulatedRig(bus, db, rig_raw, seed=0)
+        sim = SimulatedRig(bus, db, rig_raw, load_plant_config(), seed=0)
         assert sim.fault_names[5] == "INTERNAL"
         assert sim.plant_state().motor_state == "DISABLED"
         sim.close()
@@ -60,6 +61,6 @@ def test_a_dbc_whose_states_disagree_with_the_simulator_is_refused(rig_config, r
     bus = can.Bus(interface="virtual", channel=f"vt-{uuid.uuid4().hex[:8]}", ignore_config=True)
     try:
         with pytest.raises(ConfigError, match=re.escape("Motor_State")):
-            SimulatedRig(bus, db, rig_raw, seed=0)
+            SimulatedRig(bus, db, rig_raw, load_plant_config(), seed=0)
     finally:
         bus.shutdown()
