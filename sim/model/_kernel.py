@@ -26,14 +26,31 @@ import math
 from numba import njit
 
 from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the callers
+    AX_DOWN,
+    AX_FREE,
+    AX_HOLD,
+    AX_PIN,
+    AX_UP,
     D_CONTACT,
     D_DEPTH,
+    D_G_AX,
+    D_G_AX2,
+    D_G_CONTACT,
+    D_G_ROT,
+    D_G_ROT2,
     D_TOB,
     D_WOB,
+    M_AX,
+    M_CON,
+    M_ROT,
+    M_VALID,
     NDIAG,
+    NG,
+    NMODE,
     NPAR,
     NSTATS,
     O_BLADES,
+    O_MODE,
     O_PAR,
     O_STATS,
     O_WORK,
@@ -49,6 +66,9 @@ from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the calle
     P_TOP_V,
     P_WF,
     P_ZETA,
+    ROT_BWD,
+    ROT_FWD,
+    ROT_STUCK,
     S_BOUNCE,
     S_FIRST_MAX,
     S_FIRST_MIN,
@@ -92,8 +112,13 @@ def blade_depths(x, phi, theta, kidx, old_v, old_s, prof_v, prof_s, h, out):
 
 
 @njit(cache=True, error_model="numpy")
-def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dy, diag):
-    """Right-hand side with set-valued friction/contact at exactly zero velocities."""
+def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, dy, diag):
+    """Right-hand side in a given switch mode (``rot``, ``ax``, ``con``: see the layout).
+
+    The mode, not the signs of the state, selects the branch of every switch, so that the
+    right-hand side is smooth within a mode (a smooth extension past a switch, which the
+    stepper locates as the root of a switching function, written into ``diag[D_G_*]``).
+    """
     x = y[0]
     xd = y[1]
     phi = y[2]
@@ -101,57 +126,72 @@ def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dy, diag):
     h = par[P_H]
     inv_h = par[P_INV_H]
     dc = 0.0
-    contact = 0.0
+    gmax = -1e300
     for j in range(theta.shape[0]):
         d = x - surface_ahead(phi + theta[j], kidx[j], old_v[j], old_s[j], prof_v, prof_s, h, inv_h)
+        if d > gmax:
+            gmax = d
         if d > 0.0:
             dc += d
-            contact = 1.0
     beta = par[P_BETA]
-    wf = par[P_WF] * contact
+    wfp = par[P_WF]
     f_app = par[P_LOAD] - beta * beta * (x - y[5]) - 2.0 * par[P_ZETA] * beta * xd
     t_app = (y[4] - phi) - 2.0 * par[P_KAPPA] * phid
-    if phid > 0.0:
-        # cutting: the rock resists with psi*d axially and d in torque
-        f_cut = f_app - par[P_PSI] * dc
-        if xd > 0.0:
-            ff = wf
-        elif xd < 0.0:
-            ff = 0.0
-        else:  # set-valued wear-flat friction at x' = 0
-            ff = min(max(f_cut, 0.0), wf)
-        xdd = f_cut - ff
-        t_cut = dc
+    g_ax = 1.0
+    g_ax2 = 1.0
+    t_cut = 0.0
+    ff = 0.0
+    if con == 0:
+        # off bottom: the rock exerts nothing
+        dc = 0.0
+        xdd = f_app
+        g_con = -gmax
     else:
-        # no cutting without forward rotation, and no penetration: in contact the rock takes
-        # any downward load (x' is captured to 0 on contact, see the stepper)
-        if contact > 0.0 and xd >= 0.0:
-            xdd = min(f_app, 0.0)
-            ff = min(max(f_app, 0.0), wf)
+        g_con = gmax
+        if rot == ROT_FWD:
+            # cutting: the rock resists with psi*d axially and d in torque
+            f_cut = f_app - par[P_PSI] * dc
+            if ax == AX_DOWN:
+                ff = wfp
+                xdd = f_cut - wfp
+                g_ax = xd
+            elif ax == AX_UP:
+                xdd = f_cut
+                g_ax = -xd
+            else:  # AX_HOLD: set-valued wear-flat friction at x' = 0
+                ff = min(max(f_cut, 0.0), wfp)
+                xdd = 0.0
+                g_ax = f_cut
+                g_ax2 = wfp - f_cut
+            t_cut = dc
         else:
-            xdd = f_app
-            ff = 0.0
-        t_cut = 0.0
-    if wf > 0.0:
-        t_fr = par[P_TF] * ff / par[P_WF]
+            # no cutting without forward rotation, and no penetration: the rock takes any
+            # downward load
+            if ax == AX_PIN:
+                ff = min(max(f_app, 0.0), wfp)
+                xdd = 0.0
+                g_ax = f_app
+            else:  # AX_UP
+                xdd = f_app
+                g_ax = -xd
+    if wfp > 0.0:
+        t_fr = par[P_TF] * ff / wfp
     else:
         t_fr = 0.0
-    if phid > 0.0:
+    g_rot2 = 1.0
+    if rot == ROT_FWD:
         phidd = t_app - t_cut - t_fr
         tob = t_cut + t_fr
-    elif phid < 0.0:
+        g_rot = phid
+    elif rot == ROT_BWD:
         phidd = t_app + t_fr
         tob = -t_fr
-    else:  # static range at phi' = 0: [-t_fr, dc + t_fr]
-        hi = dc + t_fr
-        lo = -t_fr
-        if t_app > hi:
-            tob = hi
-        elif t_app < lo:
-            tob = lo
-        else:
-            tob = t_app
-        phidd = t_app - tob
+        g_rot = -phid
+    else:  # stuck: the torque on bit is whatever holds the bit, within [-t_fr, d + t_fr]
+        phidd = 0.0
+        tob = t_app
+        g_rot = dc + t_fr - t_app
+        g_rot2 = t_app + t_fr
     dy[0] = xd
     dy[1] = xdd
     dy[2] = phid
@@ -159,9 +199,14 @@ def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, dy, diag):
     dy[4] = par[P_TOP_SPEED]
     dy[5] = par[P_TOP_V]
     diag[D_DEPTH] = dc
-    diag[D_CONTACT] = contact
-    diag[D_WOB] = f_app - xdd if phid > 0.0 or contact > 0.0 else 0.0
+    diag[D_CONTACT] = 1.0 if con != 0 else 0.0
+    diag[D_WOB] = f_app - xdd
     diag[D_TOB] = tob
+    diag[D_G_ROT] = g_rot
+    diag[D_G_ROT2] = g_rot2
+    diag[D_G_CONTACT] = g_con
+    diag[D_G_AX] = g_ax
+    diag[D_G_AX2] = g_ax2
 
 
 @njit(cache=True, error_model="numpy")
@@ -214,14 +259,144 @@ def update_profile(phi_a, phi_b, dphi_a, dphi_b, x_a, x_b, dx_a, dx_b,
 
 
 @njit(cache=True, error_model="numpy")
-def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, dt, nsteps,
+def _axial_mode(y, par, rot, con, ax, event, dc):
+    """Axial mode consistent with ``rot`` and ``con`` at state ``y`` (may set x' to 0).
+
+    ``event`` is the switching function that fired (-1: none, re-derive from the state).
+    """
+    if con == 0:
+        return AX_FREE
+    beta = par[P_BETA]
+    f_app = par[P_LOAD] - beta * beta * (y[0] - y[5]) - 2.0 * par[P_ZETA] * beta * y[1]
+    if rot == ROT_FWD:
+        wfp = par[P_WF]
+        if event == D_G_AX2 and ax == AX_HOLD:
+            return AX_DOWN  # the load overcomes the wear-flat friction
+        if event == D_G_AX and ax == AX_HOLD:
+            return AX_UP  # the rock pushes the bit up
+        if event == D_G_AX:  # x' reached 0 moving down or up
+            y[1] = 0.0
+        elif ax == AX_DOWN or ax == AX_UP or ax == AX_HOLD:
+            return ax
+        if y[1] > 0.0:
+            return AX_DOWN
+        if y[1] < 0.0:
+            return AX_UP
+        f_cut = f_app - par[P_PSI] * dc
+        if f_cut > wfp:
+            return AX_DOWN
+        if f_cut < 0.0:
+            return AX_UP
+        return AX_HOLD
+    if event == D_G_AX and ax == AX_PIN:
+        return AX_UP  # lift-off from a pinned contact
+    if y[1] > 0.0 or (event == D_G_AX and ax == AX_UP):
+        y[1] = 0.0  # a downward velocity is stopped (inelastically): no penetration
+    if y[1] < 0.0:
+        return AX_UP
+    return AX_PIN if f_app >= 0.0 else AX_UP
+
+
+@njit(cache=True, error_model="numpy")
+def resolve(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, event, dy, diag):
+    """The mode after switching function ``event`` fired at state ``y`` (-1: derive the mode
+    from the state). Returns (rot, ax, con); snaps the switched quantity to its boundary
+    (phi' or x' to 0, the bit onto the surface at a touchdown or lift-off)."""
+    h = par[P_H]
+    inv_h = par[P_INV_H]
+    if event == D_G_CONTACT or event < 0:
+        gmax = -1e300
+        surf = 0.0
+        for j in range(theta.shape[0]):
+            s = surface_ahead(y[2] + theta[j], kidx[j], old_v[j], old_s[j], prof_v, prof_s, h,
+                              inv_h)
+            if y[0] - s > gmax:
+                gmax = y[0] - s
+                surf = s
+        if event < 0:
+            con = 1 if gmax > 0.0 else 0
+            rot = ROT_FWD if y[3] > 0.0 else (ROT_BWD if y[3] < 0.0 else ROT_STUCK)
+            ax = AX_FREE
+        else:
+            con = 1 - con
+            y[0] = surf
+    if event == D_G_ROT:
+        if rot == ROT_STUCK:
+            rot = ROT_FWD  # break-away forward
+        else:
+            rot = ROT_STUCK  # phi' reached 0: stick if the static range holds (below)
+            y[3] = 0.0
+    elif event == D_G_ROT2:
+        rot = ROT_BWD  # break-away backward
+    dc = 0.0
+    if con != 0:
+        for j in range(theta.shape[0]):
+            d = y[0] - surface_ahead(y[2] + theta[j], kidx[j], old_v[j], old_s[j], prof_v,
+                                     prof_s, h, inv_h)
+            if d > 0.0:
+                dc += d
+    ax_event = event if (event == D_G_AX or event == D_G_AX2) else -1
+    ax = _axial_mode(y, par, rot, con, AX_FREE if event < 0 else ax, ax_event, dc)
+    if rot == ROT_STUCK:
+        rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, dy, diag)
+        if diag[D_G_ROT] < 0.0:
+            rot = ROT_FWD
+        elif diag[D_G_ROT2] < 0.0:
+            rot = ROT_BWD
+        if rot != ROT_STUCK:
+            # (after x' was stopped the forward resistance is at most the static one, so a
+            # bit breaking away forward accelerates: no chattering between the two modes)
+            ax = _axial_mode(y, par, rot, con, ax, -1, dc)
+    return rot, ax, con
+
+
+@njit(cache=True, error_model="numpy")
+def _hermite(y0, f0, y1, f1, hs, s, out):
+    """Cubic Hermite interpolant at s in [0, 1] of a step of length hs."""
+    s2 = s * s
+    s3 = s2 * s
+    a0 = 2.0 * s3 - 3.0 * s2 + 1.0
+    b0 = (s3 - 2.0 * s2 + s) * hs
+    a1 = 3.0 * s2 - 2.0 * s3
+    b1 = (s3 - s2) * hs
+    for q in range(6):
+        out[q] = a0 * y0[q] + b0 * f0[q] + a1 * y1[q] + b1 * f1[q]
+
+
+@njit(cache=True, error_model="numpy")
+def _rk4(y0, k1, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, hs,
+         k2, k3, k4, ys, y1, diag):
+    """One classical RK4 step of length hs in a fixed mode (k1 = f(y0) given) into y1."""
+    for q in range(6):
+        ys[q] = y0[q] + 0.5 * hs * k1[q]
+    rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k2, diag)
+    for q in range(6):
+        ys[q] = y0[q] + 0.5 * hs * k2[q]
+    rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k3, diag)
+    for q in range(6):
+        ys[q] = y0[q] + hs * k3[q]
+    rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k4, diag)
+    for q in range(6):
+        y1[q] = y0[q] + hs / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
+
+
+MAX_EVENTS = 16  # switches located per step; beyond, the step ends in its mode
+
+
+@njit(cache=True, error_model="numpy")
+def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt, nsteps,
               sample_every, samples, stats, first_end, last_start):
-    """Advance ``nsteps`` RK4 steps of ``dt``; returns the number of samples written.
+    """Advance ``nsteps`` steps of ``dt``; returns the number of samples written.
+
+    Each step is RK4 in the current switch mode; when a switching function changes sign over
+    the step, its root is located on the step's cubic Hermite interpolant, the step is redone
+    up to it, the mode switches (:func:`resolve`) and the rest of the step follows in the new
+    mode (an event-driven hybrid integrator: no step straddles a switch).
 
     ``samples`` rows: x, x', phi, phi', depth of cut, stick flag, bounce flag, wob, tob at the
     start of every ``sample_every``-th step (``sample_every`` <= 0: none, and no ``stats``).
-    ``stats`` accumulates stick / bounce step counts and phi' min/max over steps <
-    ``first_end`` and >= ``last_start``.
+    ``stats`` accumulates the time stuck / off bottom (in steps) and phi' min/max over steps
+    < ``first_end`` and >= ``last_start``.
     """
     k1 = work[0:6]
     k2 = work[6:12]
@@ -229,17 +404,39 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, dt, nstep
     k4 = work[18:24]
     ys = work[24:30]
     y0 = work[30:36]
-    diag = work[36:36 + NDIAG]
-    diag2 = work[36 + NDIAG:36 + 2 * NDIAG]
+    f1 = work[36:42]
+    yi = work[42:48]
+    fs = work[48:54]
+    diag = work[54:54 + NDIAG]
+    diag2 = work[54 + NDIAG:54 + 2 * NDIAG]
+    g_end = work[54 + 2 * NDIAG:54 + 2 * NDIAG + NG]
     written = 0
     h = par[P_H]
+    if mode[M_VALID] == 0.0:
+        rot, ax, con = resolve(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, 0, 0, 0, -1,
+                               fs, diag)
+        mode[M_VALID] = 1.0
+    else:
+        rot = int(mode[M_ROT])
+        ax = int(mode[M_AX])
+        con = int(mode[M_CON])
+    # the inputs may have changed since the last call: make the mode consistent
+    rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k1, diag)
+    for _ in range(MAX_EVENTS):
+        ev = -1
+        for g in range(NG):
+            if diag[D_G_ROT + g] < 0.0:
+                ev = D_G_ROT + g
+                break
+        if ev < 0:
+            break
+        rot, ax, con = resolve(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con,
+                               ev, fs, diag2)
+        rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k1, diag)
     for i in range(nsteps):
-        rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, k1, diag)
         if sample_every > 0:
-            stuck = 1.0 if y[3] == 0.0 else 0.0
-            bounce = 1.0 if diag[D_CONTACT] == 0.0 else 0.0
-            stats[S_STICK] += stuck
-            stats[S_BOUNCE] += bounce
+            stuck = 1.0 if rot == ROT_STUCK else 0.0
+            bounce = 1.0 if con == 0 else 0.0
             if i < first_end:
                 stats[S_FIRST_MIN] = min(stats[S_FIRST_MIN], y[3])
                 stats[S_FIRST_MAX] = max(stats[S_FIRST_MAX], y[3])
@@ -257,21 +454,97 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, dt, nstep
                 samples[written, 7] = diag[D_WOB]
                 samples[written, 8] = diag[D_TOB]
                 written += 1
-        for q in range(6):
-            y0[q] = y[q]
-            ys[q] = y[q] + 0.5 * dt * k1[q]
-        rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, k2, diag2)
-        for q in range(6):
-            ys[q] = y[q] + 0.5 * dt * k2[q]
-        rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, k3, diag2)
-        for q in range(6):
-            ys[q] = y[q] + dt * k3[q]
-        rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, k4, diag2)
-        for q in range(6):
-            y[q] = y0[q] + dt / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
-        update_profile(y0[2], y[2], dt * y0[3], dt * y[3], y0[0], y[0], dt * y0[1], dt * y[1],
-                       theta, kidx, old_v, old_s, prof_v, prof_s, h)
-        capture(y, y0, par, theta, kidx, old_v, old_s, prof_v, prof_s, ys, diag2)
+        rem = dt
+        events = 0
+        while True:
+            for q in range(6):
+                y0[q] = y[q]
+            _rk4(y0, k1, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, rem,
+                 k2, k3, k4, ys, y, diag2)
+            rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, f1, diag2)
+            ev = -1
+            if events < MAX_EVENTS:
+                s_ev = 2.0
+                for g in range(NG):
+                    g_end[g] = diag2[D_G_ROT + g]
+                for g in range(NG):
+                    gb = g_end[g]
+                    if gb >= 0.0:
+                        continue
+                    ga = diag[D_G_ROT + g]
+                    if ga < 0.0:
+                        s_root = 0.0
+                    else:
+                        # Illinois on the Hermite interpolant: g(a) >= 0 > g(b)
+                        a = 0.0
+                        b = 1.0
+                        side = 0
+                        s_root = 1.0
+                        for _ in range(60):
+                            c = b - gb * (b - a) / (gb - ga)
+                            if not (c > a and c < b):
+                                c = 0.5 * (a + b)
+                            _hermite(y0, k1, y, f1, rem, c, yi)
+                            rhs(yi, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax,
+                                con, fs, diag2)
+                            gc = diag2[D_G_ROT + g]
+                            if gc < 0.0:
+                                b = c
+                                gb = gc
+                                if side == -1:
+                                    ga *= 0.5
+                                side = -1
+                            else:
+                                a = c
+                                ga = gc
+                                if side == 1:
+                                    gb *= 0.5
+                                side = 1
+                            if b - a < 1e-13 or gc == 0.0:
+                                break
+                        s_root = b
+                    if s_root < s_ev:
+                        s_ev = s_root
+                        ev = D_G_ROT + g
+            if ev < 0:
+                # no switch: accept the step
+                update_profile(y0[2], y[2], rem * k1[2], rem * y[3], y0[0], y[0], rem * k1[0],
+                               rem * y[1], theta, kidx, old_v, old_s, prof_v, prof_s, h)
+                if sample_every > 0:
+                    if rot == ROT_STUCK:
+                        stats[S_STICK] += rem / dt
+                    if con == 0:
+                        stats[S_BOUNCE] += rem / dt
+                for q in range(6):
+                    k1[q] = f1[q]
+                for q in range(NDIAG):  # (no root was searched: diag2 is the end state's)
+                    diag[q] = diag2[q]
+                break
+            # redo the step up to the switch, switch, go on with the rest
+            hs = s_ev * rem
+            if hs > 0.0:
+                _rk4(y0, k1, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, hs,
+                     k2, k3, k4, ys, y, diag2)
+                update_profile(y0[2], y[2], hs * k1[2], hs * y[3], y0[0], y[0], hs * k1[0],
+                               hs * y[1], theta, kidx, old_v, old_s, prof_v, prof_s, h)
+            else:
+                for q in range(6):
+                    y[q] = y0[q]
+            if sample_every > 0:
+                if rot == ROT_STUCK:
+                    stats[S_STICK] += hs / dt
+                if con == 0:
+                    stats[S_BOUNCE] += hs / dt
+            rot, ax, con = resolve(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax,
+                                   con, ev, fs, diag2)
+            rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k1, diag)
+            events += 1
+            rem -= hs
+            if rem <= 1e-12 * dt:
+                break
+    mode[M_ROT] = rot
+    mode[M_AX] = ax
+    mode[M_CON] = con
     return written
 
 
@@ -288,44 +561,14 @@ def run_packed(buf, ib, dt, nsteps, sample_every, samples, first_end, last_start
     return run_steps(buf[O_Y:O_Y + 6], buf[O_PAR:O_PAR + NPAR], buf[ob:ob + n], ib[2:2 + n],
                      buf[ob + n:ob + 2 * n], buf[ob + 2 * n:ob + 3 * n],
                      buf[ob + 3 * n:ob + 3 * n + npts], buf[ob + 3 * n + npts:ob + 3 * n + 2 * npts],
-                     buf[O_WORK:O_WORK + WORK], dt, nsteps, sample_every, samples,
-                     buf[O_STATS:O_STATS + NSTATS], first_end, last_start)
+                     buf[O_MODE:O_MODE + NMODE], buf[O_WORK:O_WORK + WORK], dt, nsteps,
+                     sample_every, samples, buf[O_STATS:O_STATS + NSTATS], first_end, last_start)
 
 
 @njit(cache=True, error_model="numpy")
 def step_packed(buf, ib, dt, nsteps, samples):
     """``nsteps`` steps of ``dt`` on a packed state, no sampling (the rig loop)."""
     run_packed(buf, ib, dt, nsteps, 0, samples, 0, 0)
-
-
-@njit(cache=True, error_model="numpy")
-def capture(y, y0, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, diag):
-    """Karnopp-type capture at the end of a step.
-
-    phi' that changed sign is set to exactly 0 when the torque at rest lies within the static
-    range (stick); x' that changed sign while cutting is set to 0 when the set-valued
-    wear-flat friction can hold it; a bit in contact that is not rotating forward cannot
-    move down (no penetration without rotation).
-    """
-    p_a = y0[3]
-    p_b = y[3]
-    if (p_a > 0.0 and p_b < 0.0) or (p_a < 0.0 and p_b > 0.0):
-        y[3] = 0.0
-        rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, diag)
-        if work[3] != 0.0:
-            y[3] = p_b
-    if y[3] > 0.0:
-        x_a = y0[1]
-        x_b = y[1]
-        if (x_a > 0.0 and x_b < 0.0) or (x_a < 0.0 and x_b > 0.0):
-            y[1] = 0.0
-            rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, diag)
-            if work[1] != 0.0:
-                y[1] = x_b
-    elif y[1] > 0.0:
-        rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, work, diag)
-        if diag[D_CONTACT] > 0.0:
-            y[1] = 0.0
 
 
 @njit(cache=True, error_model="numpy")

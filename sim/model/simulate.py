@@ -284,8 +284,12 @@ class DrillStringSimulator:
 
     @property
     def stuck(self) -> bool:
-        """True while the bit sticks (phi' exactly 0)."""
-        return bool(self._y[3] == 0.0)
+        """True while the bit sticks (phi' exactly 0, held by the static torque range)."""
+        k = self._k
+        mode = self._buf[k.O_MODE:k.O_MODE + k.NMODE]
+        if mode[k.M_VALID] == 0.0:
+            return bool(self._y[3] == 0.0)
+        return bool(mode[k.M_ROT] == k.ROT_STUCK)
 
     def blade_depths(self) -> np.ndarray:
         """Depth of cut of each blade now (negative: above the surface)."""
