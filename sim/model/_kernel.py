@@ -10,6 +10,9 @@ documentation of the scheme. Layouts:
 * ``prof_v``, ``prof_s`` float64[N]: bottom-hole profile on a uniform rock-angle grid
   (spacing h = 2 pi / N): the deepest axial position cut at each grid angle and the slope
   d(position)/d(angle) there (cubic Hermite interpolation in angle).
+* ``mode`` float64[NMODE]: the switch mode of the hybrid system (rotation ``ROT_*``, axial
+  ``AX_*``, contact, valid flag); it selects the branch of every switch in :func:`rhs`, and
+  :func:`run_steps` changes it only at located switches (:func:`resolve`).
 * per blade j: ``theta[j]`` angular offset on the bit, ``kidx[j]`` unwrapped index of the last
   grid point the blade has passed, ``old_v[j]``/``old_s[j]`` that point's profile value and
   slope from before the blade's own pass (the surface ahead of the blade is interpolated
@@ -384,6 +387,35 @@ MAX_EVENTS = 16  # switches located per step; beyond, the step ends in its mode
 
 
 @njit(cache=True, error_model="numpy")
+def _interior_min(p0, d0, p1, d1):
+    """(s, value) of the minimum over [0, 1] of the cubic Hermite with ends p0, p1 and
+    end derivatives d0, d1 (times the step); (1, p1) when the minimum is at an end."""
+    c2 = 3.0 * (p1 - p0) - 2.0 * d0 - d1
+    c3 = 2.0 * (p0 - p1) + d0 + d1
+    best_s = 1.0
+    best = p1
+    # roots of d0 + 2 c2 s + 3 c3 s^2
+    if c3 != 0.0:
+        disc = c2 * c2 - 3.0 * c3 * d0
+        if disc >= 0.0:
+            r = math.sqrt(disc)
+            for sr in ((-c2 - r) / (3.0 * c3), (-c2 + r) / (3.0 * c3)):
+                if 0.0 < sr < 1.0:
+                    val = p0 + sr * (d0 + sr * (c2 + sr * c3))
+                    if val < best:
+                        best = val
+                        best_s = sr
+    elif c2 != 0.0:
+        sr = -d0 / (2.0 * c2)
+        if 0.0 < sr < 1.0:
+            val = p0 + sr * (d0 + sr * c2)
+            if val < best:
+                best = val
+                best_s = sr
+    return best_s, best
+
+
+@njit(cache=True, error_model="numpy")
 def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt, nsteps,
               sample_every, samples, stats, first_end, last_start):
     """Advance ``nsteps`` steps of ``dt``; returns the number of samples written.
@@ -469,17 +501,31 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt,
                     g_end[g] = diag2[D_G_ROT + g]
                 for g in range(NG):
                     gb = g_end[g]
-                    if gb >= 0.0:
-                        continue
                     ga = diag[D_G_ROT + g]
+                    b = 1.0
+                    if gb >= 0.0:
+                        # a velocity that dips below 0 and back within the step (a gentle
+                        # approach to zero speed): the interior minimum of its cubic
+                        comp = -1
+                        sg = 1.0
+                        if g == D_G_ROT - D_G_ROT and rot != ROT_STUCK:
+                            comp = 3  # g = phi' (forward) or -phi' (backward)
+                            sg = 1.0 if rot == ROT_FWD else -1.0
+                        elif g == D_G_AX - D_G_ROT and (ax == AX_DOWN or ax == AX_UP):
+                            comp = 1  # g = x' (down) or -x' (up)
+                            sg = 1.0 if ax == AX_DOWN else -1.0
+                        if comp < 0 or ga <= 0.0:
+                            continue
+                        b, gb = _interior_min(sg * y0[comp], sg * rem * k1[comp],
+                                              sg * y[comp], sg * rem * f1[comp])
+                        if gb >= 0.0:
+                            continue
                     if ga < 0.0:
                         s_root = 0.0
                     else:
                         # Illinois on the Hermite interpolant: g(a) >= 0 > g(b)
                         a = 0.0
-                        b = 1.0
                         side = 0
-                        s_root = 1.0
                         for _ in range(60):
                             c = b - gb * (b - a) / (gb - ga)
                             if not (c > a and c < b):

@@ -18,30 +18,44 @@ Scheme (what MODEL.md calls "what is hard")
   is frozen.
 * Cutting off when the depth of cut is negative: the forces use sum_j max(d_j, 0); a bit with
   no blade below the surface is off bottom (bit-bounce) and feels no rock force at all.
-* Set-valued (Karnopp-type) stick. At exactly phi' = 0 the torque on bit is whatever holds the
-  bit, within [-tf*f, d + tf*f] (cutting plus wear-flat friction, f the wear-flat load
-  fraction); outside that range the bit breaks away. When phi' changes sign during a step it
-  is set to exactly 0 if the torque at rest lies inside the static range (capture). The same
-  holds axially for the wear-flat friction H(x') of Eq 6 while cutting: at x' = 0 the friction
-  force is set-valued in [0, wf].
-* No penetration without rotation: while the bit does not rotate forward it cuts nothing, and
-  in contact with the rock it cannot move down (the rock takes any downward load; a downward
-  velocity is stopped, inelastically, when rotation stops). It can lift off.
+* Set-valued (Karnopp-type) stick, as a switch mode of a hybrid system. The integrator
+  carries a mode: rotation forward (cutting), stuck, or backward; in contact or off bottom;
+  and axially (in contact) moving down (wear-flat friction wf, H(x') of Eq 6), moving up
+  (none), held at x' = 0 while cutting (friction set-valued in [0, wf]) or pinned at x' = 0
+  while not cutting (no penetration without rotation: the rock takes any downward load). The
+  mode, not the sign of the state at a stage, selects every branch of the right-hand side, so
+  all four RK4 stages of a step see the same smooth vector field (a smooth extension past a
+  switch). While stuck, phi' = 0 exactly and the torque on bit is whatever holds the bit,
+  within the static range [-t_fr, d + t_fr] (t_fr = tf * wear-flat load / wf, the load the
+  rock carries clipped to [0, wf]); outside it the bit breaks away.
+* Switches located as events. Each mode has switching functions that are >= 0 while it
+  holds: phi' (forward) or -phi' (backward); d + t_fr - T and T + t_fr (stuck, T the string's
+  torque); the deepest blade's depth of cut (in contact; minus it off bottom); x', -x', the
+  cutting load and wf minus it (axially). When one is negative at the end of a step, its root
+  is located (Illinois iteration on the step's cubic Hermite interpolant, to 1e-13 of the
+  step), the step is redone up to it, the mode switches and the rest of the step follows in
+  the new mode. At a switch: phi' reaching 0 sticks when the string's torque lies in the
+  static range (else the bit turns back, or, at a touch, goes on); a downward x' is stopped
+  (inelastically) when rotation stops or the bit lands while not cutting; a touchdown or
+  lift-off puts the bit exactly on the surface. So the bit never creeps: near zero speed it
+  sticks or reverses, and a stuck bit neither turns nor sinks.
 * Integration: classical RK4 with a fixed step ``dt`` (dimensionless time, time kept as an
-  integer number of steps). The right-hand side is evaluated with the switch states it sees;
-  switches (stick/slip, contact/lift-off, friction on/off) are resolved to within one step by
-  the capture rule above, so the method is 4th order in smooth drilling and first order in
-  dt at each switch. ``DEFAULT_DT`` = 0.005 resolves stick-slip and bit-bounce at Table 1's
-  parameters (the torsional period is 2 pi, a blade passage 2 pi/(n omega0) ~ 0.2 at the
-  seed's points); the convergence test halves it.
+  integer number of steps), split at the located switches: 4th order in smooth drilling, and
+  no step straddles a switch, so the stick and bounce statistics converge in dt with no
+  first-order bias. ``stick_fraction`` and ``bounce_fraction`` are the fractions of time in
+  the stuck and off-bottom modes (switch times included). ``DEFAULT_DT`` = 0.005 resolves
+  stick-slip and bit-bounce at Table 1's parameters (the torsional period is 2 pi, a blade
+  passage 2 pi/(n omega0) ~ 0.2 at the seed's points); the convergence tests halve it.
 
   The profile grid defaults to the smallest power of two (>= 64 points) whose spacing is at
   most the angle the top turns in one step (:func:`default_profile_points`), so halving dt
   refines both. Measured on the seed's smooth point: halving dt changes phi'/omega0 by less
-  than 1e-7 (kick start, dt <= 0.02), with 4th-order convergence from the smooth twist start;
-  through stick-slip (point 3, T = 2000) the stick fraction stays within 0.141-0.147 for dt
-  from 0.01 to 0.00125 (the bounce fraction within 0.029-0.041): there only statistics
-  converge, the trajectories are chaotic.
+  than 1e-7 (kick start, dt <= 0.02), with 4th-order convergence from the smooth twist start.
+  Through stick-slip only statistics converge (point 3 is chaotic). Measured, perturb 0.01:
+  point 2 (periodic stick-slip once saturated) stick fraction 0.0338 over T = 2000 for every
+  dt from 0.01 to 0.00125 (0.0462 of the saturated cycle, which is where |phi'| < 1e-5
+  omega0 0.0468 of the time); point 3, T = 40000: stick 0.1547 / 0.1547 and bounce 0.0228 /
+  0.0230 at dt = 0.005 / 0.0025, within their sampling errors (about 0.7 % and 1.4 %).
 
 Compiled code: the kernel is numba (``sim.model._kernel``, ``cache=True``); the batch and
 stepping entry points are also built ahead of time once (``sim.model._kernel_aot``, about
@@ -52,7 +66,10 @@ signatures are a contract.
 
 Two drivers: :func:`simulate` (batch, run to a time, returns a :class:`SimulationResult`) and
 :class:`DrillStringSimulator` (explicit state, ``advance(dt, top_speed=..., hook_load=...)``
-with inputs changing between calls: the rig loop).
+with inputs changing between calls: the rig loop). The switch mode is part of the packed
+state (snapshots include it); it is derived from the state on the first step, and at the
+start of every call it is made consistent with the (possibly new) inputs, e.g. a pinned bit
+lifts off when the hook takes more than the string's weight.
 
 Initial condition: steady drilling at (omega0, v) (x = v0 tau + offset, phi = omega0 tau +
 offset, the profile left by steady drilling) plus a perturbation: a number P sets
@@ -398,8 +415,10 @@ class SimulatorSnapshot:
 class SimulationResult:
     """Time histories of a batch simulation (dimensionless), sampled every ``sample_dt``.
 
-    ``stick_fraction`` and ``bounce_fraction`` count every step; the amplitudes are half the
-    peak-to-peak of phi'/omega0 over every step of the first and the last 10 % of the run.
+    ``stick_fraction`` and ``bounce_fraction`` are the fractions of the run's time the bit was
+    stuck / off bottom (switch times located within the steps); the ``stick`` and ``bounce``
+    samples are the mode at each sample. The amplitudes are half the peak-to-peak of
+    phi'/omega0 over every step of the first and the last 10 % of the run.
     """
 
     omega0: float
