@@ -1,12 +1,15 @@
 """Set-valued stick and located switches (issue 14, items 1-2): the invariants of the hybrid
 integrator, stick at the seed's point 2, and the stick and bounce fractions converged in dt.
 
-Run sizes (CI budget about a minute for this file, see the per-test notes): point 2 grows
-from the 1 % kick into a periodic stick-slip cycle (stick from tau ~ 540, periodic from
-tau ~ 700), so its fractions are deterministic and a run of T = 1200 is enough. Point 3 is
-chaotic: its fractions are time averages with a sampling error of about 0.7 % (stick) and
-1.4 % (bounce) at T = 40000 (block averages, 20 blocks), so the convergence test needs that
-length; shorter runs scatter by more than the 2 % the test asks for.
+Run sizes (CI budget: under a minute for this file on a free core): point 2 grows from the
+1 % kick into a periodic stick-slip cycle (stick from tau ~ 540, periodic from tau ~ 700), so
+its fractions are deterministic and runs of T = 1000-1200 are enough. Point 3 is chaotic:
+a long run's fractions carry a sampling error (block averages: about 0.7 % stick and 1.4 %
+bounce at T = 40000, twice that at T = 10000), larger than the 2 % a single pair of runs at
+dt and dt/2 is asked to meet unless T is several 1e5. So the 2 % test at point 3 compares
+the two steps on the same segments of one trajectory (80 x 25 time units: the step's effect
+alone, measured 0.01 %), and a T = 20000 pair checks the long-run statistics agree within
+their sampling error.
 """
 
 from __future__ import annotations
@@ -169,12 +172,47 @@ def test_fractions_converge_in_dt_at_point_2(model: ModelParams) -> None:
     assert runs[0].bounce_fraction == runs[1].bounce_fraction == 0.0
 
 
-def test_fractions_converge_in_dt_at_point_3(model: ModelParams) -> None:
-    """Chaotic: time averages over T = 40000 (sampling error ~0.7 % stick, ~1.4 % bounce).
-    Halving the default step changes both by under 2 % (measured: 0.01 % and 0.8 %); the old
-    scheme drifted by ~35 % in the bounce fraction between dt = 0.005 and dt -> 0."""
-    runs = [simulate(model, *VIOLENT, 40000.0, dt=dt, perturb=0.01, sample_dt=10.0)
+def test_fractions_converge_in_dt_at_point_3_paired(model: ModelParams) -> None:
+    """Halving the default step changes both fractions by under 2 % (measured: 0.01 %).
+
+    Point 3 is chaotic, so two long runs at different steps sample the attractor along
+    different trajectories and their fractions differ by the sampling error (below). Here
+    the two steps are compared on the same 80 segments of 25 time units along one
+    trajectory (each segment run at dt and at dt/2 from the same state, same profile grid):
+    the trajectories stay together over a segment, and the difference is the step's effect
+    alone. The old scheme (capture at the end of a step) gave -3.5 % in stick and +10 % in
+    bounce here (paired, 2-3 standard errors)."""
+    dt = 0.005
+    sim = DrillStringSimulator(model, *VIOLENT, dt=dt, perturb=0.01)
+    sim.advance(200.0)  # onto the attractor
+    coarse = np.zeros(2)
+    fine = np.zeros(2)
+    for _ in range(80):
+        start = sim.snapshot()
+        fine += sim.advance_with_fractions(25.0, step=dt / 2)
+        sim.restore(start)
+        coarse += sim.advance_with_fractions(25.0)
+    assert 0.1 < coarse[0] / 80 < 0.25 and 0.01 < coarse[1] / 80 < 0.05
+    assert _rel(coarse[0], fine[0]) < 0.02
+    assert _rel(coarse[1], fine[1]) < 0.02
+
+
+def _block_error(flags: np.ndarray, blocks: int = 20) -> float:
+    """Standard error of the mean of ``flags`` from block averages."""
+    means = flags[: flags.size // blocks * blocks].reshape(blocks, -1).mean(axis=1)
+    return float(means.std(ddof=1) / np.sqrt(blocks))
+
+
+def test_long_run_fractions_agree_within_their_sampling_error_at_point_3(
+        model: ModelParams) -> None:
+    """Unpaired long runs (T = 20000) at dt and dt/2: the fractions agree within three
+    standard errors of their difference (block averages; at T = 20000 about 1 % in stick and
+    2 % in bounce per run, so a 2 % bound on one pair would test the chaos, not the step)."""
+    runs = [simulate(model, *VIOLENT, 20000.0, dt=dt, perturb=0.01, sample_dt=0.05)
             for dt in (0.005, 0.0025)]
-    assert 0.1 < runs[0].stick_fraction < 0.25 and 0.01 < runs[0].bounce_fraction < 0.05
-    assert _rel(runs[0].stick_fraction, runs[1].stick_fraction) < 0.02
-    assert _rel(runs[0].bounce_fraction, runs[1].bounce_fraction) < 0.02
+    for name in ("stick", "bounce"):
+        a, b = (getattr(r, name) for r in runs)
+        err = float(np.hypot(_block_error(a), _block_error(b)))
+        fa, fb = (getattr(r, f"{name}_fraction") for r in runs)
+        assert abs(fa - fb) < 3.0 * err + 1e-3 * fa, name
+        assert err < 0.03 * fa, name  # and the runs are long enough to mean something

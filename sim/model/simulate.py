@@ -395,6 +395,25 @@ class DrillStringSimulator:
         self._step_packed(buf, self._ib, step, nsteps, self._no_samples)
         return self._state_view
 
+    def advance_with_fractions(self, duration: float, step: float | None = None
+                               ) -> tuple[float, float]:
+        """Advance by ``duration`` in steps of ``step`` (default: the simulator's ``dt``;
+        another step keeps the profile grid), inputs held; returns the fractions of that time
+        the bit was stuck and off bottom (switch times located within the steps). Resets the
+        statistics (:meth:`reset_statistics`)."""
+        step = self.dt if step is None else float(step)
+        if not (step > 0 and math.isfinite(step)):
+            raise ValueError(f"step: expected a step > 0, found {step!r}")
+        nsteps = max(1, round(duration / step))
+        self.reset_statistics()
+        self._run(step, nsteps, nsteps + 1, np.zeros((1, len(SAMPLE_COLUMNS))), 0, 0)
+        if step == self.dt:
+            self._steps += nsteps
+        else:
+            self._odd_time += nsteps * step
+        k = self._k
+        return (float(self._stats[k.S_STICK] / nsteps), float(self._stats[k.S_BOUNCE] / nsteps))
+
     def _run(self, step: float, nsteps: int, sample_every: int, samples: np.ndarray,
              first_end: int, last_start: int) -> int:
         return int(self._f.run_packed(self._buf, self._ib, step, nsteps, sample_every, samples,
