@@ -516,8 +516,12 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt,
                             sg = 1.0 if ax == AX_DOWN else -1.0
                         if comp < 0 or ga <= 0.0:
                             continue
-                        b, gb = _interior_min(sg * y0[comp], sg * rem * k1[comp],
-                                              sg * y[comp], sg * rem * f1[comp])
+                        d0 = sg * rem * k1[comp]
+                        d1 = sg * rem * f1[comp]
+                        # the cubic stays above min(ends) - 4/27 (|d0| + |d1|)
+                        if min(ga, gb) > 0.15 * (abs(d0) + abs(d1)):
+                            continue
+                        b, gb = _interior_min(sg * y0[comp], d0, sg * y[comp], d1)
                         if gb >= 0.0:
                             continue
                     if ga < 0.0:
