@@ -165,11 +165,14 @@ def _rel(a: float, b: float) -> float:
 
 def test_fractions_converge_in_dt_at_point_2(model: ModelParams) -> None:
     """Deterministic (growth, then a periodic cycle): halving dt changes the fractions by far
-    less than 2 % (measured: under 0.1 %)."""
+    less than 2 % (measured over T = 2000: 0.0337673 / 0.03376770 / 0.03376773 at dt = 0.01 /
+    0.005 / 0.0025, differences falling about 16 times per halving)."""
     runs = [simulate(model, *GROWING, 1000.0, dt=dt, perturb=0.01) for dt in (0.005, 0.0025)]
     assert runs[0].stick_fraction > 0.02
-    assert _rel(runs[0].stick_fraction, runs[1].stick_fraction) < 0.002
+    assert _rel(runs[0].stick_fraction, runs[1].stick_fraction) < 1e-4
     assert runs[0].bounce_fraction == runs[1].bounce_fraction == 0.0
+    for r in runs:  # every switch located (none left to the end of a step)
+        assert r.extra["switches"] > 50 and r.extra["capped_steps"] == 0
 
 
 def test_fractions_converge_in_dt_at_point_3_paired(model: ModelParams) -> None:

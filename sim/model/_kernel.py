@@ -73,11 +73,13 @@ from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the calle
     ROT_FWD,
     ROT_STUCK,
     S_BOUNCE,
+    S_CAPPED,
     S_FIRST_MAX,
     S_FIRST_MIN,
     S_LAST_MAX,
     S_LAST_MIN,
     S_STICK,
+    S_SWITCHES,
     WORK,
     packed_size,
 )
@@ -427,8 +429,9 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt,
 
     ``samples`` rows: x, x', phi, phi', depth of cut, stick flag, bounce flag, wob, tob at the
     start of every ``sample_every``-th step (``sample_every`` <= 0: none, and no ``stats``).
-    ``stats`` accumulates the time stuck / off bottom (in steps) and phi' min/max over steps
-    < ``first_end`` and >= ``last_start``.
+    ``stats`` accumulates the time stuck / off bottom (in steps), phi' min/max over steps
+    < ``first_end`` and >= ``last_start``, the number of switches located and of steps that
+    reached ``MAX_EVENTS`` of them.
     """
     k1 = work[0:6]
     k2 = work[6:12]
@@ -589,6 +592,10 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt,
                                    con, ev, fs, diag2)
             rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k1, diag)
             events += 1
+            if sample_every > 0:
+                stats[S_SWITCHES] += 1.0
+                if events == MAX_EVENTS:
+                    stats[S_CAPPED] += 1.0
             rem -= hs
             if rem <= 1e-12 * dt:
                 break

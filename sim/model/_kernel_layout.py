@@ -26,7 +26,9 @@ S_FIRST_MIN = 2
 S_FIRST_MAX = 3
 S_LAST_MIN = 4
 S_LAST_MAX = 5
-NSTATS = 6
+S_SWITCHES = 6  # switches located (mode changes within steps)
+S_CAPPED = 7  # steps that reached MAX_EVENTS switches (their rest ran unchecked)
+NSTATS = 8
 
 # diagnostics written by rhs
 D_DEPTH = 0

@@ -436,7 +436,9 @@ class SimulationResult:
 
     ``stick_fraction`` and ``bounce_fraction`` are the fractions of the run's time the bit was
     stuck / off bottom (switch times located within the steps); the ``stick`` and ``bounce``
-    samples are the mode at each sample. The amplitudes are half the peak-to-peak of
+    samples are the mode at each sample. ``extra`` holds ``final_state``, ``sample_every``,
+    ``switches`` (mode switches located) and ``capped_steps`` (steps that met the kernel's
+    cap of switches per step, whose rest then ran without switch checks; 0 in normal runs). The amplitudes are half the peak-to-peak of
     phi'/omega0 over every step of the first and the last 10 % of the run.
     """
 
@@ -544,7 +546,8 @@ def simulate(
         amplitude_first=float((st[k.S_FIRST_MAX] - st[k.S_FIRST_MIN]) / (2.0 * omega0)),
         amplitude_last=float((st[k.S_LAST_MAX] - st[k.S_LAST_MIN]) / (2.0 * omega0)),
         steps=nsteps,
-        extra={"final_state": sim.state.tolist(), "sample_every": every},
+        extra={"final_state": sim.state.tolist(), "sample_every": every,
+               "switches": int(st[k.S_SWITCHES]), "capped_steps": int(st[k.S_CAPPED])},
     )
 
 
