@@ -17,7 +17,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from sim.model.params import ModelParams, load_model
+from rig.config.model import load_model
+from sim.model.params import ModelParams
 from sim.model.simulate import DrillStringSimulator, SimulationResult, simulate
 
 GROWING = (9.170, 1.401)  # seed point 2: weakly unstable, periodic stick-slip when saturated

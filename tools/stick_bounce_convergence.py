@@ -30,7 +30,7 @@ def main() -> int:
     parser.add_argument("--points", default="2,3")
     parser.add_argument("--perturb", type=float, default=0.01)
     args = parser.parse_args()
-    from sim.model.params import load_model
+    from rig.config.model import load_model
     from sim.model.simulate import simulate
 
     model = load_model().dimensionless()
