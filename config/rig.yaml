@@ -68,6 +68,12 @@ limits:
   spindle_margin_m: 0.005                # stop this close to either end of travel
   heartbeat_timeout_s: 0.2               # the drive stops itself without a host heartbeat
 
+# The borehole the BHA turns in. Its radial clearance bounds the lateral orbit the eddy probes
+# see (probe zero = the borehole axis); the live view draws it as a circle around the orbit.
+# The simulated plant has its own copy, lateral.clearance_m in sim.yaml (a test keeps them equal).
+borehole:
+  clearance_m: 0.0008
+
 # Weight on bit comes from the BHA's own weight plus steel disks stacked on it.
 wob:
   bha_weight_N: 850.0                    # BHA + bit holder + bit resting on the rock, no disks

@@ -12,9 +12,9 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import sys
-import time
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -60,7 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rig.errors import RigError
-    from rig.view.replay import replay_to_bus, replay_to_view
+    from rig.view.replay import replay_to_bus
 
     if args.speed is not None and not args.speed > 0:
         raise RigError(f"--speed: expected a factor > 0, found {args.speed}")
@@ -93,7 +93,17 @@ def run(args: argparse.Namespace) -> int:
             )
         return 0
 
+    from rig.view.serve import stop_on_signals
+
+    with stop_on_signals() if args.serve else contextlib.nullcontext():
+        return _to_view(args)
+
+
+def _to_view(args: argparse.Namespace) -> int:
+    from rig.errors import RigError
     from rig.view.liveview import LiveView
+    from rig.view.replay import replay_to_view
+    from rig.view.serve import wait_until_interrupted
 
     if args.rrd:
         sink, speed = "rrd", args.speed
@@ -134,11 +144,9 @@ def run(args: argparse.Namespace) -> int:
             + (f" ({report.speedup:.0f}x real time)" if math.isfinite(report.speedup) else "")
         )
         if sink == "serve":
-            try:
-                while True:
-                    time.sleep(1.0)
-            except KeyboardInterrupt:
-                pass
+            wait_until_interrupted(
+                f"replay done; web viewer still at {view.web_url}  (Ctrl-C to stop)"
+            )
     finally:
         view.close()
     if view.warning:

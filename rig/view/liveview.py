@@ -16,10 +16,23 @@ entity                     from                                   unit
 ``load/motor_torque``      motor ``torque_Nm``                    N m
 ``spindle/position``       lvdt ``position_m``                    mm
 ``spindle/rop``            slope of the position over 1 s         m/h
-``orbit/bha``              eddy_probes ``x_m``, ``y_m``           mm
-``tob_vs_speed/stack_<i>`` step results (bottom speed, -TOB)      rpm, N m
+``orbit/bha``              eddy_probes ``x_m``, ``-y_m``          mm
+``orbit/clearance``        rig.yaml ``borehole.clearance_m``      mm
+``whirl/bha``              the orbit less its mean of the last    um
+                           ``ORBIT_WINDOW_S`` (the whirl alone)
+``tob_vs_speed/stack_<i>`` step results (bottom speed, TOB)       chart
 ``events``                 run events and step results            text
+``<series>/step_start``    ``step_started`` events (markers)      as the series
+``<series>/step_end``      ``step_done`` events (markers)         as the series
 =========================  =====================================  ======
+
+The orbit is drawn with y up (rerun's 2-D y axis points down: y is logged negated, so the
+sense of whirl is the true one) inside the borehole clearance circle; the view shows the last
+``ORBIT_WINDOW_S`` of points, each a small fraction of the clearance across. The TOB chart is
+drawn by :mod:`rig.view.charts` (axes, ticks, a legend with each stack's WOB) and logged
+again, whole, at each finished step, so scrubbing the time line shows it grow. Run events
+and step markers are logged at their device times on the plots' timeline; checkpoints are
+DEBUG rows, hidden by the event log's level filter.
 
 It never makes the run fall behind: samples are decimated to ``display_rate_hz`` per series
 (device time), buffered in bounded lists and sent with ``rr.send_columns`` a few times a
@@ -50,6 +63,7 @@ from typing import Any
 import numpy as np
 
 from rig.values import ROP_INTERVAL_S, ROP_WINDOW_S, TrailingRop
+from rig.view.charts import StackCurve, circle, tob_chart
 
 log = logging.getLogger(__name__)
 
@@ -72,6 +86,35 @@ ORBIT_ENTITY = "orbit/bha"
 ROP_ENTITY = "spindle/rop"
 EVENTS_ENTITY = "events"
 CURVES_ORIGIN = "tob_vs_speed"
+CLEARANCE_ENTITY = "orbit/clearance"
+WHIRL_ENTITY = "whirl/bha"
+ORBIT_WINDOW_S = 2.0
+#: point radius of the orbit as a fraction of the clearance (scene units, mm)
+ORBIT_POINT_FRACTION = 0.012
+#: series that get step-boundary markers (each shown in its own panel)
+MARKED_SERIES = ("speed/bottom", "load/tob", "load/wob", "spindle/position", "spindle/rop")
+#: run event kind -> marker entity suffix, display name, marker shape
+STEP_MARKS = {
+    "step_started": ("step_start", "step start", "Up"),
+    "step_done": ("step_end", "step end", "Down"),
+}
+_MARK_COLOUR = (40, 40, 40)
+_EVENT_LEVELS = {
+    "interlock_tripped": "ERROR",
+    "paused": "WARN",
+    "checkpoint": "DEBUG",
+}
+#: the fields shown in the event log, per event kind (others: all fields)
+_EVENT_FIELDS = {
+    "run_started": ("session", "operator"),
+    "stack_changed": ("stack_index", "n_disks", "wob_nominal_N"),
+    "wob_checked": ("stack_index", "wob_static_mean_N", "ok", "accepted"),
+    "step_started": ("step_id", "speed_cmd_rpm"),
+    "step_settled": ("step_id", "settled", "settle_time_s", "tob_mean_Nm"),
+    "step_done": ("step_id", "tob_mean_Nm", "settled", "tripped", "stick_slip"),
+    "checkpoint": ("label", "step_id", "done_steps"),
+    "run_ended": ("status", "reason", "steps", "settled", "tripped"),
+}
 
 #: display name, colour of each series
 _STYLE: dict[str, tuple[str, tuple[int, int, int]]] = {
@@ -85,6 +128,7 @@ _STYLE: dict[str, tuple[str, tuple[int, int, int]]] = {
     "spindle/rop": ("ROP (m/h)", (255, 127, 14)),
     "speed/command": ("commanded speed (rpm)", (0, 0, 0)),
 }
+_ORBIT_COLOUR = (148, 103, 189)
 _STACK_COLOURS = [
     (31, 119, 180),
     (255, 127, 14),
@@ -106,16 +150,20 @@ def has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
-def blueprint() -> Any:
-    """The experiment's layout."""
+def blueprint(clearance_mm: float | None = None) -> Any:
+    """The experiment's layout (the orbit panel is framed on the clearance circle if known)."""
     import rerun as rr
     import rerun.blueprint as rrb
 
     orbit_range = rrb.VisibleTimeRanges(
         timeline=TIMELINE,
-        start=rr.TimeRangeBoundary.cursor_relative(seconds=-2.0),
+        start=rr.TimeRangeBoundary.cursor_relative(seconds=-ORBIT_WINDOW_S),
         end=rr.TimeRangeBoundary.cursor_relative(),
     )
+    bounds = None
+    if clearance_mm:
+        r = 1.08 * clearance_mm
+        bounds = rrb.VisualBounds2D(x_range=[-r, r], y_range=[-r, r])
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
@@ -127,17 +175,42 @@ def blueprint() -> Any:
                 rrb.TimeSeriesView(name="Spindle position (mm)", origin="/spindle/position"),
                 rrb.TimeSeriesView(name="ROP (m/h)", origin="/spindle/rop"),
                 rrb.Spatial2DView(
-                    name="BHA orbit x-y (mm), last 2 s", origin="/orbit", time_ranges=orbit_range
+                    name=f"BHA orbit x-y (mm, y up) in the clearance, last {ORBIT_WINDOW_S:g} s",
+                    origin="/orbit",
+                    time_ranges=orbit_range,
+                    visual_bounds=bounds,
                 ),
+                column_shares=[1, 1, 1],
             ),
             rrb.Horizontal(
                 rrb.Spatial2DView(
-                    name="TOB (N m, up) vs bottom speed (rpm)", origin=f"/{CURVES_ORIGIN}"
+                    name="TOB (N m) vs bottom speed (rpm), one curve per stack",
+                    origin=f"/{CURVES_ORIGIN}",
                 ),
-                rrb.TextLogView(name="Events", origin=f"/{EVENTS_ENTITY}"),
+                rrb.Spatial2DView(
+                    name=f"Whirl: orbit about its {ORBIT_WINDOW_S:g}-s mean (um, y up)",
+                    origin="/whirl",
+                    time_ranges=orbit_range,
+                ),
+                rrb.TextLogView(
+                    name="Events",
+                    origin=f"/{EVENTS_ENTITY}",
+                    columns=rrb.archetypes.TextLogColumns(
+                        timeline_columns=[rrb.encodings.TimelineColumn(TIMELINE)],
+                        text_log_columns=[
+                            rrb.components.TextLogColumn("LogLevel"),
+                            rrb.components.TextLogColumn("Body"),
+                        ],
+                    ),
+                    rows=rrb.archetypes.TextLogRows(filter_by_log_level=["INFO", "WARN", "ERROR"]),
+                ),
+                column_shares=[1, 0.8, 1.3],
             ),
+            row_shares=[1, 1, 1.1],
         ),
-        rrb.TimePanel(state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="collapsed", timeline=TIMELINE, play_state="following"),
         collapse_panels=False,
     )
 
@@ -168,6 +241,8 @@ class LiveView:
             (None: every sample).
         send_interval_s: send buffered samples this often (wall time).
         max_buffered: points buffered per series at most (older ones are dropped).
+        clearance_mm: the borehole clearance drawn around the orbit (None: rig.yaml's
+            ``borehole.clearance_m``; 0: none). :meth:`set_clearance` changes it.
     """
 
     def __init__(
@@ -182,6 +257,7 @@ class LiveView:
         send_interval_s: float = 0.25,
         max_buffered: int = 20000,
         application_id: str = "aberdeen_rig",
+        clearance_mm: float | None = None,
     ) -> None:
         self.name = name
         self.enabled = True
@@ -193,7 +269,11 @@ class LiveView:
         self._orbit = _Series(self._min_dt, max_buffered)
         self._orbit_y: list[float] = []
         self._rop_estimator = TrailingRop(ROP_WINDOW_S, self.rop_interval_s)
-        self._curves: dict[Any, list[tuple[float, float]]] = {}
+        self._curves: dict[Any, StackCurve] = {}
+        #: the last chunk sent of each series (times, values): step markers take their height
+        self._recent: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._whirl_tail = (np.zeros(0), np.zeros((0, 2)))
+        self.clearance_mm = default_clearance_mm() if clearance_mm is None else clearance_mm
         self._last_send = time.monotonic()
         self._last_t = 0.0
         self._server: subprocess.Popen[bytes] | None = None
@@ -214,7 +294,7 @@ class LiveView:
 
     # -- setup -------------------------------------------------------------------------------
     def _open_sink(self, sink: str, rrd_path: Any, grpc_port: int, web_port: int) -> None:
-        bp = blueprint()
+        bp = blueprint(self.clearance_mm or None)
         if sink == "auto":
             sink = "spawn" if has_display() else ("rrd" if rrd_path else "none")
         self.sink = sink
@@ -257,6 +337,7 @@ class LiveView:
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
             start_new_session=True,
+            preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
         )
         deadline = time.monotonic() + 20.0
         while not _port_open(grpc_port):
@@ -299,7 +380,56 @@ class LiveView:
             return
         for entity, (label, colour) in _STYLE.items():
             rec.log(entity, rr.SeriesLines(names=label, colors=[colour], widths=1.5), static=True)
-        rec.log(EVENTS_ENTITY, rr.TextLog(f"session {self.name}", level="INFO"), static=True)
+        for entity in MARKED_SERIES:
+            for suffix, label, shape in STEP_MARKS.values():
+                rec.log(
+                    f"{entity}/{suffix}",
+                    rr.SeriesPoints(
+                        names=label, colors=[_MARK_COLOUR], markers=[shape], marker_sizes=[6.0]
+                    ),
+                    static=True,
+                )
+        # no static row on the events entity: static data there would hide every logged
+        # event (static wins over temporal), which left the event log empty
+        self._log_clearance()
+
+    def set_clearance(self, clearance_mm: float | None) -> None:
+        """Draw this borehole clearance (mm) around the orbit (e.g. from a recording's
+        rig.yaml); None or 0 keeps the current one."""
+        if clearance_mm and clearance_mm != self.clearance_mm:
+            self.clearance_mm = clearance_mm
+            if self.enabled:
+                try:
+                    self._log_clearance()
+                except Exception as err:
+                    self._fail(err)
+
+    def _log_clearance(self) -> None:
+        rr, rec = self._rr, self._rec
+        c = self.clearance_mm
+        if not c:
+            return
+        rec.log(
+            CLEARANCE_ENTITY,
+            rr.LineStrips2D(
+                [circle(c)],
+                colors=[(110, 110, 110)],
+                radii=[c * 0.006],
+                labels=[f"clearance {c:g} mm"],
+                show_labels=False,
+            ),
+            static=True,
+        )
+        arm = 0.06 * c
+        rec.log(
+            "orbit/axis",
+            rr.LineStrips2D(
+                [[[-arm, 0.0], [arm, 0.0]], [[0.0, -arm], [0.0, arm]]],
+                colors=[(110, 110, 110)],
+                radii=[c * 0.004],
+            ),
+            static=True,
+        )
 
     def _fail(self, err: BaseException) -> None:
         if self.warning is None:
@@ -398,14 +528,29 @@ class LiveView:
             return
         rr = self._rr
         try:
+            times = np.asarray(times_s, dtype=np.float64)
+            scalars = np.asarray(values, dtype=np.float64)
             rr.send_columns(
                 entity,
-                indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(times_s, dtype=np.float64))],
-                columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
+                indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                columns=rr.Scalars.columns(scalars=scalars),
                 recording=self._rec,
             )
+            self._recent[entity] = (times, scalars)
         except Exception as err:
             self._fail(err)
+
+    def _value_at(self, entity: str, t: float) -> float | None:
+        """The series' value at ``t`` from its last chunk sent (nearest end outside it)."""
+        recent = self._recent.get(entity)
+        if recent is None or not len(recent[0]):
+            return None
+        times, values = recent
+        ok = np.isfinite(values)
+        if not ok.any():
+            return None
+        value = float(np.interp(t, times[ok], values[ok]))
+        return value if math.isfinite(value) else None
 
     def orbit(
         self,
@@ -413,83 +558,151 @@ class LiveView:
         x_mm: Sequence[float] | np.ndarray,
         y_mm: Sequence[float] | np.ndarray,
     ) -> None:
-        """BHA lateral positions (mm), one point per time."""
+        """BHA lateral positions (mm), one point per time (drawn with y up)."""
         if not self.enabled or len(times_s) == 0:
             return
         rr = self._rr
         try:
             xy = np.column_stack(
-                [np.asarray(x_mm, dtype=np.float32), np.asarray(y_mm, dtype=np.float32)]
+                [np.asarray(x_mm, dtype=np.float32), -np.asarray(y_mm, dtype=np.float32)]
             )
+            radius = ORBIT_POINT_FRACTION * (self.clearance_mm or 1.0)
             rr.send_columns(
                 ORBIT_ENTITY,
                 indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(times_s, dtype=np.float64))],
                 columns=rr.Points2D.columns(
-                    positions=xy, radii=np.full(len(xy), 0.01, dtype=np.float32)
+                    positions=xy,
+                    radii=np.full(len(xy), radius, dtype=np.float32),
+                    colors=np.tile(np.array(_ORBIT_COLOUR, dtype=np.uint8), (len(xy), 1)),
                 ),
                 recording=self._rec,
             )
+            self._whirl(np.asarray(times_s, dtype=np.float64), xy.astype(np.float64))
         except Exception as err:
             self._fail(err)
 
+    def _whirl(self, t: np.ndarray, xy: np.ndarray) -> None:
+        """The orbit less its running mean over the last ORBIT_WINDOW_S, in um."""
+        tail_t, tail_xy = self._whirl_tail
+        all_t = np.concatenate([tail_t, t])
+        all_xy = np.concatenate([tail_xy, xy])
+        sums = np.vstack([np.zeros((1, 2)), np.cumsum(all_xy, axis=0)])
+        start = np.searchsorted(all_t, all_t - ORBIT_WINDOW_S, side="left")
+        end = np.arange(1, len(all_t) + 1)
+        mean = (sums[end] - sums[start]) / (end - start)[:, None]
+        new = slice(len(tail_t), None)
+        um = (all_xy[new] - mean[new]) * 1e3
+        keep = all_t >= all_t[-1] - ORBIT_WINDOW_S
+        self._whirl_tail = (all_t[keep], all_xy[keep])
+        radius = -1.5  # UI points: the whirl's scale is not known beforehand
+        self._rr.send_columns(
+            WHIRL_ENTITY,
+            indexes=[self._rr.TimeColumn(TIMELINE, duration=t)],
+            columns=self._rr.Points2D.columns(
+                positions=um.astype(np.float32),
+                radii=np.full(len(t), radius, dtype=np.float32),
+                colors=np.tile(np.array(_ORBIT_COLOUR, dtype=np.uint8), (len(t), 1)),
+            ),
+            recording=self._rec,
+        )
+
     # -- run events and step results --------------------------------------------------------
     def event(self, kind: str, t_s: float | None = None, **fields: Any) -> None:
-        """One run event, in the event log."""
+        """One run event: a row of the event log at its time; step starts and ends are also
+        marked on the time-series panels."""
         if not self.enabled:
             return
         try:
             rr = self._rr
-            level = "WARN" if kind in ("interlock_tripped", "paused") else "INFO"
-            details = " ".join(f"{k}={_short(v)}" for k, v in fields.items())
-            self._rec.set_time(TIMELINE, duration=self._last_t if t_s is None else float(t_s))
-            self._rec.log(EVENTS_ENTITY, rr.TextLog(f"{kind} {details}".strip(), level=level))
+            if kind in STEP_MARKS:
+                self.send()  # the series up to now: the markers take their height from them
+            t = self._last_t if t_s is None else float(t_s)
+            self._rec.set_time(TIMELINE, duration=t)
+            level = _EVENT_LEVELS.get(kind, "INFO")
+            self._rec.log(EVENTS_ENTITY, rr.TextLog(event_text(kind, fields), level=level))
+            if kind in STEP_MARKS:
+                self._mark_step(kind, t)
             if kind in ("step_done", "run_ended", "interlock_tripped"):
                 self.send()
         except Exception as err:
             self._fail(err)
 
+    def _mark_step(self, kind: str, t: float) -> None:
+        suffix = STEP_MARKS[kind][0]
+        for entity in MARKED_SERIES:
+            value = self._value_at(entity, t)
+            if value is not None:
+                self._rec.log(f"{entity}/{suffix}", self._rr.Scalars(value))
+
     def step_result(self, result: Mapping[str, Any]) -> None:
-        """One finished step: extends its stack's TOB-vs-bottom-speed curve."""
+        """One finished step: a row of the event log, and its stack's TOB-vs-bottom-speed
+        curve grows by a point (the chart is drawn again, whole, at the step's time)."""
         if not self.enabled:
             return
         try:
             rr = self._rr
-            speed = float(result.get("bottom_speed_mean_rpm", math.nan))
-            tob = float(result.get("tob_mean_Nm", math.nan))
+            speed = _number(result.get("bottom_speed_mean_rpm"))
+            tob = _number(result.get("tob_mean_Nm"))
             stack = result.get("stack_index", result.get("n_disks", 0))
             t = result.get("window_end_s")
             self._rec.set_time(TIMELINE, duration=self._last_t if t is None else float(t))
-            wob = result.get("wob_mean_N", result.get("wob_nominal_N"))
-            text = f"step stack={stack} speed={speed:.2f} rpm TOB={tob:.2f} N m"
-            if isinstance(wob, (int, float)):
-                text += f" WOB={wob / 1e3:.2f} kN"
+            wob = _number(result.get("wob_mean_N", result.get("wob_nominal_N")))
+            text = f"result stack {stack}: bottom {speed:.2f} rpm, TOB {tob:.2f} N m"
+            if math.isfinite(wob):
+                text += f", WOB {wob / 1e3:.2f} kN"
             self._rec.log(EVENTS_ENTITY, rr.TextLog(text, level="INFO"))
             if math.isfinite(speed) and math.isfinite(tob):
-                points = self._curves.setdefault(stack, [])
-                points.append((speed, -tob))  # rerun's 2D y axis points down
-                points.sort()
-                self._log_curve(stack, points, wob)
+                curve = self._curves.setdefault(stack, StackCurve())
+                curve.points.append((speed, tob))
+                nominal = _number(result.get("wob_nominal_N"))
+                curve.wob_N = nominal if math.isfinite(nominal) else wob
+                n_disks = result.get("n_disks")
+                curve.n_disks = n_disks if isinstance(n_disks, int) else None
+                self._log_chart()
             self.send()
         except Exception as err:
             self._fail(err)
 
-    def _log_curve(self, stack: Any, points: list[tuple[float, float]], wob: Any) -> None:
-        rr = self._rr
-        index = list(self._curves).index(stack)
-        colour = _STACK_COLOURS[index % len(_STACK_COLOURS)]
-        entity = f"{CURVES_ORIGIN}/stack_{stack}"
-        label = f"stack {stack}" + (
-            f" ({wob / 1e3:.2f} kN)" if isinstance(wob, (int, float)) else ""
-        )
-        self._rec.log(
-            entity, rr.LineStrips2D([points], colors=[colour], labels=[label], radii=[0.05])
-        )
-        self._rec.log(
-            f"{entity}/points",
+    def _log_chart(self) -> None:
+        rr, rec = self._rr, self._rec
+        chart = tob_chart(self._curves)
+        root = CURVES_ORIGIN
+        rec.log(f"{root}/grid", rr.LineStrips2D(chart.grid, colors=[(225, 225, 225)], radii=[0.15]))
+        rec.log(f"{root}/axes", rr.LineStrips2D(chart.axes, colors=[(60, 60, 60)], radii=[0.25]))
+        rec.log(
+            f"{root}/ticks",
             rr.Points2D(
-                points, colors=[colour], radii=[0.3], labels=[f"{-y:.1f}" for _, y in points]
+                chart.tick_positions,
+                radii=[0.01],
+                colors=[(60, 60, 60)],
+                labels=chart.tick_labels,
+                show_labels=True,
             ),
         )
+        rec.log(
+            f"{root}/titles",
+            rr.Points2D(
+                [p for p, _ in chart.titles],
+                radii=[0.01],
+                colors=[(60, 60, 60)],
+                labels=[text for _, text in chart.titles],
+                show_labels=True,
+            ),
+        )
+        for i, (stack, line, anchor, text) in enumerate(chart.legend):
+            colour = _STACK_COLOURS[i % len(_STACK_COLOURS)]
+            entity = f"{root}/stack_{stack}"
+            rec.log(entity, rr.LineStrips2D([chart.curves[stack]], colors=[colour], radii=[0.5]))
+            rec.log(
+                f"{entity}/points", rr.Points2D(chart.curves[stack], colors=[colour], radii=[1.2])
+            )
+            rec.log(f"{entity}/legend", rr.LineStrips2D([line], colors=[colour], radii=[0.6]))
+            rec.log(
+                f"{entity}/label",
+                rr.Points2D(
+                    [anchor], radii=[0.01], colors=[colour], labels=[text], show_labels=True
+                ),
+            )
 
     def close(self) -> None:
         """Send what is left and close the sink (the serve sink's server stops). Idempotent."""
@@ -526,6 +739,15 @@ def _rerun_executable() -> str:
     return exe
 
 
+def _die_with_parent() -> None:
+    """In the server's child process: SIGTERM when the thread that started it dies (even by
+    SIGKILL), so a served viewer never outlives its command. Linux only."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
 def _port_open(port: int) -> bool:
     import socket
 
@@ -539,3 +761,39 @@ def _short(value: Any) -> str:
         return f"{value:.4g}"
     text = str(value)
     return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _number(value: Any) -> float:
+    return float(value) if isinstance(value, (int, float)) and value is not None else math.nan
+
+
+def event_text(kind: str, fields: Mapping[str, Any]) -> str:
+    """The event log's row for a run event: its kind and its telling fields."""
+    keys = _EVENT_FIELDS.get(kind)
+    shown = {k: fields[k] for k in keys if k in fields} if keys else dict(fields)
+    if "wob_nominal_N" in shown:
+        shown["WOB_kN"] = _number(shown.pop("wob_nominal_N")) / 1e3
+    if "wob_static_mean_N" in shown:
+        shown["WOB_kN"] = _number(shown.pop("wob_static_mean_N")) / 1e3
+    details = " ".join(f"{k}={_short(v)}" for k, v in shown.items() if v is not None)
+    return f"{kind} {details}".strip()
+
+
+def orbit_clearance_mm(rig_raw: Mapping[str, Any] | None) -> float | None:
+    """``borehole.clearance_m`` of a rig.yaml mapping, in mm (None if absent or not > 0)."""
+    node = (rig_raw or {}).get("borehole")
+    value = node.get("clearance_m") if isinstance(node, Mapping) else None
+    if isinstance(value, (int, float)) and math.isfinite(value) and value > 0:
+        return float(value) * 1e3
+    return None
+
+
+def default_clearance_mm() -> float | None:
+    """The clearance of the project's config/rig.yaml (None if it cannot be read)."""
+    try:
+        from rig.config.rig import load_rig_config
+
+        return orbit_clearance_mm(load_rig_config().raw)
+    except Exception as err:  # the view never stops a run
+        log.warning("live view: no borehole clearance from config/rig.yaml (%s)", err)
+        return None

@@ -5,7 +5,9 @@ all frames of a time window at once with the analysis layer's vectorised DBC dec
 (``rig.analysis.frames``, calibration from the rig config attached to the recording, else
 ``config/rig.yaml``), and sent with ``rr.send_columns`` to the same entities as the live view
 (:mod:`rig.view.liveview`); run events and step results come from ``/events`` and
-``/results/steps``. A recording without raw frames is shown from its ``/devices/*`` channels.
+``/results/steps``, each sent after the data up to its time (so a paced replay shows them as
+they happened, and step markers find their series). A recording without raw frames is shown
+from its ``/devices/*`` channels.
 A recording without our metadata or attachments still replays (default config and DBC).
 
 To a bus (``replay_to_bus``): the raw frames with their original relative timing, like
@@ -202,8 +204,10 @@ def replay_to_view(
         first_t: float | None = None
         last_t: float | None = None
         wanted = {t: [] for t in (EVENTS_TOPIC, STEPS_TOPIC) if t in rec.channels}
+        feed = _EventFeed(wanted, view, lo, hi, report)
         if rec.has_frames():
             raw, db = recording_config(rec)
+            _set_clearance(view, raw)
             for group in _windows(rec, lo, hi, wanted):
                 g0 = float(group[0]["timestamp"][0])
                 first_t = g0 if first_t is None else first_t
@@ -218,10 +222,12 @@ def replay_to_view(
                         _by_id(frames), db, raw, file=f"{path}: rig config"
                     )
                     _send_channels(view, channels, display_rate_hz, report)
+                    feed.until(float(frames["timestamp"][-1]))
         else:
             first_t, last_t = _replay_device_channels(rec, view, lo, hi, display_rate_hz, report)
-            wanted = {t: [m for _, m in rec.messages(t)] for t in wanted}
-        _replay_events(wanted, view, lo, hi, report)
+            for topic in wanted:
+                wanted[topic].extend(m for _, m in rec.messages(topic))
+        feed.until(math.inf)
     view.send()
     report.wall_s = time.monotonic() - wall0
     if first_t is not None and last_t is not None:
@@ -319,29 +325,65 @@ def _replay_device_channels(
     return first, last
 
 
-def _replay_events(
-    messages: dict[str, list[dict[str, Any]]],
-    view: Any,
-    lo: float | None,
-    hi: float | None,
-    report: ReplayReport,
-) -> None:
-    def inside(t: Any) -> bool:
+def _set_clearance(view: Any, rig_raw: Any) -> None:
+    """The borehole clearance of the recording's rig config, if it has one."""
+    from rig.view.liveview import orbit_clearance_mm
+
+    if hasattr(view, "set_clearance"):
+        view.set_clearance(orbit_clearance_mm(rig_raw if isinstance(rig_raw, dict) else None))
+
+
+class _EventFeed:
+    """Sends run events and step results in time order, each once the data up to its time has
+    been sent (``until(t)``). ``messages`` are the topics' lists, still being filled by the
+    one pass over the file; events are timed by ``t_s``, step results by ``window_end_s``."""
+
+    def __init__(
+        self,
+        messages: dict[str, list[dict[str, Any]]],
+        view: Any,
+        lo: float | None,
+        hi: float | None,
+        report: ReplayReport,
+    ) -> None:
+        self._messages = messages
+        self._taken = dict.fromkeys(messages, 0)
+        self._pending: list[tuple[float, int, str, dict[str, Any]]] = []
+        self._seq = 0
+        self._view, self._lo, self._hi, self._report = view, lo, hi, report
+
+    def _inside(self, t: Any) -> bool:
         if not isinstance(t, (int, float)):
             return True
-        return (lo is None or t >= lo) and (hi is None or t <= hi)
+        return (self._lo is None or t >= self._lo) and (self._hi is None or t <= self._hi)
 
-    for event in messages.get(EVENTS_TOPIC, ()):
-        if not inside(event.get("t_s")):
-            continue
-        fields = {k: v for k, v in event.items() if k not in ("kind", "t_s")}
-        view.event(str(event.get("kind", "?")), event.get("t_s"), **fields)
-        report.events += 1
-    for result in messages.get(STEPS_TOPIC, ()):
-        if not inside(result.get("window_end_s")):
-            continue
-        view.step_result(result)
-        report.steps += 1
+    def until(self, t: float) -> None:
+        for topic, items in self._messages.items():
+            key = "t_s" if topic == EVENTS_TOPIC else "window_end_s"
+            for item in items[self._taken[topic] :]:
+                when = item.get(key)
+                if not self._inside(when):
+                    continue
+                when = float(when) if isinstance(when, (int, float)) else -math.inf
+                self._pending.append((when, self._seq, topic, item))
+                self._seq += 1
+            self._taken[topic] = len(items)
+        self._pending.sort(key=lambda p: (p[0], p[1]))
+        due = 0
+        while due < len(self._pending) and self._pending[due][0] <= t:
+            _, _, topic, item = self._pending[due]
+            self._send(topic, item)
+            due += 1
+        del self._pending[:due]
+
+    def _send(self, topic: str, item: dict[str, Any]) -> None:
+        if topic == EVENTS_TOPIC:
+            fields = {k: v for k, v in item.items() if k not in ("kind", "t_s")}
+            self._view.event(str(item.get("kind", "?")), item.get("t_s"), **fields)
+            self._report.events += 1
+        else:
+            self._view.step_result(item)
+            self._report.steps += 1
 
 
 def replay_to_bus(
