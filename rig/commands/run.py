@@ -2,7 +2,7 @@
 accelerated, default protocol), recorded to ``recordings/<session>/``.
 
     rig run tob [--protocol PATH] [--rig PATH] [--bus SPEC] [--out DIR] [--realtime]
-                [--resume PATH] [--live/--no-live] [--rrd PATH] [--fault SPEC]... [--json]
+                [--resume PATH] [--live/--no-live] [--rrd PATH] [--serve] [--fault SPEC]... [--json]
 """
 
 from __future__ import annotations
@@ -42,6 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rrd", metavar="PATH",
                         help="write the live view to this .rrd file (default with no display: "
                         "<recording folder>/<session>.rrd)")
+    parser.add_argument("--serve", action="store_true",
+                        help="live view as a web viewer on 127.0.0.1 (--grpc-port, --web-port), "
+                        "up until Ctrl-C after the run")
+    parser.add_argument("--grpc-port", type=int, default=9876, help="--serve: gRPC port")
+    parser.add_argument("--web-port", type=int, default=9090, help="--serve: web viewer port")
     parser.add_argument("--fault", metavar="SPEC", action="append", default=[],
                         help="simulated rig fault NAME@T (repeatable), e.g. torque_spike@30")
     parser.add_argument("--operator", choices=["auto", "terminal", "unattended"], default=None,
@@ -76,12 +81,24 @@ def run(args: argparse.Namespace) -> int:
         operator=args.operator,
         quiet=args.quiet or args.json,
     )
-    outcome = run_tob(options)
+    if args.serve:
+        from rig.view.serve import served_view
+
+        with served_view("rig run tob", args.grpc_port, args.web_port, done="run done") as view:
+            options.view = view
+            outcome = run_tob(options)
+            _report(args, outcome)
+    else:
+        outcome = run_tob(options)
+        _report(args, outcome)
+    return outcome.exit_code
+
+
+def _report(args: argparse.Namespace, outcome: Any) -> None:
     if args.json:
         print(json.dumps(outcome.summary_json(), indent=1))
     elif not args.quiet:
         _print_summary(outcome.summary_json())
-    return outcome.exit_code
 
 
 def _print_summary(doc: dict[str, Any]) -> None:
@@ -118,6 +135,8 @@ class TobRunOptions:
     #: an object like rig.run.operator.KeyboardControl (pause_requested, stop_requested events)
     #: to use instead of the terminal's keys (tests, other front ends)
     controls: Any = None
+    #: a live view opened (and closed) by the caller, e.g. rig run tob --serve: used, not closed
+    view: Any = None
     #: test hook: called with the runner's RigHandle and session before the plan starts
     before_run: Callable[[Any, Any], None] | None = None
 
@@ -275,7 +294,7 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
         ))
         sinks: list[Any] = [recorder]
         live, rrd_path = _open_liveview(options, rec_dir, session_id, session)
-        if live is not None:
+        if live is not None and live is not options.view:
             stack.push(live)
             sinks.append(live)
         keyboard = options.controls
@@ -485,6 +504,10 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
     """The rerun live view, or (None, None). A failure here only warns."""
     import logging
 
+    if options.view is not None:
+        for device, driver in session.drivers.drivers.items():
+            driver.subscribe(options.view.sample_callback(device))
+        return options.view, None
     if options.live is False:
         return None, None
     rrd = Path(options.rrd) if options.rrd else None

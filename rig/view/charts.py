@@ -22,6 +22,14 @@ import numpy as np
 BOX_W = 100.0
 BOX_H = 62.0
 TICK = 1.5
+#: the legend's rows (scene units) and the width of a label's character at the usual zoom
+LEGEND_ROW = 8.0
+CHAR_W = 2.3
+#: rerun draws a point's label below the point: anchors are raised by about half a label
+LABEL_DROP = 3.5
+#: what the chart's view frames (room for the tick labels, titles and legend)
+CHART_X_RANGE = (-12.0, BOX_W + 62.0)
+CHART_Y_RANGE = (-10.0, BOX_H + 14.0)
 
 
 def circle(radius: float, n: int = 181, centre: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
@@ -61,11 +69,9 @@ class StackCurve:
     n_disks: int | None = None
 
     def label(self, stack: object) -> str:
-        text = f"stack {stack}"
-        if self.n_disks is not None:
-            text += f" ({self.n_disks} disks)"
+        text = f"{self.n_disks} disks" if self.n_disks is not None else f"stack {stack}"
         if self.wob_N is not None and math.isfinite(self.wob_N):
-            text += f": WOB {self.wob_N / 1e3:.2f} kN"
+            text += f", WOB {self.wob_N / 1e3:.2f} kN"
         return text
 
 
@@ -113,26 +119,29 @@ def tob_chart(curves: Mapping[object, StackCurve]) -> TobChart:
         x = float(to_scene([v], [y_lo])[0, 0])
         axes.append(np.array([[x, BOX_H], [x, BOX_H + TICK]]))
         grid.append(np.array([[x, 0.0], [x, BOX_H]]))
-        positions.append((x, BOX_H + 2.2 * TICK))
+        positions.append((x, BOX_H + 0.5 * TICK))
         labels.append(_fmt(v))
     for v in y_ticks:
         y = float(to_scene([x_lo], [v])[0, 1])
         axes.append(np.array([[-TICK, y], [0.0, y]]))
         grid.append(np.array([[0.0, y], [BOX_W, y]]))
-        positions.append((-2.2 * TICK, y))
+        positions.append((-3.0 * TICK, y - LABEL_DROP))
         labels.append(_fmt(v))
     titles = [
-        ((BOX_W / 2, BOX_H + 6.0 * TICK), "bottom speed (rpm)"),
-        ((-2.2 * TICK, -3.0 * TICK), "TOB (N m)"),
+        ((BOX_W / 2, BOX_H + 4.5 * TICK), "bottom speed (rpm)"),
+        ((12.0, -4.0 * TICK - LABEL_DROP), "TOB (N m)"),
     ]
     mapped: dict[object, np.ndarray] = {}
     legend = []
     for i, (stack, curve) in enumerate(curves.items()):
         pts = sorted(curve.points)
         mapped[stack] = to_scene([s for s, _ in pts], [t for _, t in pts])
-        y = 3.0 + 5.0 * i
+        y = 3.0 + LEGEND_ROW * i
         line = np.array([[BOX_W + 4.0, y], [BOX_W + 10.0, y]])
-        legend.append((stack, line, (BOX_W + 11.0, y), curve.label(stack)))
+        text = curve.label(stack)
+        # rerun centres a point's label on it: shift it so that the text starts at the line
+        anchor = (BOX_W + 11.0 + CHAR_W * len(text) / 2.0, y - LABEL_DROP)
+        legend.append((stack, line, anchor, text))
     return TobChart(
         axes=axes,
         grid=grid,

@@ -63,7 +63,7 @@ from typing import Any
 import numpy as np
 
 from rig.values import ROP_INTERVAL_S, ROP_WINDOW_S, TrailingRop
-from rig.view.charts import StackCurve, circle, tob_chart
+from rig.view.charts import CHART_X_RANGE, CHART_Y_RANGE, StackCurve, circle, tob_chart
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +104,8 @@ _EVENT_LEVELS = {
     "paused": "WARN",
     "checkpoint": "DEBUG",
 }
+#: flags left out of the event log when they have these values
+_GOOD_FLAGS = {"settled": True, "tripped": False, "stick_slip": False, "ok": True, "accepted": True}
 #: the fields shown in the event log, per event kind (others: all fields)
 _EVENT_FIELDS = {
     "run_started": ("session", "operator"),
@@ -117,7 +119,7 @@ _EVENT_FIELDS = {
 }
 
 #: display name, colour of each series
-_STYLE: dict[str, tuple[str, tuple[int, int, int]]] = {
+STYLE: dict[str, tuple[str, tuple[int, int, int]]] = {
     "speed/top": ("top speed (rpm)", (31, 119, 180)),
     "speed/bottom": ("bottom speed (rpm)", (214, 39, 40)),
     "speed/motor": ("motor speed (rpm)", (150, 150, 150)),
@@ -128,8 +130,9 @@ _STYLE: dict[str, tuple[str, tuple[int, int, int]]] = {
     "spindle/rop": ("ROP (m/h)", (255, 127, 14)),
     "speed/command": ("commanded speed (rpm)", (0, 0, 0)),
 }
-_ORBIT_COLOUR = (148, 103, 189)
-_STACK_COLOURS = [
+ORBIT_COLOUR = (148, 103, 189)
+CLEARANCE_COLOUR = (110, 110, 110)
+STACK_COLOURS = [
     (31, 119, 180),
     (255, 127, 14),
     (44, 160, 44),
@@ -186,6 +189,9 @@ def blueprint(clearance_mm: float | None = None) -> Any:
                 rrb.Spatial2DView(
                     name="TOB (N m) vs bottom speed (rpm), one curve per stack",
                     origin=f"/{CURVES_ORIGIN}",
+                    visual_bounds=rrb.VisualBounds2D(
+                        x_range=list(CHART_X_RANGE), y_range=list(CHART_Y_RANGE)
+                    ),
                 ),
                 rrb.Spatial2DView(
                     name=f"Whirl: orbit about its {ORBIT_WINDOW_S:g}-s mean (um, y up)",
@@ -196,7 +202,8 @@ def blueprint(clearance_mm: float | None = None) -> Any:
                     name="Events",
                     origin=f"/{EVENTS_ENTITY}",
                     columns=rrb.archetypes.TextLogColumns(
-                        timeline_columns=[rrb.encodings.TimelineColumn(TIMELINE)],
+                        # the time is in the body: the time column is too narrow to read
+                        timeline_columns=[rrb.encodings.TimelineColumn(TIMELINE, visible=False)],
                         text_log_columns=[
                             rrb.components.TextLogColumn("LogLevel"),
                             rrb.components.TextLogColumn("Body"),
@@ -378,7 +385,7 @@ class LiveView:
         rr, rec = self._rr, self._rec
         if not self.enabled:
             return
-        for entity, (label, colour) in _STYLE.items():
+        for entity, (label, colour) in STYLE.items():
             rec.log(entity, rr.SeriesLines(names=label, colors=[colour], widths=1.5), static=True)
         for entity in MARKED_SERIES:
             for suffix, label, shape in STEP_MARKS.values():
@@ -413,7 +420,7 @@ class LiveView:
             CLEARANCE_ENTITY,
             rr.LineStrips2D(
                 [circle(c)],
-                colors=[(110, 110, 110)],
+                colors=[CLEARANCE_COLOUR],
                 radii=[c * 0.006],
                 labels=[f"clearance {c:g} mm"],
                 show_labels=False,
@@ -425,7 +432,7 @@ class LiveView:
             "orbit/axis",
             rr.LineStrips2D(
                 [[[-arm, 0.0], [arm, 0.0]], [[0.0, -arm], [0.0, arm]]],
-                colors=[(110, 110, 110)],
+                colors=[CLEARANCE_COLOUR],
                 radii=[c * 0.004],
             ),
             static=True,
@@ -573,7 +580,7 @@ class LiveView:
                 columns=rr.Points2D.columns(
                     positions=xy,
                     radii=np.full(len(xy), radius, dtype=np.float32),
-                    colors=np.tile(np.array(_ORBIT_COLOUR, dtype=np.uint8), (len(xy), 1)),
+                    colors=np.tile(np.array(ORBIT_COLOUR, dtype=np.uint8), (len(xy), 1)),
                 ),
                 recording=self._rec,
             )
@@ -601,7 +608,7 @@ class LiveView:
             columns=self._rr.Points2D.columns(
                 positions=um.astype(np.float32),
                 radii=np.full(len(t), radius, dtype=np.float32),
-                colors=np.tile(np.array(_ORBIT_COLOUR, dtype=np.uint8), (len(t), 1)),
+                colors=np.tile(np.array(ORBIT_COLOUR, dtype=np.uint8), (len(t), 1)),
             ),
             recording=self._rec,
         )
@@ -619,7 +626,8 @@ class LiveView:
             t = self._last_t if t_s is None else float(t_s)
             self._rec.set_time(TIMELINE, duration=t)
             level = _EVENT_LEVELS.get(kind, "INFO")
-            self._rec.log(EVENTS_ENTITY, rr.TextLog(event_text(kind, fields), level=level))
+            text = f"{t:8.2f} s  {event_text(kind, fields)}"
+            self._rec.log(EVENTS_ENTITY, rr.TextLog(text, level=level))
             if kind in STEP_MARKS:
                 self._mark_step(kind, t)
             if kind in ("step_done", "run_ended", "interlock_tripped"):
@@ -647,7 +655,8 @@ class LiveView:
             t = result.get("window_end_s")
             self._rec.set_time(TIMELINE, duration=self._last_t if t is None else float(t))
             wob = _number(result.get("wob_mean_N", result.get("wob_nominal_N")))
-            text = f"result stack {stack}: bottom {speed:.2f} rpm, TOB {tob:.2f} N m"
+            when = self._last_t if t is None else float(t)
+            text = f"{when:8.2f} s  result stack {stack}: {speed:.2f} rpm, TOB {tob:.2f} N m"
             if math.isfinite(wob):
                 text += f", WOB {wob / 1e3:.2f} kN"
             self._rec.log(EVENTS_ENTITY, rr.TextLog(text, level="INFO"))
@@ -690,7 +699,7 @@ class LiveView:
             ),
         )
         for i, (stack, line, anchor, text) in enumerate(chart.legend):
-            colour = _STACK_COLOURS[i % len(_STACK_COLOURS)]
+            colour = STACK_COLOURS[i % len(STACK_COLOURS)]
             entity = f"{root}/stack_{stack}"
             rec.log(entity, rr.LineStrips2D([chart.curves[stack]], colors=[colour], radii=[0.5]))
             rec.log(
@@ -771,6 +780,9 @@ def event_text(kind: str, fields: Mapping[str, Any]) -> str:
     """The event log's row for a run event: its kind and its telling fields."""
     keys = _EVENT_FIELDS.get(kind)
     shown = {k: fields[k] for k in keys if k in fields} if keys else dict(fields)
+    for key, good in _GOOD_FLAGS.items():  # flags only when they say something
+        if shown.get(key) is good:
+            del shown[key]
     if "wob_nominal_N" in shown:
         shown["WOB_kN"] = _number(shown.pop("wob_nominal_N")) / 1e3
     if "wob_static_mean_N" in shown:

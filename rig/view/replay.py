@@ -118,8 +118,17 @@ def _rate(t: np.ndarray) -> float:
     return 1.0 / float(np.median(np.diff(t))) if t.size > 2 else math.inf
 
 
-def _send_channels(view: Any, ch: Any, display_hz: float | None, report: ReplayReport) -> None:
-    from rig.values import ROP_INTERVAL_S, ROP_WINDOW_S, trailing_rop_m_per_h
+def _rop_estimator(view: Any) -> Any:
+    """One trailing-ROP estimator for the whole replay (a paced replay decodes 0.1 s at a
+    time, shorter than the ROP window: a fresh estimator per slice never gave a value)."""
+    from rig.values import ROP_INTERVAL_S, ROP_WINDOW_S, TrailingRop
+
+    return TrailingRop(ROP_WINDOW_S, float(getattr(view, "rop_interval_s", ROP_INTERVAL_S)))
+
+
+def _send_channels(
+    view: Any, ch: Any, display_hz: float | None, report: ReplayReport, rop_estimator: Any
+) -> None:
     from rig.view.liveview import ORBIT_ENTITY, ROP_ENTITY, RPM_PER_RAD_S
 
     series = (
@@ -135,11 +144,16 @@ def _send_channels(view: Any, ch: Any, display_hz: float | None, report: ReplayR
             sel = _decimate(t.size, _rate(t), display_hz)
             view.columns(entity, t[sel], values[sel] * scale)
             report.points[entity] = report.points.get(entity, 0) + len(t[sel])
-    interval = float(getattr(view, "rop_interval_s", ROP_INTERVAL_S))
-    t_rop, rop = trailing_rop_m_per_h(ch.lvdt_t_s, ch.lvdt_position_m, ROP_WINDOW_S, interval)
-    if t_rop.size:
-        view.columns(ROP_ENTITY, t_rop, rop)
-        report.points[ROP_ENTITY] = report.points.get(ROP_ENTITY, 0) + t_rop.size
+    t_rop: list[float] = []
+    rop: list[float] = []
+    for t, x in zip(ch.lvdt_t_s.tolist(), ch.lvdt_position_m.tolist()):
+        value = rop_estimator.add(t, x)
+        if value is not None:
+            t_rop.append(t)
+            rop.append(value)
+    if t_rop:
+        view.columns(ROP_ENTITY, np.asarray(t_rop), np.asarray(rop))
+        report.points[ROP_ENTITY] = report.points.get(ROP_ENTITY, 0) + len(t_rop)
     if ch.eddy_t_s.size:
         sel = _decimate(ch.eddy_t_s.size, _rate(ch.eddy_t_s), display_hz)
         view.orbit(ch.eddy_t_s[sel], ch.eddy_x_m[sel] * 1e3, ch.eddy_y_m[sel] * 1e3)
@@ -205,6 +219,7 @@ def replay_to_view(
         last_t: float | None = None
         wanted = {t: [] for t in (EVENTS_TOPIC, STEPS_TOPIC) if t in rec.channels}
         feed = _EventFeed(wanted, view, lo, hi, report)
+        rop_estimator = _rop_estimator(view)
         if rec.has_frames():
             raw, db = recording_config(rec)
             _set_clearance(view, raw)
@@ -221,7 +236,7 @@ def replay_to_view(
                     channels = frames_to_channels(
                         _by_id(frames), db, raw, file=f"{path}: rig config"
                     )
-                    _send_channels(view, channels, display_rate_hz, report)
+                    _send_channels(view, channels, display_rate_hz, report, rop_estimator)
                     feed.until(float(frames["timestamp"][-1]))
         else:
             first_t, last_t = _replay_device_channels(rec, view, lo, hi, display_rate_hz, report)

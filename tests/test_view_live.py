@@ -1,0 +1,141 @@
+"""The live view's content without a browser: the TOB chart's layout, the event log's rows
+(temporal, on the plots' timeline, never static), step markers, the borehole clearance, and
+the replay feeding events in time order with the data (tests/test_view_browser.py looks at
+the picture)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from rig.view.charts import BOX_H, BOX_W, StackCurve, circle, nice_ticks, tob_chart
+from rig.view.liveview import (
+    CLEARANCE_ENTITY,
+    EVENTS_ENTITY,
+    LiveView,
+    event_text,
+    orbit_clearance_mm,
+)
+from rig.view.replay import replay_to_view
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE = ROOT / "recordings" / "sample" / "tob-sample.mcap"
+
+
+def test_nice_ticks() -> None:
+    assert nice_ticks(0.0, 21.0) == [0.0, 5.0, 10.0, 15.0, 20.0]
+    assert nice_ticks(37.0, 57.0) == [35.0, 40.0, 45.0, 50.0, 55.0]
+    assert nice_ticks(0.0, 0.0) == [0.0, 0.2, 0.4, 0.6, 0.8, 1.0]
+
+
+def test_tob_chart_one_curve_per_stack_inside_the_box() -> None:
+    curves = {
+        0: StackCurve([(40.0, 6.5), (54.0, 6.4)], wob_N=850.0, n_disks=0),
+        1: StackCurve([(54.0, 20.0), (40.0, 19.1)], wob_N=1520.0, n_disks=4),
+    }
+    chart = tob_chart(curves)
+    assert set(chart.curves) == {0, 1}
+    for pts in chart.curves.values():
+        assert pts.shape == (2, 2)
+        assert np.all((pts[:, 0] > 0) & (pts[:, 0] < BOX_W))
+        assert np.all((pts[:, 1] > 0) & (pts[:, 1] < BOX_H))
+        assert pts[0, 0] < pts[1, 0]  # sorted by speed
+    assert chart.curves[1][:, 1].max() < chart.curves[0][:, 1].min()  # more TOB is higher up
+    assert [text for *_, text in chart.legend] == ["0 disks, WOB 0.85 kN", "4 disks, WOB 1.52 kN"]
+    assert "20" in chart.tick_labels and "40" in chart.tick_labels
+    ring = circle(0.8)
+    assert np.allclose(ring[0], ring[-1]) and np.allclose(np.hypot(*ring.T), 0.8)
+
+
+def test_event_rows_say_what_matters() -> None:
+    row = event_text("step_done", {"step_id": "s1", "tob_mean_Nm": 6.4597, "settled": True,
+                                   "tripped": False, "stick_slip": True, "extra": 1})
+    assert row == "step_done step_id=s1 tob_mean_Nm=6.46 stick_slip=True"
+    assert "WOB_kN=1.52" in event_text("stack_changed", {"stack_index": 1, "wob_nominal_N": 1520.0})
+
+
+def test_the_clearance_is_the_simulated_plants() -> None:
+    rig = yaml.safe_load((ROOT / "config" / "rig.yaml").read_text())
+    sim = yaml.safe_load((ROOT / "config" / "sim.yaml").read_text())
+    assert orbit_clearance_mm(rig) == pytest.approx(sim["lateral"]["clearance_m"] * 1e3)
+    assert orbit_clearance_mm({}) is None
+    assert orbit_clearance_mm({"borehole": {"clearance_m": -1}}) is None
+
+
+class _Logged:
+    def __init__(self, view: LiveView) -> None:
+        self.calls: list[tuple[str, str, bool]] = []
+        real = view._rec.log
+
+        def log(entity: str, archetype: Any, *, static: bool = False, **kw: Any) -> None:
+            self.calls.append((entity, type(archetype).__name__, static))
+            real(entity, archetype, static=static, **kw)
+
+        view._rec.log = log  # type: ignore[method-assign]
+
+
+def test_events_are_temporal_and_steps_are_marked(tmp_path: Path) -> None:
+    view = LiveView("marks", sink="rrd", rrd_path=tmp_path / "m.rrd", clearance_mm=0.8)
+    logged = _Logged(view)
+    view.set_clearance(0.9)
+    view.columns("load/tob", [0.0, 1.0, 2.0], [0.0, 5.0, 10.0])
+    view.event("step_started", 1.5, step_id="s1", speed_cmd_rpm=40.0)
+    view.event("checkpoint", 1.6, label="step")
+    view.step_result({"stack_index": 0, "n_disks": 0, "wob_nominal_N": 850.0,
+                      "bottom_speed_mean_rpm": 40.0, "tob_mean_Nm": 6.5, "window_end_s": 2.0})
+    view.close()
+    assert view.warning is None
+    events = [c for c in logged.calls if c[0] == EVENTS_ENTITY]
+    assert len(events) == 3 and not any(static for *_, static in events)
+    assert ("load/tob/step_start", "Scalars", False) in logged.calls
+    assert (CLEARANCE_ENTITY, "LineStrips2D", True) in logged.calls
+    assert any(e.startswith("tob_vs_speed/stack_0") for e, *_ in logged.calls)
+    assert (tmp_path / "m.rrd").stat().st_size > 0
+
+
+class _FakeView:
+    """Records what a replay sends, in order."""
+
+    rop_interval_s = 0.05
+
+    def __init__(self) -> None:
+        self.sent_up_to = -np.inf
+        self.late: list[tuple[str, float, float]] = []
+        self.kinds: list[str] = []
+        self.points: dict[str, int] = {}
+        self.clearance: float | None = None
+
+    def columns(self, entity: str, t: Any, values: Any) -> None:
+        self.sent_up_to = max(self.sent_up_to, float(np.max(t)))
+        self.points[entity] = self.points.get(entity, 0) + len(t)
+
+    def orbit(self, t: Any, x: Any, y: Any) -> None:
+        self.columns("orbit", t, x)
+
+    def event(self, kind: str, t_s: float | None = None, **fields: Any) -> None:
+        self.kinds.append(kind)
+        if t_s is not None and t_s > self.sent_up_to + 0.15:
+            self.late.append((kind, t_s, self.sent_up_to))
+
+    def step_result(self, result: dict[str, Any]) -> None:
+        self.kinds.append("result")
+
+    def set_clearance(self, mm: float | None) -> None:
+        self.clearance = mm
+
+    def send(self) -> None:
+        pass
+
+
+def test_a_paced_replay_sends_events_with_the_data() -> None:
+    view = _FakeView()
+    report = replay_to_view(SAMPLE, view, speed=1000.0)
+    assert report.events == 24 and report.steps == 4
+    assert view.kinds[0] == "run_started" and view.kinds[-1] == "run_ended"
+    assert view.kinds.count("result") == 4
+    assert not view.late, view.late  # each event after the data up to its time
+    assert view.points["spindle/rop"] > 100  # ROP over 0.1-s slices (one estimator)
