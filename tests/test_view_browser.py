@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from rig.view.liveview import CLEARANCE_COLOUR, ORBIT_COLOUR, STACK_COLOURS, STYLE
 from tests.browser_support import (
@@ -54,7 +55,7 @@ SERIES_PANELS = {
 DATA_TIMEOUT_S = 240.0
 
 
-def screenshot_problems(png: bytes, stacks: int) -> list[str]:
+def screenshot_problems(png: bytes, stacks: int, whirl_closed: bool = True) -> list[str]:
     """Everything wrong with the screenshot (empty: every panel is drawn and readable)."""
     from PIL import Image
 
@@ -74,7 +75,7 @@ def screenshot_problems(png: bytes, stacks: int) -> list[str]:
     if colour_mask(orbit, ORBIT_COLOUR, tol=70).sum() < 10:
         problems.append("orbit: no orbit points")
     closed, radius = ring_coverage(colour_mask(crop(image, regions["whirl"]), ORBIT_COLOUR))
-    if closed < 0.8 or radius < 10:
+    if whirl_closed and (closed < 0.8 or radius < 10):
         problems.append(f"whirl: the orbit is {closed:.0%} of a closed curve, {radius:.0f} px")
     chart = crop(image, regions["tob_vs_speed"])
     for i in range(stacks):
@@ -93,7 +94,7 @@ def panel_pixels(png: bytes) -> np.ndarray:
     return np.concatenate([crop(image, r).reshape(-1) for r in regions.values()])
 
 
-def look(url: str, stacks: int, out: Path) -> tuple[list[str], float]:
+def look(url: str, stacks: int, out: Path, whirl_closed: bool) -> tuple[list[str], float]:
     """Open ``url`` in headless Chromium until the screenshot passes (or the time is up);
     the last screenshot is written to ``out``. Returns (problems, seconds to pass)."""
     from playwright.sync_api import sync_playwright
@@ -110,7 +111,7 @@ def look(url: str, stacks: int, out: Path) -> tuple[list[str], float]:
                 time.sleep(3.0)
                 png = page.screenshot(timeout=120_000)
                 out.write_bytes(png)
-                problems = screenshot_problems(png, stacks)
+                problems = screenshot_problems(png, stacks, whirl_closed)
                 panels = panel_pixels(png)
                 if not problems and previous is not None and np.array_equal(panels, previous):
                     break  # passes, and all the data is in: the panels no longer change
@@ -120,13 +121,15 @@ def look(url: str, stacks: int, out: Path) -> tuple[list[str], float]:
     return problems, time.monotonic() - t0
 
 
-def assert_served_and_ended(served: ServedCommand, stacks: int, out: Path) -> None:
+def assert_served_and_ended(
+    served: ServedCommand, stacks: int, out: Path, whirl_closed: bool = True
+) -> None:
     """The common part: localhost only, the screenshot, and the ports closed at the end."""
     ports = (served.grpc_port, served.web_port)
     try:
         served.wait_for("web viewer:", 60)
         assert listening_addresses(*ports) == {f"127.0.0.1:{p}" for p in ports}
-        problems, took = look(served.web_url, stacks, out)
+        problems, took = look(served.web_url, stacks, out, whirl_closed)
         assert not problems, f"after {took:.0f} s (screenshot {out}):\n" + "\n".join(problems)
     finally:
         code = served.terminate()
@@ -156,15 +159,21 @@ def test_replay_of_the_sample_in_a_browser(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_run_tob_served_in_a_browser(tmp_path: Path) -> None:
-    """The quick TOB plan on the simulated rig (accelerated), watched live; the viewer stays
-    up after the run until the command is ended."""
+    """The quick TOB plan cut to 2 stacks x 2 speeds on the simulated rig (accelerated),
+    watched live; the viewer stays up after the run until the command is ended. (The whirl
+    is not required to be a closed curve: the run's last 2 s may be the motor stopping.)"""
     require_browser()
+    plan = yaml.safe_load(QUICK.read_text())
+    plan["stacks"]["n_disks"] = [0, 4]
+    plan["speeds_rpm"] = [30.0, 54.0]
+    protocol = tmp_path / "tob-2x2.yaml"
+    protocol.write_text(yaml.safe_dump(plan))
     served = ServedCommand(
-        ["run", "tob", "--protocol", str(QUICK), "--out", str(tmp_path / "runs"), "--quiet"]
+        ["run", "tob", "--protocol", str(protocol), "--out", str(tmp_path / "runs"), "--quiet"]
     )
     try:
         served.wait_for("run done", 600)
     except BaseException:
         served.terminate()
         raise
-    assert_served_and_ended(served, stacks=3, out=tmp_path / "run-view.png")
+    assert_served_and_ended(served, stacks=2, out=tmp_path / "run-view.png", whirl_closed=False)

@@ -294,8 +294,9 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
         ))
         sinks: list[Any] = [recorder]
         live, rrd_path = _open_liveview(options, rec_dir, session_id, session)
-        if live is not None and live is not options.view:
-            stack.push(live)
+        if live is not None:
+            if live is not options.view:  # the caller's view is the caller's to close
+                stack.push(live)
             sinks.append(live)
         keyboard = options.controls
         if keyboard is None and options.keyboard:
