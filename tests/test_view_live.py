@@ -139,3 +139,29 @@ def test_a_paced_replay_sends_events_with_the_data() -> None:
     assert view.kinds.count("result") == 4
     assert not view.late, view.late  # each event after the data up to its time
     assert view.points["spindle/rop"] > 100  # ROP over 0.1-s slices (one estimator)
+
+
+@pytest.mark.parametrize("how", ["SIGTERM", "SIGKILL"])
+def test_the_served_viewer_ends_with_its_command(how: str) -> None:
+    """``rig replay --serve``: 127.0.0.1 only; after SIGTERM (the command cleans up) or
+    SIGKILL (the kernel's parent-death signal stops the server) both ports are closed."""
+    import signal
+    import time
+
+    from tests.browser_support import ServedCommand, listening_addresses, port_open
+
+    served = ServedCommand(["replay", str(SAMPLE), "--speed", "50"])
+    ports = (served.grpc_port, served.web_port)
+    try:
+        served.wait_for("replay done", 120)
+        assert listening_addresses(*ports) == {f"127.0.0.1:{p}" for p in ports}
+        if how == "SIGKILL":
+            served.proc.send_signal(signal.SIGKILL)
+            served.proc.wait(10)
+    finally:
+        code = served.terminate()
+    assert code == (-9 if how == "SIGKILL" else 0), served.output()
+    deadline = time.monotonic() + 15
+    while any(port_open(p) for p in ports) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not [p for p in ports if port_open(p)], "the served viewer outlived its command"

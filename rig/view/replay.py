@@ -217,7 +217,9 @@ def replay_to_view(
         t0, lo, hi = _time_bounds(rec, start_s, end_s)
         first_t: float | None = None
         last_t: float | None = None
-        wanted = {t: [] for t in (EVENTS_TOPIC, STEPS_TOPIC) if t in rec.channels}
+        wanted: dict[str, list[dict[str, Any]]] = {
+            t: [] for t in (EVENTS_TOPIC, STEPS_TOPIC) if t in rec.channels
+        }
         feed = _EventFeed(wanted, view, lo, hi, report)
         rop_estimator = _rop_estimator(view)
         if rec.has_frames():
