@@ -127,9 +127,18 @@ def _rop_estimator(view: Any) -> Any:
 
 
 def _send_channels(
-    view: Any, ch: Any, display_hz: float | None, report: ReplayReport, rop_estimator: Any
+    view: Any,
+    ch: Any,
+    display_hz: float | None,
+    report: ReplayReport,
+    rop_estimator: Any = None,
 ) -> None:
+    """One decoded slice to the view; ``rop_estimator`` carries the ROP across slices (None:
+    a fresh one for this slice alone)."""
     from rig.view.liveview import ORBIT_ENTITY, ROP_ENTITY, RPM_PER_RAD_S
+
+    if rop_estimator is None:
+        rop_estimator = _rop_estimator(view)
 
     series = (
         ("speed/top", ch.top_t_s, ch.top_speed_rad_s, RPM_PER_RAD_S),
