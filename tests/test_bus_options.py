@@ -70,3 +70,24 @@ def test_a_bad_option_is_one_line(spec):
 def test_the_spec_round_trips():
     spec = "slcan:/dev/ttyACM0?tty_baudrate=115200&fd=true"
     assert str(parse_bus_spec(spec)) == spec
+
+
+def test_rig_yaml_bus_options_reach_can_bus(captured, tmp_path):
+    import shutil
+
+    import yaml
+
+    from rig.config.paths import CONFIG_DIR
+    from rig.config.rig import load_rig_config
+    from rig.session.core import Session
+
+    doc = yaml.safe_load((CONFIG_DIR / "rig.yaml").read_text())
+    doc["bus"]["options"] = {"app_name": "RigLab", "fd": False}
+    shutil.copy(CONFIG_DIR / "aberdeen.dbc", tmp_path / doc["dbc"].split("/")[-1])
+    doc["dbc"] = doc["dbc"].split("/")[-1]
+    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(doc))
+    config = load_rig_config(tmp_path / "rig.yaml")
+    with Session("vector:0", config=config, control=False):
+        pass
+    assert captured[0]["app_name"] == "RigLab" and captured[0]["fd"] is False
+    assert captured[0]["bitrate"] == doc["bus"]["bitrate_bps"]

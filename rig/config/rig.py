@@ -10,7 +10,7 @@ from a loaded rig config.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -136,6 +136,9 @@ class WobCatalogue(ConfigModel):
 class Bus(ConfigModel):
     spec: Text
     bitrate_bps: Count
+    #: further keyword arguments of python-can's ``can.Bus`` for this adapter (e.g.
+    #: ``app_name`` for Vector, ``tty_baudrate`` for slcan); the spec's ``?KEY=VALUE`` wins
+    options: dict[Text, str | int | float | bool] = Field(default_factory=dict)
 
     @field_validator("spec")
     @classmethod
@@ -204,6 +207,12 @@ class Calibration(ConfigModel):
         return value
 
 
+class Borehole(ConfigModel):
+    """The borehole the BHA turns in (the live view draws its clearance around the orbit)."""
+
+    clearance_m: Positive
+
+
 class RigFile(ConfigModel):
     """The shape of rig.yaml."""
 
@@ -215,6 +224,7 @@ class RigFile(ConfigModel):
     calibration: Calibration
     limits: Limits
     wob: WobCatalogue
+    borehole: Borehole | None = None
 
     @model_validator(mode="after")
     def _calibrated(self) -> RigFile:
@@ -249,6 +259,7 @@ class RigConfig:
     calibration: dict[str, dict[str, float]]
     limits: Limits
     wob: WobCatalogue
+    bus_options: dict[str, Any] = field(default_factory=dict)
 
     def wob_for_stack_N(self, n_disks: int) -> float:
         """Nominal WOB in N for a stack of ``n_disks`` disks (BHA weight included)."""
@@ -289,7 +300,8 @@ def parse_rig_config(raw: Any, path: Path | str = "<rig config>", *, check_dbc: 
         name: (section.model_dump() if (section := getattr(model.calibration, name)) else {})
         for name in devices}
     return RigConfig(path=path, raw=dict(raw), rig=model.rig, bus_spec=model.bus.spec,
-                     bitrate_bps=model.bus.bitrate_bps, dbc_path=dbc_path, devices=devices,
+                     bitrate_bps=model.bus.bitrate_bps, bus_options=dict(model.bus.options),
+                     dbc_path=dbc_path, devices=devices,
                      stale_periods=model.stale_periods, calibration=calibration,
                      limits=model.limits, wob=model.wob)
 

@@ -144,7 +144,7 @@ class Session:
             else:
                 self.mode = "realtime"
                 self.bus = open_bus(self.spec, bitrate_bps=self.config.bitrate_bps,
-                                    options=dict(getattr(self.config, "bus_options", None) or {}),
+                                    options=self.config.bus_options,
                                     **(bus_kwargs or {}))
                 self._buses.append(self.bus)
             self.drivers = DriverSet.from_config(self.bus, self.db, self.config.raw)
