@@ -3,11 +3,14 @@ accelerated, default protocol), recorded to ``recordings/<session>/``.
 
     rig run tob [--protocol PATH] [--rig PATH] [--bus SPEC] [--out DIR] [--realtime]
                 [--resume PATH] [--live/--no-live] [--rrd PATH] [--fault SPEC]... [--json]
+
+Exit codes: see ``EXIT_HELP`` (also in ``--help`` and the README).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as _dt
 import json
 import sys
@@ -17,8 +20,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+EXIT_HELP = """exit codes:
+  0    finished: every step done, none tripped
+  3    finished with tripped steps (each trip: quick stop, the motor at zero and every
+       interlock clear for the hold-off, then the next step)
+  4    aborted safely (interlock abort, too many trips in a stack, drive fault, device
+       stale too long, WOB check failed, the recorder failed); the motor ends at zero
+  1    failed: an unexpected error (the motor is still brought to zero)
+  2    invalid protocol, rig config or options: nothing was opened, nothing moved
+  130  interrupted by Ctrl-C (SIGINT); 143 by SIGTERM, 129 by SIGHUP: the motor ends at
+       zero, the recording and the results are written, --resume continues"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = EXIT_HELP
     parser.add_argument("plan", choices=["tob"],
                         help="the experiment plan (tob: the TOB characteristic)")
     parser.add_argument("--protocol", metavar="PATH",
@@ -76,11 +92,16 @@ def run(args: argparse.Namespace) -> int:
         operator=args.operator,
         quiet=args.quiet or args.json,
     )
-    outcome = run_tob(options)
+    from rig.signals import stop_signals
+
+    with stop_signals():
+        outcome = run_tob(options)
     if args.json:
         print(json.dumps(outcome.summary_json(), indent=1))
     elif not args.quiet:
         _print_summary(outcome.summary_json())
+    if outcome.status not in ("finished",) and (args.quiet or args.json):
+        sys.stderr.write(f"rig run tob: {outcome.status}: {outcome.reason}\n")
     return outcome.exit_code
 
 
@@ -133,11 +154,12 @@ class TobRunOutcome:
     results_json: Path
     plot: Path
     rrd: Path | None
-    summary: Any  # rig.run.runner.RunSummary
+    summary: Any  # rig.run.tob.RunSummary
 
     @property
     def exit_code(self) -> int:
-        return {"finished": 0, "interrupted": 130}.get(self.status, 1)
+        """See ``EXIT_HELP``."""
+        return int(getattr(self.summary, "exit_code", 1))
 
     def summary_json(self) -> dict[str, Any]:
         s = self.summary
@@ -154,6 +176,8 @@ class TobRunOutcome:
             "wall_s": round(s.wall_s, 3),
             "status": self.status,
             "reason": self.reason,
+            "exit_code": self.exit_code,
+            "trips": len(s.trips),
             "rrd": str(self.rrd) if self.rrd else None,
         }
 
@@ -224,10 +248,12 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     )
     from rig.config.rig import load_rig_config
     from rig.errors import ConfigError
-    from rig.plans.tob import plan_steps, tob_plan
+    from rig.plans.tob import iter_steps, tob_plan
+    from rig.run.engine import Sinks
     from rig.run.operator import KeyboardControl
     from rig.run.results import plot_tob_curves, write_results_csv, write_results_json
-    from rig.run.runner import TobRunner
+    from rig.run.tob import REQUIRED_DEVICES, TobRunner
+    from rig.run.validate import validate_tob_run
 
     # 1. everything is validated before any bus is opened (the motor cannot move before)
     rig_config = load_rig_config(options.rig)
@@ -252,7 +278,8 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
         session_id = new_session_id()
         previous = []
     done = {r.step_id for r in previous}
-    remaining = [s for s in plan_steps(cfg) if s.step_id not in done]
+    validate_tob_run(cfg, rig_config, rig_config.load_dbc(), REQUIRED_DEVICES)
+    remaining = [s for s in iter_steps(cfg) if s.step_id not in done]
     bus_spec = options.bus or rig_config.bus_spec
     _check_options(options, bus_spec)
 
@@ -264,27 +291,32 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     results_json = rec_dir / "results.json"
     plot = rec_dir / "tob_vs_speed.png"
 
-    stack = _RunStack()
     summary = None
     rrd_path: Path | None = None
+    stack = contextlib.ExitStack()
     try:
-        session = stack.push(_open_session(bus_spec, rig_config, options))
-        recorder = stack.push(_open_recorder(
+        session = stack.enter_context(_open_session(bus_spec, rig_config, options))
+        recorder = _open_recorder(
             recording, rig_config, cfg, protocol_bytes, session_id, bus_spec, options,
             resume.previous_recording if resume else None, session,
-        ))
-        sinks: list[Any] = [recorder]
+        )
+        stack.callback(recorder.close)
         live, rrd_path = _open_liveview(options, rec_dir, session_id, session)
         if live is not None:
-            stack.push(live)
-            sinks.append(live)
+            stack.callback(live.close)
+        # the recorder is required (its failure stops the run safely), the live view optional
+        sinks = Sinks(required=[recorder], optional=[live] if live is not None else [])
         keyboard = options.controls
         if keyboard is None and options.keyboard:
-            keyboard = stack.push(KeyboardControl().start())
+            keyboard = KeyboardControl().start()
+            stack.callback(keyboard.close)
             if not keyboard.active:
                 keyboard = None
         operator = _operator(options.operator, session, cfg, keyboard)
-        progress = None if options.quiet else stack.push(RichProgress(cfg, remaining, previous))
+        progress = None
+        if not options.quiet:
+            progress = RichProgress(cfg, remaining, previous)
+            stack.callback(progress.close)
         handle = _rig_handle(session)
         runner = TobRunner(
             cfg, handle, operator, session=session_id, sinks=sinks, progress=progress,
@@ -367,38 +399,12 @@ def _plain(obj: Any) -> Any:
             for k, v in d.items()}
 
 
-class _RunStack:
-    """Closes what was opened, last first; every close runs even if one fails."""
-
-    def __init__(self) -> None:
-        self._items: list[Any] = []
-
-    def push(self, item: Any) -> Any:
-        self._items.append(item)
-        return item
-
-    def close(self) -> None:
-        import logging
-
-        errors = []
-        while self._items:
-            item = self._items.pop()
-            try:
-                item.close()
-            except Exception as err:
-                logging.getLogger("rig.run").error("closing %r failed: %s", item, err)
-                errors.append(err)
-        if errors:
-            raise errors[0]
-
-
 def _open_session(bus_spec: str, rig_config: Any, options: TobRunOptions) -> Any:
     from rig.session.core import Session
 
-    if bus_spec == "sim" and options.realtime:
-        return _RealtimeSimSession(rig_config, options)
     return Session(bus_spec, config=rig_config, seed=options.seed, faults=options.faults,
-                   plant_config=_plant_config(options))
+                   plant_config=_plant_config(options),
+                   realtime=bus_spec == "sim" and options.realtime)
 
 
 def _plant_config(options: TobRunOptions) -> dict[str, Any] | None:
@@ -407,46 +413,6 @@ def _plant_config(options: TobRunOptions) -> dict[str, Any] | None:
     from sim.rig import load_plant_config
 
     return load_plant_config(options.plant)
-
-
-class _RealtimeSimSession:
-    """The built-in simulated rig pacing itself to the wall clock on a private virtual bus,
-    and a real-time session on that bus (``--realtime``)."""
-
-    def __init__(self, rig_config: Any, options: TobRunOptions) -> None:
-        import os
-        import threading
-
-        import can
-
-        from rig.session.core import Session
-        from sim.rig import SimulatedRig
-
-        channel = f"rig-rt-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        db = rig_config.load_dbc()
-        self._sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-        self.sim = SimulatedRig(self._sim_bus, db, rig_config.raw,
-                                plant_config=_plant_config(options), seed=options.seed,
-                                faults=tuple(options.faults))
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run_sim, name="sim-realtime", daemon=True)
-        self._thread.start()
-        self.session = Session(f"virtual:{channel}", config=rig_config, db=db)
-
-    def _run_sim(self) -> None:
-        self.sim.run_realtime(stop_event=self._stop)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.session, name)
-
-    def close(self) -> None:
-        try:
-            self.session.close()
-        finally:
-            self._stop.set()
-            self._thread.join(timeout=5.0)
-            self.sim.close()
-            self._sim_bus.shutdown()
 
 
 def _open_recorder(
@@ -507,12 +473,13 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
 
 
 def _rig_handle(session: Any) -> Any:
-    from rig.run.runner import DriverMotorControl, RigHandle
+    from rig.run.engine import DriverMotorControl
+    from rig.run.tob import RigHandle
 
     drivers = session.drivers
     return RigHandle(
         clock=session.clock,
-        motor=DriverMotorControl(drivers.motor),
+        motor=DriverMotorControl(drivers.motor, session.db),
         drivers=dict(drivers.drivers),
         simulated_rig=getattr(session, "sim", None),
         accelerated=getattr(session, "mode", "") == "accelerated",

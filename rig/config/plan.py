@@ -108,6 +108,9 @@ class InterlockSpec:
     stop_timeout_s: float
     stick_slip_speed_fraction: float
     stick_slip_time_fraction: float
+    hold_off_s: float = 2.0  # after a trip: every condition clear this long before going on
+    max_trips_per_stack: int = 2  # more trips in one disk stack abort the run
+    suspenders: tuple[Any, ...] | None = None  # rig.run.suspenders names/{name, action}; None: all
 
 
 @dataclass(frozen=True)
@@ -412,10 +415,20 @@ def _parse_wob_check(c: _Checker, value: object) -> WobCheckSpec:
 def _parse_interlocks(c: _Checker, value: object) -> InterlockSpec:
     keys = (
         "on_trip", "stale_timeout_s", "stop_timeout_s", "stick_slip_speed_fraction",
-        "stick_slip_time_fraction",
+        "stick_slip_time_fraction", "hold_off_s", "max_trips_per_stack", "suspenders",
     )
     m = c.mapping(value, "interlocks", keys)
+    suspenders = m.get("suspenders")  # names checked by rig.run.validate (before any bus)
+    if suspenders is not None:
+        if not isinstance(suspenders, list):
+            raise c.fail("interlocks.suspenders", "a list of suspender names", suspenders)
+        suspenders = tuple(suspenders)
     return InterlockSpec(
+        hold_off_s=c.number(m, "hold_off_s", "interlocks", low=0.0) if "hold_off_s" in m
+        else 2.0,
+        max_trips_per_stack=c.integer(m, "max_trips_per_stack", "interlocks", low=0)
+        if "max_trips_per_stack" in m else 2,
+        suspenders=suspenders,
         on_trip=c.choice(m, "on_trip", "interlocks", ("continue", "abort")),
         stale_timeout_s=c.number(m, "stale_timeout_s", "interlocks", low=0.0, strict_low=True),
         stop_timeout_s=c.number(m, "stop_timeout_s", "interlocks", low=0.0, strict_low=True),

@@ -1,12 +1,16 @@
-"""Plan messages: what a plan asks for. The runner (``rig.run.runner``) decides how.
+"""Plan messages: what a plan asks for. The run engine (``rig.run.engine``) decides how.
 
 A plan is a generator of these messages; it never touches hardware (the bluesky pattern). The
-runner sends back a reply for the messages that produce one (see each class).
+engine sends back the reply of each message into the plan (``reply = yield msg``; see each
+class). Any message cut short by a suspender (an interlock) gets :class:`Interrupted` as its
+reply instead, once the motor has stopped and the hold-off has passed. Stepping a plan by
+hand (``list(plan)``) sends None for every reply: a dry run.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from rig.config.plan import StackSpec
 
@@ -31,6 +35,50 @@ class Msg:
 
 
 @dataclass(frozen=True)
+class Interrupted:
+    """The reply to a message a suspender cut short. The motor was quick-stopped, reported
+    zero speed, every interlock condition was clear for the hold-off and the operator
+    confirmed. ``trip`` is the ``rig.run.interlocks.Trip``; ``restart`` is True after a pause
+    (run the step again), False after a trip (the step is tripped)."""
+
+    trip: Any
+    restart: bool = False
+
+
+# ----------------------------------------------------------------- messages of any plan
+
+
+@dataclass(frozen=True)
+class SetMotorSpeed(Msg):
+    """Command the motor speed (0: ramp to stop), ramping at ``ramp_rpm_per_s``. Reply: None."""
+
+    speed_rpm: float
+    ramp_rpm_per_s: float
+
+
+@dataclass(frozen=True)
+class Sleep(Msg):
+    """Let ``duration_s`` pass (interlocks watched). Reply: False (not cut short)."""
+
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class ReadMotor(Msg):
+    """Reply: the motor's actual speed in rpm (None before its first status frame)."""
+
+
+@dataclass(frozen=True)
+class Abort(Msg):
+    """End the run now, safely (status aborted). No reply."""
+
+    reason: str
+
+
+# ----------------------------------------------------------------- messages of the TOB plan
+
+
+@dataclass(frozen=True)
 class StopMotor(Msg):
     """Bring the motor to zero (controlled ramp) and wait until it has stopped. Reply: None."""
 
@@ -48,7 +96,7 @@ class ChangeStack(Msg):
 class CheckWob(Msg):
     """Static WOB (dynamometer Fz, motor stopped, bit on rock) against nominal.
 
-    Reply: ``rig.run.runner.WobCheck``.
+    Reply: ``rig.run.tob.WobCheck``.
     """
 
     stack: StackSpec
@@ -72,23 +120,28 @@ class SetSpeed(Msg):
 
 @dataclass(frozen=True)
 class WaitSettled(Msg):
-    """Wait until TOB and bottom speed are steady (settle criteria). Reply: ``SettleOutcome``."""
+    """Wait until TOB and bottom speed are steady (settle criteria). Reply: ``rig.run.tob.SettleOutcome``."""
 
     step: StepSpec
 
 
 @dataclass(frozen=True)
 class Average(Msg):
-    """Average over whole bit revolutions. Reply: ``rig.run.runner.StepMeasurement``."""
+    """Average over whole bit revolutions. Reply: ``rig.run.tob.StepMeasurement``."""
 
     step: StepSpec
 
 
 @dataclass(frozen=True)
 class FinishStep(Msg):
-    """The step is over: the runner writes its result (event ``step_done``). Reply: the result."""
+    """The step is over: its result is written (event ``step_done``) from the replies the plan
+    got (``settle``, ``measurement``) or the ``trip`` that cut it short. Reply: the
+    ``rig.run.results.StepResult``."""
 
     step: StepSpec
+    settle: Any = None
+    measurement: Any = None
+    trip: Any = None
 
 
 @dataclass(frozen=True)

@@ -4,6 +4,11 @@ For each disk stack: stop the motor, the operator changes the stack, the static 
 then for each repeat and sweep direction every speed step is run (set speed, wait until
 settled, average over whole revolutions, finish) with a checkpoint after each step and stack.
 Step it by hand in tests: ``list(tob_plan(cfg))`` is a dry run.
+
+The plan reacts to the engine's replies: the settle outcome and the measurement go into the
+step's ``FinishStep``; a step cut short by a trip is finished as tripped (the engine has
+already waited for the motor to stop and the hold-off); one cut short by a pause (a stale
+device) is run again from its start. Steps are generated lazily (``iter_steps``).
 """
 
 from __future__ import annotations
@@ -14,11 +19,13 @@ from typing import Any
 
 from rig.config.plan import TobPlanConfig
 from rig.plans.messages import (
+    Abort,
     Average,
     ChangeStack,
     Checkpoint,
     CheckWob,
     FinishStep,
+    Interrupted,
     Msg,
     SetSpeed,
     StartStep,
@@ -28,6 +35,8 @@ from rig.plans.messages import (
 )
 
 Plan = Generator[Msg, Any, None]
+#: A step (or a message between steps) is run again at most this many times after pauses.
+MAX_RESTARTS = 5
 
 
 def _sweep_indices(n_speeds: int, order: str, ascending: list[int]) -> Iterator[tuple[str, int]]:
@@ -41,48 +50,91 @@ def _sweep_indices(n_speeds: int, order: str, ascending: list[int]) -> Iterator[
         yield from (("down", i) for i in descending[1:])
 
 
+def sweep_length(cfg: TobPlanConfig) -> int:
+    """Steps in one sweep of one stack."""
+    n = len(cfg.speeds_rpm)
+    return 2 * n - 1 if cfg.order == "both" else n
+
+
+def total_steps(cfg: TobPlanConfig) -> int:
+    """Steps of the whole protocol (without materialising them)."""
+    return len(cfg.stacks) * cfg.repeats * sweep_length(cfg)
+
+
 def plan_steps(cfg: TobPlanConfig) -> list[StepSpec]:
     """Every step of the protocol, in the order the plan runs them."""
+    return list(iter_steps(cfg))
+
+
+def iter_steps(cfg: TobPlanConfig, stack_index: int | None = None) -> Iterator[StepSpec]:
+    """The steps of the protocol (of one stack), lazily, in the order the plan runs them."""
     ascending = sorted(range(len(cfg.speeds_rpm)), key=lambda i: cfg.speeds_rpm[i])
-    steps: list[StepSpec] = []
+    per_stack = cfg.repeats * sweep_length(cfg)
     for stack in cfg.stacks:
+        if stack_index is not None and stack.index != stack_index:
+            continue
+        k = stack.index * per_stack
         for repeat in range(cfg.repeats):
             for direction, i in _sweep_indices(len(cfg.speeds_rpm), cfg.order, ascending):
                 rank = ascending.index(i)
-                steps.append(
-                    StepSpec(
-                        step_index=len(steps),
-                        step_id=f"r{repeat}-s{stack.index:02d}-{direction}-{rank:02d}",
-                        repeat=repeat,
-                        stack=stack,
-                        direction=direction,
-                        speed_index=i,
-                        speed_cmd_rpm=cfg.speeds_rpm[i],
-                    )
+                yield StepSpec(
+                    step_index=k,
+                    step_id=f"r{repeat}-s{stack.index:02d}-{direction}-{rank:02d}",
+                    repeat=repeat,
+                    stack=stack,
+                    direction=direction,
+                    speed_index=i,
+                    speed_cmd_rpm=cfg.speeds_rpm[i],
                 )
-    return steps
+                k += 1
 
 
 def tob_plan(cfg: TobPlanConfig, done: Collection[str] = ()) -> Plan:
     """The TOB plan; steps whose ``step_id`` is in ``done`` are skipped (resume)."""
     done = set(done)
-    steps = [s for s in plan_steps(cfg) if s.step_id not in done]
     for stack in cfg.stacks:
-        stack_steps = [s for s in steps if s.stack.index == stack.index]
-        if not stack_steps:
+        if all(s.step_id in done for s in iter_steps(cfg, stack.index)):
             continue
-        yield StopMotor(reason="stack change")
-        yield ChangeStack(stack)
-        yield CheckWob(stack)
+        yield from _again(StopMotor(reason="stack change"))
+        yield from _again(ChangeStack(stack))
+        yield from _again(CheckWob(stack))
         yield Checkpoint("stack", stack_index=stack.index)
-        for step in stack_steps:
-            yield StartStep(step)
-            yield SetSpeed(step, step.speed_cmd_rpm, cfg.ramp_rpm_per_s)
-            yield WaitSettled(step)
-            yield Average(step)
-            yield FinishStep(step)
+        for step in iter_steps(cfg, stack.index):
+            if step.step_id in done:
+                continue
+            yield from run_step(cfg, step)
             yield Checkpoint("step", step_id=step.step_id, stack_index=stack.index)
-    yield StopMotor(reason="plan finished")
+    yield from _again(StopMotor(reason="plan finished"))
+
+
+def _again(msg: Msg) -> Generator[Msg, Any, Any]:
+    """A message outside a step, sent again when a suspender cut it short (the engine counts
+    the trips and aborts after too many); its reply."""
+    for _ in range(MAX_RESTARTS + 1):
+        reply = yield msg
+        if not isinstance(reply, Interrupted):
+            return reply
+    yield Abort(f"{type(msg).__name__} interrupted {MAX_RESTARTS + 1} times")
+    return None
+
+
+def run_step(cfg: TobPlanConfig, step: StepSpec) -> Generator[Msg, Any, Any]:
+    """One speed step: set the speed, wait until settled, average, finish. Run again from
+    its start after a pause; finished as tripped after a trip. Returns the step's result."""
+    for _ in range(MAX_RESTARTS + 1):
+        yield StartStep(step)
+        reply = yield SetSpeed(step, step.speed_cmd_rpm, cfg.ramp_rpm_per_s)
+        settle = measurement = None
+        if not isinstance(reply, Interrupted):
+            reply = settle = yield WaitSettled(step)
+        if not isinstance(reply, Interrupted):
+            reply = measurement = yield Average(step)
+        if not isinstance(reply, Interrupted):
+            return (yield FinishStep(step, settle, measurement))
+        if not reply.restart:
+            return (yield FinishStep(step, trip=reply.trip))
+    yield Abort(f"step {step.step_id} restarted {MAX_RESTARTS} times")
+    return None
 
 
 def estimate_step_s(cfg: TobPlanConfig, step: StepSpec, previous_rpm: float) -> float:

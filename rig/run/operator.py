@@ -41,6 +41,11 @@ class Operator:
     def notify(self, text: str) -> None:
         """Tell the operator something (no answer expected)."""
 
+    def confirm_restart(self, reason: str) -> bool:
+        """After a trip, with the motor stopped and the hold-off passed: may the motor be
+        enabled again? (On the real rig the person at the terminal answers.)"""
+        return True
+
     def close(self) -> None:
         """Release anything held (idempotent)."""
 
@@ -218,6 +223,15 @@ class TerminalOperator(Operator):
             "\n[operator] The spindle is near the end of its travel. Reset it, then press Enter. "
         )
         return True
+
+    def confirm_restart(self, reason: str) -> bool:
+        keys = self._read_line is None and getattr(self.keyboard, "active", False)
+        answer = self._ask(
+            f"\n[operator] Interlock: {reason}. The motor is stopped and the condition has "
+            "cleared. " + ("Press Enter to enable the motor again (q stops the run). " if keys
+                           else "Enable the motor again? [y]es, or anything else to abort. ")
+        ).strip().lower()
+        return keys or answer[:1] == "y"
 
     def notify(self, text: str) -> None:
         self.out.write(f"\n[operator] {text}\n")

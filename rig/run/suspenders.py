@@ -1,0 +1,267 @@
+"""Suspenders: the interlocks as pluggable objects the run engine watches.
+
+Each suspender has a condition (``holds(now)``, and ``Trip`` objects when it starts to hold),
+an action (``trip``: quick stop, the step is marked tripped; ``pause``: quick stop, the step is
+run again; ``abort``: the run ends safely) and a resume condition: the engine resumes only
+when the motor reports zero speed, no suspender's condition has held for the hold-off, and
+the operator confirmed (``rig.run.engine.TripPolicy``). Thresholds are the rig limits of
+rig.yaml (``rig.config.plan.RigLimits``), read by the checks of ``rig.run.interlocks``: one
+place. Which suspenders run, and with which action, is the protocol's
+``interlocks.suspenders`` list (names of :data:`SUSPENDERS`, or mappings ``{name, action}``).
+
+Fast path: a suspender on a sample stream (``attach``) reports its trip from inside the
+driver callback, so the engine quick-stops within one clock chunk of the offending sample.
+Slow path: ``poll(now)`` after every engine tick (stale devices, drive faults).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
+
+from rig.config.plan import RigLimits
+from rig.errors import ConfigError
+from rig.run.interlocks import ForceTorqueLimits, MotorFault, SpindleTravel, StaleDevices, Trip
+
+Fire = Callable[[Trip], None]
+Unsubscribe = Callable[[], None]
+ACTIONS = ("trip", "pause", "abort")
+#: A device must be stale this long before the run pauses (absorbs host scheduling jitter).
+STALE_GRACE_S = 0.2
+
+
+class Suspender:
+    """Base class: no condition. Subclasses override the hooks they need."""
+
+    name = "suspender"
+    default_action = "trip"
+
+    def __init__(self, action: str | None = None) -> None:
+        self.action = action or self.default_action
+
+    def attach(self, drivers: Mapping[str, Any], fire: Fire) -> list[Unsubscribe]:
+        """Subscribe to the sample streams this suspender watches (fast path)."""
+        return []
+
+    def poll(self, now_s: float) -> Trip | None:
+        """Checked after every engine tick (slow path)."""
+        return None
+
+    def holds(self, now_s: float) -> bool:
+        """Does the condition hold now (since the last call)? Unknown counts as holding."""
+        return False
+
+    def on_stopped(self, operator: Any) -> bool:
+        """The motor stopped after this suspender fired: may the run go on at all?"""
+        return True
+
+    def _as(self, trip: Trip) -> Trip:
+        """The trip with this suspender's configured action."""
+        from dataclasses import replace
+
+        return trip if trip.action == self.action else replace(trip, action=self.action)
+
+
+class _SampleLimit(Suspender):
+    """A limit on one device's samples: fires on the first sample over it; holds while
+    samples over it keep coming (or no sample came since the last look)."""
+
+    device = ""
+
+    def __init__(self, action: str | None = None) -> None:
+        super().__init__(action)
+        self._over = False  # a sample over the limit since the last holds()
+        self._seen = False  # any sample since the last holds()
+
+    def check(self, sample: Any) -> Trip | None:
+        raise NotImplementedError
+
+    def attach(self, drivers: Mapping[str, Any], fire: Fire) -> list[Unsubscribe]:
+        driver = drivers.get(self.device)
+        if driver is None:
+            return []
+        check = self.check
+
+        def on_sample(sample: Any) -> None:
+            self._seen = True
+            trip = check(sample)
+            if trip is not None:
+                self._over = True
+                fire(self._as(trip))
+
+        return [driver.subscribe(on_sample)]
+
+    def holds(self, now_s: float) -> bool:
+        held = self._over or not self._seen
+        self._over = self._seen = False
+        return held
+
+
+class ForceTorqueSuspender(_SampleLimit):
+    """Dynamometer TOB (Mz), WOB (Fz) and lateral forces against the rig limits."""
+
+    name = "force_torque"
+    device = "dynamometer"
+
+    def __init__(self, limits: RigLimits, action: str | None = None) -> None:
+        super().__init__(action)
+        self.limits = ForceTorqueLimits(limits)
+
+    def check(self, s: Any) -> Trip | None:
+        return self.limits.check_dynamometer(s.t_s, s.fz_N, s.mz_Nm, s.fx_N, s.fy_N)
+
+
+class MotorTorqueSuspender(_SampleLimit):
+    """The drive's motor torque against the rig limit."""
+
+    name = "motor_torque"
+    device = "motor"
+
+    def __init__(self, limits: RigLimits, action: str | None = None) -> None:
+        super().__init__(action)
+        self.limits = ForceTorqueLimits(limits)
+
+    def check(self, s: Any) -> Trip | None:
+        return self.limits.check_motor_torque(s.t_s, getattr(s, "torque_Nm", 0.0))
+
+
+class SpindleSuspender(_SampleLimit):
+    """The spindle (LVDT) near either end of its travel; the operator must reset it."""
+
+    name = "spindle"
+    device = "lvdt"
+
+    def __init__(self, limits: RigLimits, action: str | None = None) -> None:
+        super().__init__(action)
+        self.travel = SpindleTravel(limits)
+
+    def check(self, s: Any) -> Trip | None:
+        return self.travel.check(s.t_s, s.position_m)
+
+    def on_stopped(self, operator: Any) -> bool:
+        return bool(operator.reset_spindle())
+
+
+class StaleDeviceSuspender(Suspender):
+    """A device the plan needs stopped talking (for more than ``STALE_GRACE_S``)."""
+
+    name = "stale_devices"
+    default_action = "pause"
+
+    def __init__(self, devices: Iterable[str], timeout_s: float,
+                 action: str | None = None) -> None:
+        super().__init__(action)
+        self.stale = StaleDevices(devices, timeout_s)
+        self.drivers: Mapping[str, Any] = {}
+        self._since: float | None = None
+
+    def attach(self, drivers: Mapping[str, Any], fire: Fire) -> list[Unsubscribe]:
+        self.drivers = drivers
+        self.stale = StaleDevices([d for d in self.stale.devices if d in drivers],
+                                  self.stale.timeout_s)
+        return []
+
+    def _names(self, now_s: float) -> list[str]:
+        health = {}
+        for name in self.stale.devices:
+            try:
+                health[name] = bool(self.drivers[name].is_stale(now_s))
+            except Exception:
+                health[name] = True
+        return self.stale.stale(health)
+
+    def poll(self, now_s: float) -> Trip | None:
+        names = self._names(now_s)
+        if not names:
+            self._since = None
+            return None
+        if self._since is None:
+            self._since = now_s
+        if now_s - self._since < STALE_GRACE_S:
+            return None
+        self._since = None
+        return self._as(self.stale.trip(now_s, names))
+
+    def holds(self, now_s: float) -> bool:
+        return bool(self._names(now_s))
+
+
+class MotorFaultSuspender(Suspender):
+    """A fault latched by the drive (fault code, or the DBC's FAULT state)."""
+
+    name = "motor_fault"
+    default_action = "abort"
+
+    def __init__(self, fault_code: Callable[[], int], action: str | None = None) -> None:
+        super().__init__(action)
+        self.fault_code = fault_code
+        self.check = MotorFault().check
+
+    def _code(self) -> int:
+        try:
+            return int(self.fault_code() or 0)
+        except (TypeError, ValueError):
+            return 0
+
+    def poll(self, now_s: float) -> Trip | None:
+        code = self._code()
+        trip = self.check(now_s, code) if code else None
+        return None if trip is None else self._as(trip)
+
+    def holds(self, now_s: float) -> bool:
+        return bool(self._code())
+
+
+#: Every suspender by its config name, in the default order.
+SUSPENDERS = ("force_torque", "motor_torque", "spindle", "stale_devices", "motor_fault")
+
+
+def build_suspenders(
+    entries: Sequence[Any] | None,
+    limits: RigLimits,
+    *,
+    devices: Iterable[str],
+    stale_timeout_s: float,
+    fault_code: Callable[[], int],
+    file: str = "<protocol>",
+) -> list[Suspender]:
+    """The suspenders of a protocol's ``interlocks.suspenders`` list (None: all, defaults)."""
+    devices = tuple(devices)
+    factories: dict[str, Callable[[str | None], Suspender]] = {
+        "force_torque": lambda a: ForceTorqueSuspender(limits, a),
+        "motor_torque": lambda a: MotorTorqueSuspender(limits, a),
+        "spindle": lambda a: SpindleSuspender(limits, a),
+        "stale_devices": lambda a: StaleDeviceSuspender(devices, stale_timeout_s, a),
+        "motor_fault": lambda a: MotorFaultSuspender(fault_code, a),
+    }
+    return [factories[name](action) for name, action in parse_suspender_entries(entries, file)]
+
+
+def parse_suspender_entries(entries: Sequence[Any] | None,
+                            file: str = "<protocol>") -> list[tuple[str, str | None]]:
+    """Validate ``interlocks.suspenders``: names, or ``{name, action}`` mappings."""
+    if entries is None:
+        return [(name, None) for name in SUSPENDERS]
+    key = "interlocks.suspenders"
+    if not isinstance(entries, list):
+        raise ConfigError(file, key, "a list of suspender names", entries)
+    out: list[tuple[str, str | None]] = []
+    for i, entry in enumerate(entries):
+        where = f"{key}[{i}]"
+        action = None
+        if isinstance(entry, Mapping):
+            unknown = [k for k in entry if k not in ("name", "action")]
+            if unknown:
+                raise ConfigError(file, f"{where}.{unknown[0]}", "one of the keys name, action",
+                                  "unknown key")
+            action = entry.get("action")
+            if action is not None and action not in ACTIONS:
+                raise ConfigError(file, f"{where}.action", f"one of {', '.join(ACTIONS)}",
+                                  action)
+            entry = entry.get("name")
+        if entry not in SUSPENDERS:
+            raise ConfigError(file, where, f"one of {', '.join(SUSPENDERS)}", entry)
+        if any(entry == name for name, _ in out):
+            raise ConfigError(file, where, "each suspender once", entry)
+        out.append((str(entry), action))
+    return out
