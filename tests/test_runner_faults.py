@@ -140,7 +140,7 @@ def test_disk_change_only_with_motor_stopped(clean: Any) -> None:
 def test_torque_spike_stops_within_20ms_and_marks_the_step(tmp_path: Path, clean: Any) -> None:
     t_spike = _spike_time(clean, 1)
     out = _run(tmp_path, faults=(f"torque_spike@{t_spike}",))
-    assert out.status == "finished"
+    assert out.status == "tripped" and out.exit_code == 3  # finished, with a tripped step
     results = out.summary.results
     assert [r.tripped for r in results] == [False, True, False, False]
     # independently: the first sample over a limit (dynamometer Mz or motor torque: the spike
@@ -159,13 +159,24 @@ def test_torque_spike_stops_within_20ms_and_marks_the_step(tmp_path: Path, clean
     assert tripped and tripped[0]["signal"] in ("tob_Nm", "motor_torque_Nm")
     assert abs(tripped[0]["t_s"] - first) < 0.0015
     assert tripped[0]["stop_commanded_t_s"] - tripped[0]["t_s"] <= 0.020
+    # on_trip: continue waits: the next step is commanded only after the hold-off (2 s by
+    # default) with every limit clear and the motor at zero
+    cleared = next(e for e in _events(out.recording) if e["kind"] == "interlock_cleared")
+    last_over = max(over_dyn[-1:] + over_motor[-1:])
+    moving = [t for t, d in _decoded(out.recording, 0x080)
+              if t > stops[0] and d["MotorCmd_Enable"] == 1 and d["MotorCmd_TargetSpeed"] != 0]
+    assert moving and moving[0] >= last_over + 2.0 - 1e-6
+    assert moving[0] >= cleared["clear_since_s"] + 2.0 - 1e-6
+    zero = [t for t, d in _decoded(out.recording, 0x081)
+            if stops[0] <= t <= moving[0] and abs(d["Motor_ActualSpeed"]) < 0.2]
+    assert zero and zero[0] < moving[0] - 2.0 + 1e-6
     assert_motor_ended_at_zero(out.recording)
 
 
 def test_trip_with_on_trip_abort_ends_at_zero(tmp_path: Path, clean: Any) -> None:
     t_spike = _spike_time(clean, 1)
     out = _run(tmp_path, faults=(f"torque_spike@{t_spike}",), interlocks__on_trip="abort")
-    assert out.status == "aborted" and "TOB" in out.reason
+    assert out.status == "aborted" and "TOB" in out.reason and out.exit_code == 4
     assert out.summary.steps == 2 and out.summary.results[-1].tripped
     assert_motor_ended_at_zero(out.recording)
 

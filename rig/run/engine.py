@@ -49,6 +49,9 @@ log = logging.getLogger("rig.run.engine")
 
 #: Motor considered stopped below this speed.
 STOPPED_RPM = 0.2
+#: Once stopped, the motor counts as turning again above this speed (the speed reading is
+#: noisy around zero: about +-0.2 rpm).
+TURNING_RPM = 0.5
 
 #: Exit code of ``rig run`` by run status (interrupted: 128 + the signal number).
 EXIT_CODES = {
@@ -292,6 +295,8 @@ class RunEngine:
         self._group = ""
         self._group_trips = 0
         self._unsubscribe: list[Callable[[], None]] = []
+        #: called with the AbortRun before the cleanup (e.g. to write the tripped step)
+        self.on_abort: Callable[[AbortRun], None] | None = None
         for msg_type, handler in (
             (StopMotor, lambda m: self.stop_motor(m.reason)),
             (SetMotorSpeed, lambda m: self.set_speed(m.speed_rpm, m.ramp_rpm_per_s)),
@@ -410,7 +415,8 @@ class RunEngine:
                 late = s.poll(now)
                 if late is not None and late.action == "abort":
                     raise AbortRun(late.message, late)
-            if holding or not self._motor_stopped():
+            rpm = self.motor.speed_rpm()
+            if holding or rpm is None or abs(rpm) >= TURNING_RPM:
                 clear_since = None
             elif clear_since is None:
                 clear_since = now
@@ -578,6 +584,11 @@ class RunEngine:
                 status, reason = "tripped", f"plan finished; {self._tripped_text()}"
         except AbortRun as err:
             status, reason = "aborted", err.reason
+            if self.on_abort is not None:
+                try:
+                    self.on_abort(err)
+                except Exception as hook_err:
+                    log.error("on_abort failed: %s", hook_err)
         except KeyboardInterrupt as err:
             signum = getattr(err, "signum", int(signal.SIGINT))
             name = signal.Signals(signum).name if signum else "SIGINT"

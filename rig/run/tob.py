@@ -252,6 +252,13 @@ class TobRunner:
         }
         for msg_type, handler in handlers.items():
             self.engine.register(msg_type, handler)
+        self.engine.on_abort = self._on_abort
+        self._current_step: StepSpec | None = None
+
+    def _on_abort(self, err: AbortRun) -> None:
+        """A trip that aborts the run still finishes its step, as tripped."""
+        if err.trip is not None and self._current_step is not None:
+            self._finish_step(FinishStep(self._current_step, trip=err.trip))
 
     # ------------------------------------------------------------------ the run
     def run(self, plan: Iterable[Msg]) -> RunSummary:
@@ -338,6 +345,7 @@ class TobRunner:
     # ------------------------------------------------------------------ steps
     def _start_step(self, msg: StartStep) -> None:
         step = msg.step
+        self._current_step = step
         self._clear_buffers()
         self._step_started_s = self.clock.now()
         self.engine.context = {"step_id": step.step_id}
@@ -486,6 +494,7 @@ class TobRunner:
         meas = msg.measurement if isinstance(msg.measurement, StepMeasurement) else None
         result = self._make_result(step, settle, meas, msg.trip)
         self.engine.context = {}
+        self._current_step = None
         if step.step_id in self.done_ids:
             return result
         self.results.append(result)
