@@ -423,7 +423,7 @@ class RunEngine:
             elif now - clear_since >= p.hold_off_s - 1e-9:
                 break
             if now >= deadline:
-                what = ", ".join(holding) if holding else "the motor turning"
+                what = ", ".join(holding) if holding else f"the motor at {rpm} rpm"
                 raise AbortRun(f"{trip.message}; still not clear ({what}) after "
                                f"{now - start:.3g} s", trip)
             self._sleep_raw(self.tick_s)
