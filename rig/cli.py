@@ -92,9 +92,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(run(args) or 0)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM/SIGHUP (rig.signals.Terminated)
+        from rig.signals import exit_code
+
         print("rig: interrupted", file=sys.stderr)
-        return 130
+        return exit_code(err)
     except BrokenPipeError:  # output piped into `head` and the like
         import os
 

@@ -2,7 +2,7 @@
 
 Like ``can.logger``, but every frame goes to one MCAP file beside the decoded samples of the
 rig's drivers. ``--bus sim`` records the built-in simulated rig (accelerated: ``--duration``
-is simulated time). Ctrl-C finishes the file.
+is simulated time). Ctrl-C, SIGTERM and SIGHUP finish the file (exit 130, 143, 129).
 """
 
 from __future__ import annotations
@@ -42,9 +42,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rig.signals import stop_signals
+
+    with stop_signals():
+        return _record(args)
+
+
+def _record(args: argparse.Namespace) -> int:
     from rig.errors import RigError
     from rig.recording.writer import record_session
     from rig.session.core import Session
+    from rig.signals import exit_code
 
     if args.duration is not None and args.duration <= 0:
         raise RigError(f"--duration: expected seconds > 0, found {args.duration}")
@@ -71,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
             for device, driver in session.drivers.drivers.items():
                 driver.subscribe(view.sample_callback(device))
         start = time.monotonic()
-        interrupted = False
+        interrupted: KeyboardInterrupt | None = None
         try:
             if session.mode == "accelerated":
                 session.sleep(float(args.duration))
@@ -81,15 +89,15 @@ def run(args: argparse.Namespace) -> int:
                     session.sleep(
                         0.2 if deadline is None else min(0.2, max(0.0, deadline - time.monotonic()))
                     )
-        except KeyboardInterrupt:
-            interrupted = True
+        except KeyboardInterrupt as err:  # Ctrl-C, SIGTERM, SIGHUP (rig.signals)
+            interrupted = err
         session.close()  # stops the recorder: the file is finished
         stats = recorder.stats
         print(
             f"{args.out}: {stats.frames} frames, {stats.samples} samples in "
             f"{time.monotonic() - start:.1f} s wall" + (" (interrupted)" if interrupted else "")
         )
-        return 130 if interrupted else 0
+        return exit_code(interrupted) if interrupted else 0
     finally:
         session.close()
         if view is not None:

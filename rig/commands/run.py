@@ -35,10 +35,12 @@ EXIT_HELP = """exit codes:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.formatter_class = argparse.RawDescriptionHelpFormatter
     parser.epilog = EXIT_HELP
-    parser.add_argument("plan", choices=["tob"],
-                        help="the experiment plan (tob: the TOB characteristic)")
+    parser.add_argument("plan", choices=["tob", "spinup"],
+                        help="the experiment plan (tob: the TOB characteristic; spinup: the "
+                        "spin-up check, config/protocols/spinup.yaml)")
     parser.add_argument("--protocol", metavar="PATH",
-                        help="protocol file (default config/protocols/tob.yaml)")
+                        help="protocol file (default config/protocols/tob.yaml, or "
+                        "spinup.yaml)")
     parser.add_argument("--rig", metavar="PATH", help="rig config (default config/rig.yaml)")
     parser.add_argument("--bus", metavar="SPEC", default=None,
                         help="bus spec: sim (built-in simulated rig, default), socketcan:can0, "
@@ -77,6 +79,10 @@ def new_session_id() -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rig.signals import stop_signals
+
+    if args.plan == "spinup":
+        return _run_spinup(args)
     options = TobRunOptions(
         protocol=args.protocol,
         rig=args.rig,
@@ -92,8 +98,6 @@ def run(args: argparse.Namespace) -> int:
         operator=args.operator,
         quiet=args.quiet or args.json,
     )
-    from rig.signals import stop_signals
-
     with stop_signals():
         outcome = run_tob(options)
     if args.json:
@@ -102,6 +106,25 @@ def run(args: argparse.Namespace) -> int:
         _print_summary(outcome.summary_json())
     if outcome.status not in ("finished",) and (args.quiet or args.json):
         sys.stderr.write(f"rig run tob: {outcome.status}: {outcome.reason}\n")
+    return outcome.exit_code
+
+
+def _run_spinup(args: argparse.Namespace) -> int:
+    from rig.commands.run_spinup import SpinupOptions, run_spinup
+    from rig.config.paths import CONFIG_DIR
+    from rig.signals import stop_signals
+
+    with stop_signals():
+        outcome = run_spinup(SpinupOptions(
+            protocol=args.protocol or str(CONFIG_DIR / "protocols" / "spinup.yaml"),
+            rig=args.rig, bus=args.bus, out=args.out, realtime=args.realtime,
+            faults=list(args.fault), seed=args.seed))
+    doc = outcome.summary_json()
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    if not args.json or outcome.status != "finished":
+        sys.stderr.write(f"rig run spinup: {outcome.status} ({outcome.reason}); "
+                         f"recording {outcome.recording}\n")
     return outcome.exit_code
 
 
