@@ -27,7 +27,7 @@ import signal
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Any
 
 from rig.errors import RigError
 from rig.plans.messages import (
@@ -42,16 +42,13 @@ from rig.plans.messages import (
     StopMotor,
 )
 from rig.run.interlocks import Trip
+from rig.run.motor import STOPPED_RPM, TURNING_RPM, DriverMotorControl, MotorControl
+from rig.run.sinks import AbortRun, EventSink, ListSink, SinkFailed, Sinks
 from rig.run.suspenders import Suspender
 from rig.session.clock import Clock
 
 log = logging.getLogger("rig.run.engine")
 
-#: Motor considered stopped below this speed.
-STOPPED_RPM = 0.2
-#: Once stopped, the motor counts as turning again above this speed (the speed reading is
-#: noisy around zero: about +-0.2 rpm).
-TURNING_RPM = 0.5
 
 #: Exit code of ``rig run`` by run status (interrupted: 128 + the signal number).
 EXIT_CODES = {
@@ -62,23 +59,17 @@ EXIT_CODES = {
 }
 
 
+__all__ = [
+    "EXIT_CODES", "STOPPED_RPM", "AbortRun", "DriverMotorControl", "EngineOutcome",
+    "EventSink", "ListSink", "MotorControl", "RunEngine", "SinkFailed", "Sinks", "TripPolicy",
+    "exit_code",
+]
+
+
 def exit_code(status: str, signum: int | None = None) -> int:
     if status == "interrupted" and signum:
         return 128 + int(signum)
     return EXIT_CODES.get(status, 1)
-
-
-class AbortRun(RigError):
-    """The run must end now (safely)."""
-
-    def __init__(self, reason: str, trip: Trip | None = None) -> None:
-        super().__init__(reason)
-        self.reason = reason
-        self.trip = trip
-
-
-class SinkFailed(AbortRun):
-    """A required sink (the recorder) failed: the run stops safely."""
 
 
 class _Interrupt(Exception):
@@ -86,136 +77,6 @@ class _Interrupt(Exception):
         super().__init__(trip.message)
         self.suspender = suspender
         self.trip = trip
-
-
-# --------------------------------------------------------------------------- the rig
-
-
-class MotorControl(Protocol):
-    """What the engine needs of the motor (``DriverMotorControl`` adapts the driver)."""
-
-    def set_speed(self, rpm: float, accel_rpm_per_s: float) -> None: ...
-
-    def quick_stop(self) -> None: ...
-
-    def clear_quick_stop(self) -> None: ...
-
-    def disable(self) -> None: ...
-
-    def speed_rpm(self) -> float | None: ...
-
-    def fault_code(self) -> int: ...
-
-
-def motor_fault_states(db: Any) -> frozenset[int]:
-    """Values of ``MOTOR_STATUS.Motor_State`` the DBC's VAL_ table names FAULT."""
-    if db is None:
-        return frozenset()
-    choices = db.get_message_by_name("MOTOR_STATUS").get_signal_by_name("Motor_State").choices
-    return frozenset(int(v) for v, name in (choices or {}).items() if str(name) == "FAULT")
-
-
-class DriverMotorControl:
-    """``MotorControl`` over ``drivers.motor.MotorDriver`` (limits are the driver's too)."""
-
-    def __init__(self, driver: Any, db: Any = None) -> None:
-        self.driver = driver
-        self.fault_states = motor_fault_states(db if db is not None else getattr(driver, "db",
-                                                                                  None))
-
-    def set_speed(self, rpm: float, accel_rpm_per_s: float) -> None:
-        d = self.driver
-        d.set_acceleration_rpm_per_s(accel_rpm_per_s)
-        if rpm > 0 and not d.command.enable and not d.command.quick_stop:
-            d.enable()
-        if rpm > 0:
-            d.set_speed_rpm(rpm)
-        else:
-            d.stop_rotation()
-
-    def quick_stop(self) -> None:
-        self.driver.quick_stop()
-
-    def clear_quick_stop(self) -> None:
-        if self.driver.command.quick_stop:
-            self.driver.enable()  # releases the quick stop; the target stays 0
-
-    def disable(self) -> None:
-        self.driver.disable()
-
-    def speed_rpm(self) -> float | None:
-        latest = self.driver.latest
-        return None if latest is None else latest.speed_rpm
-
-    def fault_code(self) -> int:
-        latest = self.driver.latest
-        if latest is None:
-            return 0
-        in_fault = int(latest.state) in self.fault_states
-        return int(latest.fault_code) or (255 if in_fault else 0)
-
-
-# --------------------------------------------------------------------------- sinks
-
-
-class EventSink(Protocol):
-    def event(self, kind: str, t_s: float | None = None, **fields: Any) -> None: ...
-
-    def step_result(self, result: Mapping[str, Any]) -> None: ...
-
-    def flush(self) -> None: ...
-
-
-class Sinks:
-    """Where events and results go. A ``required`` sink failing stops the run
-    (:class:`SinkFailed`); an ``optional`` one failing is logged and dropped."""
-
-    def __init__(self, required: Sequence[Any] = (), optional: Sequence[Any] = ()) -> None:
-        self.required = list(required)
-        self.optional = list(optional)
-        self.failed: list[tuple[Any, BaseException]] = []
-
-    def _each(self, what: str, call: Callable[[Any], None]) -> None:
-        for sink in self.required:
-            try:
-                call(sink)
-            except Exception as err:
-                raise SinkFailed(f"required sink {type(sink).__name__} failed ({what}): "
-                                 f"{err}") from err
-        for sink in list(self.optional):
-            try:
-                call(sink)
-            except Exception as err:
-                log.warning("optional sink %s failed (%s), dropped: %s", type(sink).__name__,
-                            what, err)
-                self.failed.append((sink, err))
-                self.optional.remove(sink)
-
-    def event(self, kind: str, t_s: float | None, **fields: Any) -> None:
-        self._each("event", lambda s: s.event(kind, t_s, **fields))
-
-    def step_result(self, result: Mapping[str, Any]) -> None:
-        self._each("step_result", lambda s: s.step_result(result))
-
-    def flush(self) -> None:
-        self._each("flush", lambda s: s.flush() if hasattr(s, "flush") else None)
-
-
-class ListSink:
-    """Keeps events and results in memory (tests)."""
-
-    def __init__(self) -> None:
-        self.events: list[dict[str, Any]] = []
-        self.results: list[dict[str, Any]] = []
-
-    def event(self, kind: str, t_s: float | None = None, **fields: Any) -> None:
-        self.events.append({"kind": kind, "t_s": t_s, **fields})
-
-    def step_result(self, result: Mapping[str, Any]) -> None:
-        self.results.append(dict(result))
-
-    def flush(self) -> None:
-        pass
 
 
 # --------------------------------------------------------------------------- policy, outcome
