@@ -134,9 +134,12 @@ def run(args: argparse.Namespace) -> int:
             + (f" ({report.speedup:.0f}x real time)" if math.isfinite(report.speedup) else "")
         )
         if sink == "serve":
-            try:
-                while True:
-                    time.sleep(1.0)
+            from rig.signals import stop_signals
+
+            try:  # Ctrl-C, SIGTERM or SIGHUP: the viewer (and its server) is closed below
+                with stop_signals():
+                    while True:
+                        time.sleep(1.0)
             except KeyboardInterrupt:
                 pass
     finally:

@@ -1,12 +1,13 @@
-"""Interlocks of the TOB runner: suspenders in the bluesky sense.
+"""Interlock checks (the conditions of the suspenders in ``rig.run.suspenders``).
 
 Each interlock looks at plain values (SI, device sample time ``t_s``) and returns a ``Trip``
-when its condition holds; the runner acts on it at once (quick stop from inside the sample
-callback, so the stop is sent within one clock chunk of the offending sample) and then decides
-what the plan does next from ``Trip.action``:
+when its condition holds; the thresholds are the rig limits (``RigLimits``), nowhere else.
+The suspenders wrap these checks and give each trip its configured action; the run engine
+quick-stops at once (from inside the sample callback, so the stop is sent within one clock
+chunk of the offending sample) and then applies the trip policy. Default actions:
 
 - ``limit`` (torque or force over its limit): quick stop, the step is marked tripped, then
-  continue with the next step or abort, per the protocol's ``interlocks.on_trip``;
+  (after the hold-off) the next step, or abort per the protocol's ``interlocks.on_trip``;
 - ``spindle`` (spindle near either end of its travel): stop, the operator resets, the step is
   marked tripped;
 - ``stale`` (a device stopped talking): stop and pause until it is back, abort after a timeout;
