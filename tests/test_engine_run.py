@@ -25,6 +25,7 @@ from rig.plans.messages import Interrupted, Msg, Note, ReadMotor, SetMotorSpeed,
 from rig.plans.spinup import load_spinup_config, spinup_plan
 from rig.recording.reader import open_recording
 from rig.run.engine import DriverMotorControl, ListSink, RunEngine, Sinks, TripPolicy
+from rig.run.operator import Operator
 from rig.run.results import read_results_json
 from rig.run.suspenders import build_suspenders
 from rig.session.core import Session
@@ -35,7 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SPINUP = ROOT / "config" / "protocols" / "spinup.yaml"
 
 
-def _engine(session: Session, sinks: Sinks | None = None, **policy: Any) -> RunEngine:
+def _engine(session: Session, sinks: Sinks | None = None, operator: Any = None,
+            **policy: Any) -> RunEngine:
     motor = DriverMotorControl(session.drivers.motor, session.db)
     drivers = dict(session.drivers.drivers)
     return RunEngine(
@@ -43,6 +45,7 @@ def _engine(session: Session, sinks: Sinks | None = None, **policy: Any) -> RunE
         suspenders=build_suspenders(None, RigLimits(), devices=("motor",), stale_timeout_s=2.0,
                                     fault_code=motor.fault_code),
         policy=TripPolicy(**policy), sinks=sinks, required_devices=("motor",),
+        operator=operator,
     )
 
 
@@ -96,6 +99,42 @@ def test_a_trip_is_the_reply_after_the_hold_off(tmp_path: Path) -> None:
     assert cleared["t_s"] - cleared["clear_since_s"] >= 1.0 - 1e-9
 
 
+class FakeTerminalOperator(Operator):
+    """Answers the restart question after 0.5 s (as a person would), yes or no."""
+
+    def __init__(self, session: Session, answer: bool) -> None:
+        self.session, self.answer, self.asked = session, answer, []
+
+    def confirm_restart(self, reason: str) -> bool:
+        self.asked.append(self.session.now())
+        self.session.sleep(0.5)  # the bus is kept fed meanwhile
+        return self.answer
+
+
+@pytest.mark.parametrize("answer", [True, False])
+def test_the_operator_confirms_before_the_motor_is_enabled_again(answer: bool) -> None:
+    sink = ListSink()
+    with Session("sim", faults=["torque_spike@1.5:0.4"]) as session:
+        operator = FakeTerminalOperator(session, answer)
+        engine = _engine(session, Sinks(required=[sink]), operator=operator, hold_off_s=1.0)
+        sent: list[tuple[float, Any]] = []
+        session.drivers.motor.on_sent(lambda msg: sent.append((msg.timestamp, msg)))
+        out = engine.run(_spin_plan())
+    assert len(operator.asked) == 1
+    trip = next(e for e in sink.events if e["kind"] == "interlock_tripped")
+    assert operator.asked[0] >= trip["t_s"] + 1.0
+    if answer:
+        assert out.status == "tripped"
+    else:
+        assert out.status == "aborted" and "did not confirm" in out.reason
+    from tests.engine_frames import DBC
+
+    moving = [t for t, m in sent if t > trip["t_s"] + 0.02
+              and (d := DBC.decode_message(0x080, m.data))["MotorCmd_Enable"]
+              and d["MotorCmd_TargetSpeed"] != 0]
+    assert (moving and moving[0] >= operator.asked[0] + 0.5) if answer else not moving
+
+
 # --------------------------------------------------------------------------- sinks
 
 
@@ -113,7 +152,9 @@ class FakeFailingSink(ListSink):
 def _spin_plan() -> Any:
     yield SetMotorSpeed(30.0, 60.0)
     for _ in range(4):
-        yield Sleep(0.5)
+        if isinstance((yield Sleep(0.5)), Interrupted):
+            yield SetMotorSpeed(30.0, 60.0)
+            yield Sleep(0.5)
         yield Note("spinning")
 
 

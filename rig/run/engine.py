@@ -257,13 +257,38 @@ class RunEngine:
         return Interrupted(trip=trip, restart=action == "pause")
 
     def _hold(self, suspender: Suspender, trip: Trip) -> None:
-        """Motor at zero, every condition clear for the hold-off, the operator's yes."""
+        """Motor at zero, every condition clear for the hold-off, the operator's yes (and
+        still clear after it: else the hold-off starts again)."""
         p = self.policy
         if not self._wait_stopped(p.stop_timeout_s):
             raise AbortRun(f"{trip.message}; the motor did not stop within "
                            f"{p.stop_timeout_s:g} s", trip)
         if self.operator is not None and not suspender.on_stopped(self.operator):
             raise AbortRun(f"{trip.message}; the operator could not clear it", trip)
+        while True:
+            clear_since = self._wait_clear(trip)
+            asked = self.now()
+            if self.operator is not None and not self.operator.confirm_restart(trip.message):
+                raise AbortRun(f"{trip.message}; the operator did not confirm the restart",
+                               trip)
+            if self.now() - asked < self.tick_s:  # answered at once (the automatic operator)
+                break
+            self._sleep_raw(self.tick_s)  # fresh samples, then: did anything hold meanwhile?
+            now = self.now()
+            if not [s for s in self.suspenders if s.holds(now)] and self._motor_stopped_loose():
+                break
+        self.motor.clear_quick_stop()
+        self._stop_latched = False
+        self.event("interlock_cleared", trip=trip.kind, signal=trip.signal,
+                   clear_since_s=clear_since, hold_off_s=p.hold_off_s,
+                   waited_s=self.now() - trip.t_s, **self.context)
+        if trip.action == "pause":
+            self.event("resumed", reason="clear", signal=trip.signal)
+
+    def _wait_clear(self, trip: Trip) -> float:
+        """Until no condition held and the motor stayed stopped for the hold-off (bounded by
+        the resume timeout); returns when the clear time began."""
+        p = self.policy
         start = self.now()
         deadline = start + p.resume_timeout_s + p.hold_off_s
         clear_since: float | None = None
@@ -277,12 +302,12 @@ class RunEngine:
                 if late is not None and late.action == "abort":
                     raise AbortRun(late.message, late)
             rpm = self.motor.speed_rpm()
-            if holding or rpm is None or abs(rpm) >= TURNING_RPM:
+            if holding or not self._motor_stopped_loose():
                 clear_since = None
             elif clear_since is None:
                 clear_since = now
             elif now - clear_since >= p.hold_off_s - 1e-9:
-                break
+                return clear_since
             if now >= deadline:
                 what = ", ".join(holding) if holding else f"the motor at {rpm} rpm"
                 raise AbortRun(f"{trip.message}; still not clear ({what}) after "
@@ -290,15 +315,6 @@ class RunEngine:
             self._sleep_raw(self.tick_s)
             if self.keyboard is not None and self.keyboard.stop_requested.is_set():
                 raise KeyboardInterrupt
-        if self.operator is not None and not self.operator.confirm_restart(trip.message):
-            raise AbortRun(f"{trip.message}; the operator did not confirm the restart", trip)
-        self.motor.clear_quick_stop()
-        self._stop_latched = False
-        self.event("interlock_cleared", trip=trip.kind, signal=trip.signal,
-                   clear_since_s=clear_since, hold_off_s=p.hold_off_s,
-                   waited_s=self.now() - trip.t_s, **self.context)
-        if trip.action == "pause":
-            self.event("resumed", reason="clear", signal=trip.signal)
 
     def _record_trip(self, trip: Trip, stop_t_s: float) -> None:
         self.trips.append(trip)
@@ -338,6 +354,10 @@ class RunEngine:
             self._poll()  # a pending trip interrupts before anything is commanded
         self.motor.set_speed(rpm, ramp_rpm_per_s)
         self.current_rpm = rpm
+
+    def _motor_stopped_loose(self) -> bool:
+        rpm = self.motor.speed_rpm()
+        return rpm is not None and abs(rpm) < TURNING_RPM
 
     def _motor_stopped(self) -> bool:
         rpm = self.motor.speed_rpm()

@@ -72,12 +72,14 @@ class _SampleLimit(Suspender):
         super().__init__(action)
         self._over = False  # a sample over the limit since the last holds()
         self._seen = False  # any sample since the last holds()
+        self._attached = False  # no such device on this rig: never holds
 
     def check(self, sample: Any) -> Trip | None:
         raise NotImplementedError
 
     def attach(self, drivers: Mapping[str, Any], fire: Fire) -> list[Unsubscribe]:
         driver = drivers.get(self.device)
+        self._attached = driver is not None
         if driver is None:
             return []
         check = self.check
@@ -92,7 +94,7 @@ class _SampleLimit(Suspender):
         return [driver.subscribe(on_sample)]
 
     def holds(self, now_s: float) -> bool:
-        held = self._over or not self._seen
+        held = self._attached and (self._over or not self._seen)
         self._over = self._seen = False
         return held
 
