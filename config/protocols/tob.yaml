@@ -56,3 +56,9 @@ interlocks:
   stop_timeout_s: 15.0      # longest wait for the motor to reach zero
   stick_slip_speed_fraction: 0.1   # bottom speed below this fraction of the top speed ...
   stick_slip_time_fraction: 0.02   # ... for more than this fraction of the window: stick-slip
+  # after a trip: the motor stays stopped until it reports zero speed and every interlock
+  # condition has been clear this long (then the operator confirms on the real rig)
+  hold_off_s: 2.0
+  max_trips_per_stack: 2    # more trips than this in one disk stack abort the run
+  # which suspenders run (all by default), optionally with their action (trip | pause | abort):
+  # suspenders: [force_torque, motor_torque, spindle, stale_devices, motor_fault]
