@@ -6,8 +6,10 @@
 The first signal raises :class:`Terminated` where the main thread is, exactly as Ctrl-C raises
 ``KeyboardInterrupt``, so the same ``finally`` blocks bring the motor to zero and finish the
 files. Further signals are only noted on stderr: the cleanup they would cut short is what
-makes stopping safe. ``exit_code(err)`` is 128 + the signal number (SIGINT 130, SIGTERM 143,
-SIGHUP 129).
+makes stopping safe; so is a first one that comes inside ``shielded()`` (motor to zero,
+finishing the recording and the results), which then ends the command as soon as the shielded
+block is over. ``exit_code(err)`` is 128 + the signal number (SIGINT 130, SIGTERM 143, SIGHUP
+129).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from collections.abc import Iterator
 from types import FrameType
 
 SIGNALS = (signal.SIGTERM, signal.SIGHUP)
+_shield = {"depth": 0, "pending": 0}
 
 
 class Terminated(KeyboardInterrupt):
@@ -32,6 +35,20 @@ class Terminated(KeyboardInterrupt):
 
 def exit_code(err: BaseException) -> int:
     return 128 + int(getattr(err, "signum", signal.SIGINT))
+
+
+@contextlib.contextmanager
+def shielded() -> Iterator[None]:
+    """Cleanup that must finish: a stop signal inside is raised when the block is over."""
+    _shield["depth"] += 1
+    try:
+        yield
+    finally:
+        _shield["depth"] -= 1
+        pending = _shield["pending"]
+        if pending and not _shield["depth"]:
+            _shield["pending"] = 0
+            raise Terminated(pending)
 
 
 @contextlib.contextmanager
@@ -48,6 +65,10 @@ def stop_signals() -> Iterator[None]:
                              "safely\n")
             return
         fired.append(signum)
+        if _shield["depth"]:
+            sys.stderr.write(f"rig: {signal.Signals(signum).name}: finishing safely first\n")
+            _shield["pending"] = signum
+            return
         raise Terminated(signum)
 
     previous = {s: signal.signal(s, handler) for s in SIGNALS}

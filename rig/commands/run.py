@@ -277,6 +277,7 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     from rig.run.results import plot_tob_curves, write_results_csv, write_results_json
     from rig.run.tob import REQUIRED_DEVICES, TobRunner
     from rig.run.validate import validate_tob_run
+    from rig.signals import shielded
 
     # 1. everything is validated before any bus is opened (the motor cannot move before)
     rig_config = load_rig_config(options.rig)
@@ -358,17 +359,18 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
             summary = getattr(runner, "summary", None)  # results so far are still written
             raise
     finally:
-        stack.close()  # progress, keyboard, live view, recorder (finishes the file), session
-        if summary is not None:
-            write_results_csv(results_csv, summary.results)
-            write_results_json(results_json, summary.results, {
-                "session": session_id, "status": summary.status, "reason": summary.reason,
-                "protocol": cfg.path, "recording": str(recording),
-                "wob_checks": [_plain(w) for w in summary.wob_checks],
-                "duration_sim_s": summary.duration_sim_s, "wall_s": summary.wall_s,
-            })
-            plot_tob_curves(plot, summary.results,
-                            title=f"TOB characteristic, session {session_id}")
+        with shielded():  # a stop signal now waits until the files are finished
+            stack.close()  # progress, keyboard, live view, recorder (finishes the file), session
+            if summary is not None:
+                write_results_csv(results_csv, summary.results)
+                write_results_json(results_json, summary.results, {
+                    "session": session_id, "status": summary.status, "reason": summary.reason,
+                    "protocol": cfg.path, "recording": str(recording),
+                    "wob_checks": [_plain(w) for w in summary.wob_checks],
+                    "duration_sim_s": summary.duration_sim_s, "wall_s": summary.wall_s,
+                })
+                plot_tob_curves(plot, summary.results,
+                                title=f"TOB characteristic, session {session_id}")
     assert summary is not None
     return TobRunOutcome(session_id, summary.status, summary.reason, rec_dir, recording,
                          results_csv, results_json, plot, rrd_path, summary)

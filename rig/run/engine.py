@@ -46,6 +46,7 @@ from rig.run.motor import STOPPED_RPM, TURNING_RPM, DriverMotorControl, MotorCon
 from rig.run.sinks import AbortRun, EventSink, ListSink, SinkFailed, Sinks
 from rig.run.suspenders import Suspender
 from rig.session.clock import Clock
+from rig.signals import shielded
 
 log = logging.getLogger("rig.run.engine")
 
@@ -480,24 +481,26 @@ class RunEngine:
             status, reason = "aborted", f"error: {err!r}"
             raise
         finally:
-            close = getattr(gen, "close", None)
-            if callable(close):
+            # a stop signal now waits until the run record is complete (rig.signals)
+            with shielded():
+                close = getattr(gen, "close", None)
+                if callable(close):
+                    try:
+                        close()
+                    except Exception as err:
+                        log.error("closing the plan failed: %s", err)
+                stopped = self.motor_to_zero()
+                self._detach()
+                t1 = self.now()
+                self.outcome = EngineOutcome(status, reason, t0, t1, time.perf_counter() - wall0,
+                                             stopped, list(self.trips), signum)
                 try:
-                    close()
+                    self.event("run_ended", t1, status=status, reason=reason,
+                               motor_stopped=stopped, trips=len(self.trips),
+                               **dict(ended() if ended else {}))
+                    self.sinks.flush()
                 except Exception as err:
-                    log.error("closing the plan failed: %s", err)
-            stopped = self.motor_to_zero()
-            self._detach()
-            t1 = self.now()
-            self.outcome = EngineOutcome(status, reason, t0, t1, time.perf_counter() - wall0,
-                                         stopped, list(self.trips), signum)
-            try:
-                self.event("run_ended", t1, status=status, reason=reason,
-                           motor_stopped=stopped, trips=len(self.trips),
-                           **dict(ended() if ended else {}))
-                self.sinks.flush()
-            except Exception as err:
-                log.error("finishing the run record failed: %s", err)
+                    log.error("finishing the run record failed: %s", err)
         return self.outcome
 
     def _tripped_text(self) -> str:
