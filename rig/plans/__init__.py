@@ -1,4 +1,4 @@
-"""Experiment plans: generators of messages that say what to do; ``rig.run.runner`` does it."""
+"""Experiment plans: generators of messages that say what to do; ``rig.run.engine`` does it."""
 
 from rig.config.plan import TobPlanConfig, load_tob_plan_config
 from rig.plans.messages import StepSpec
