@@ -149,6 +149,8 @@ class RunEngine:
         self.handlers: dict[type, Handler] = {}
         self.trips: list[Trip] = []
         self.current_rpm = 0.0
+        #: ramp of the controlled stops (StopMotor, pauses); None: the rig's acceleration limit
+        self.stop_ramp_rpm_per_s: float | None = None
         self.context: dict[str, Any] = {}  # extra fields of interlock events (e.g. step_id)
         self._pending: tuple[Suspender, Trip, float] | None = None
         self._armed = False  # trips interrupt the plan (False: cleanup, trip policy)
@@ -375,7 +377,8 @@ class RunEngine:
     def stop_motor(self, reason: str = "plan", ramp_rpm_per_s: float | None = None) -> None:
         """Ramp to zero and wait until stopped (suspenders checked meanwhile)."""
         timeout = self.policy.stop_timeout_s
-        self.set_speed(0.0, ramp_rpm_per_s or self.acceleration_rpm_per_s)
+        self.set_speed(0.0, ramp_rpm_per_s or self.stop_ramp_rpm_per_s
+                       or self.acceleration_rpm_per_s)
         self.wait(timeout, until=self._motor_stopped)
         if not self._motor_stopped():
             raise AbortRun(f"the motor did not stop within {timeout:g} s ({reason})")

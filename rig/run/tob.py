@@ -140,6 +140,7 @@ class TobRunner:
         for msg_type, handler in handlers.items():
             self.engine.register(msg_type, handler)
         self.engine.on_abort = self._on_abort
+        self.engine.stop_ramp_rpm_per_s = cfg.ramp_rpm_per_s
         self._current_step: StepSpec | None = None
 
     def _on_abort(self, err: AbortRun) -> None:
