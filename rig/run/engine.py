@@ -517,6 +517,9 @@ class RunEngine:
             try:
                 msg = send(reply) if send is not None else next(gen)
             except StopIteration:
+                if self._pending is not None:  # fired after the plan's last wait
+                    suspender, trip, _ = self._pending
+                    self._after_interrupt(_Interrupt(suspender, trip))
                 return
             handler = self.handlers.get(type(msg))
             if handler is None:
