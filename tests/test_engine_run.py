@@ -334,3 +334,38 @@ def test_rig_record_finishes_its_file_on_sigterm(tmp_path: Path) -> None:
     assert "(interrupted)" in stdout
     with open_recording(out) as rec:
         assert rec.frame_count() > 0
+
+
+# --------------------------------------------------------------------------- suspenders config
+
+
+def test_motor_fault_state_comes_from_the_dbc_val_table() -> None:
+    from rig.config.rig import load_rig_config
+    from rig.run.motor import motor_fault_states
+
+    assert motor_fault_states(load_rig_config().load_dbc()) == frozenset({4})
+
+
+def test_the_suspender_list_is_validated_before_any_bus(tmp_path: Path) -> None:
+    protocol = _write_protocol(tmp_path, interlocks={**SMALL["interlocks"],
+                                                     "suspenders": ["force_torque", "tob"]})
+    cli = _cli("run", "tob", "--protocol", str(protocol), "--out", str(tmp_path / "rec"))
+    assert cli.returncode == 2
+    assert f"{protocol}: interlocks.suspenders[1]: expected one of force_torque" in cli.stderr
+    assert not (tmp_path / "rec").exists()
+
+
+def test_a_suspender_action_from_the_protocol(tmp_path: Path) -> None:
+    from rig.commands.run import TobRunOptions, run_tob
+
+    interlocks = {**SMALL["interlocks"], "suspenders": [
+        {"name": "force_torque", "action": "abort"}, {"name": "motor_torque", "action": "abort"},
+        "stale_devices", "motor_fault"]}
+    out = run_tob(TobRunOptions(protocol=str(_write_protocol(tmp_path, interlocks=interlocks)),
+                                out=str(tmp_path / "rec"), live=False, keyboard=False,
+                                faults=["torque_spike@8"]))
+    assert out.status == "aborted" and out.exit_code == 4
+    run = read_run(out.recording)
+    trip = next(e for e in run.events if e["kind"] == "interlock_tripped")
+    assert trip["action"] == "abort"
+    assert last_command_is_zero_and_disabled(run) and not violations(run, hold_off_s=2.0)
