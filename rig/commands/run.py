@@ -3,11 +3,14 @@ accelerated, default protocol), recorded to ``recordings/<session>/``.
 
     rig run tob [--protocol PATH] [--rig PATH] [--bus SPEC] [--out DIR] [--realtime]
                 [--resume PATH] [--live/--no-live] [--rrd PATH] [--serve] [--fault SPEC]... [--json]
+
+Exit codes: see ``EXIT_HELP`` (also in ``--help`` and the README).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import datetime as _dt
 import json
 import sys
@@ -17,12 +20,27 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+EXIT_HELP = """exit codes:
+  0    finished: every step done, none tripped
+  3    finished with tripped steps (each trip: quick stop, the motor at zero and every
+       interlock clear for the hold-off, then the next step)
+  4    aborted safely (interlock abort, too many trips in a stack, drive fault, device
+       stale too long, WOB check failed, the recorder failed); the motor ends at zero
+  1    failed: an unexpected error (the motor is still brought to zero)
+  2    invalid protocol, rig config or options: nothing was opened, nothing moved
+  130  interrupted by Ctrl-C (SIGINT); 143 by SIGTERM, 129 by SIGHUP: the motor ends at
+       zero, the recording and the results are written, --resume continues"""
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("plan", choices=["tob"],
-                        help="the experiment plan (tob: the TOB characteristic)")
+    parser.formatter_class = argparse.RawDescriptionHelpFormatter
+    parser.epilog = EXIT_HELP
+    parser.add_argument("plan", choices=["tob", "spinup"],
+                        help="the experiment plan (tob: the TOB characteristic; spinup: the "
+                        "spin-up check, config/protocols/spinup.yaml)")
     parser.add_argument("--protocol", metavar="PATH",
-                        help="protocol file (default config/protocols/tob.yaml)")
+                        help="protocol file (default config/protocols/tob.yaml, or "
+                        "spinup.yaml)")
     parser.add_argument("--rig", metavar="PATH", help="rig config (default config/rig.yaml)")
     parser.add_argument("--bus", metavar="SPEC", default=None,
                         help="bus spec: sim (built-in simulated rig, default), socketcan:can0, "
@@ -66,6 +84,10 @@ def new_session_id() -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rig.signals import stop_signals
+
+    if args.plan == "spinup":
+        return _run_spinup(args)
     options = TobRunOptions(
         protocol=args.protocol,
         rig=args.rig,
@@ -81,16 +103,18 @@ def run(args: argparse.Namespace) -> int:
         operator=args.operator,
         quiet=args.quiet or args.json,
     )
-    if args.serve:
-        from rig.view.serve import served_view
+    with stop_signals():
+        if args.serve:
+            from rig.view.serve import served_view
 
-        with served_view("rig run tob", args.grpc_port, args.web_port, done="run done") as view:
-            options.view = view
+            with served_view("rig run tob", args.grpc_port, args.web_port,
+                             done="run done") as view:
+                options.view = view
+                outcome = run_tob(options)
+                _report(args, outcome)
+        else:
             outcome = run_tob(options)
             _report(args, outcome)
-    else:
-        outcome = run_tob(options)
-        _report(args, outcome)
     return outcome.exit_code
 
 
@@ -99,6 +123,27 @@ def _report(args: argparse.Namespace, outcome: Any) -> None:
         print(json.dumps(outcome.summary_json(), indent=1))
     elif not args.quiet:
         _print_summary(outcome.summary_json())
+    if outcome.status not in ("finished",) and (args.quiet or args.json):
+        sys.stderr.write(f"rig run tob: {outcome.status}: {outcome.reason}\n")
+
+
+def _run_spinup(args: argparse.Namespace) -> int:
+    from rig.commands.run_spinup import SpinupOptions, run_spinup
+    from rig.config.paths import CONFIG_DIR
+    from rig.signals import stop_signals
+
+    with stop_signals():
+        outcome = run_spinup(SpinupOptions(
+            protocol=args.protocol or str(CONFIG_DIR / "protocols" / "spinup.yaml"),
+            rig=args.rig, bus=args.bus, out=args.out, realtime=args.realtime,
+            faults=list(args.fault), seed=args.seed))
+    doc = outcome.summary_json()
+    if args.json:
+        print(json.dumps(doc, indent=1))
+    if not args.json or outcome.status != "finished":
+        sys.stderr.write(f"rig run spinup: {outcome.status} ({outcome.reason}); "
+                         f"recording {outcome.recording}\n")
+    return outcome.exit_code
 
 
 def _print_summary(doc: dict[str, Any]) -> None:
@@ -152,11 +197,12 @@ class TobRunOutcome:
     results_json: Path
     plot: Path
     rrd: Path | None
-    summary: Any  # rig.run.runner.RunSummary
+    summary: Any  # rig.run.tob.RunSummary
 
     @property
     def exit_code(self) -> int:
-        return {"finished": 0, "interrupted": 130}.get(self.status, 1)
+        """See ``EXIT_HELP``."""
+        return int(getattr(self.summary, "exit_code", 1))
 
     def summary_json(self) -> dict[str, Any]:
         s = self.summary
@@ -173,6 +219,8 @@ class TobRunOutcome:
             "wall_s": round(s.wall_s, 3),
             "status": self.status,
             "reason": self.reason,
+            "exit_code": self.exit_code,
+            "trips": len(s.trips),
             "rrd": str(self.rrd) if self.rrd else None,
         }
 
@@ -243,10 +291,13 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     )
     from rig.config.rig import load_rig_config
     from rig.errors import ConfigError
-    from rig.plans.tob import plan_steps, tob_plan
+    from rig.plans.tob import iter_steps, tob_plan
+    from rig.run.engine import Sinks
     from rig.run.operator import KeyboardControl
     from rig.run.results import plot_tob_curves, write_results_csv, write_results_json
-    from rig.run.runner import TobRunner
+    from rig.run.tob import REQUIRED_DEVICES, TobRunner
+    from rig.run.validate import validate_tob_run
+    from rig.signals import shielded
 
     # 1. everything is validated before any bus is opened (the motor cannot move before)
     rig_config = load_rig_config(options.rig)
@@ -271,7 +322,8 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
         session_id = new_session_id()
         previous = []
     done = {r.step_id for r in previous}
-    remaining = [s for s in plan_steps(cfg) if s.step_id not in done]
+    validate_tob_run(cfg, rig_config, rig_config.load_dbc(), REQUIRED_DEVICES)
+    remaining = [s for s in iter_steps(cfg) if s.step_id not in done]
     bus_spec = options.bus or rig_config.bus_spec
     _check_options(options, bus_spec)
 
@@ -283,28 +335,35 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     results_json = rec_dir / "results.json"
     plot = rec_dir / "tob_vs_speed.png"
 
-    stack = _RunStack()
     summary = None
     rrd_path: Path | None = None
+    stack = contextlib.ExitStack()
     try:
-        session = stack.push(_open_session(bus_spec, rig_config, options))
-        recorder = stack.push(_open_recorder(
+        session = stack.enter_context(_open_session(bus_spec, rig_config, options))
+        recorder = _open_recorder(
             recording, rig_config, cfg, protocol_bytes, session_id, bus_spec, options,
             resume.previous_recording if resume else None, session,
-        ))
-        sinks: list[Any] = [recorder]
+        )
+        stack.callback(recorder.close)
         live, rrd_path = _open_liveview(options, rec_dir, session_id, session)
         if live is not None:
             if live is not options.view:  # the caller's view is the caller's to close
-                stack.push(live)
-            sinks.append(live)
+                stack.callback(live.close)
+        # the recorder is required (its failure stops the run safely), the live view optional
+        sinks = Sinks(required=[recorder], optional=[live] if live is not None else [])
         keyboard = options.controls
         if keyboard is None and options.keyboard:
-            keyboard = stack.push(KeyboardControl().start())
+            keyboard = KeyboardControl().start()
+            stack.callback(keyboard.close)
             if not keyboard.active:
                 keyboard = None
         operator = _operator(options.operator, session, cfg, keyboard)
-        progress = None if options.quiet else stack.push(RichProgress(cfg, remaining, previous))
+        progress = None
+        if not options.quiet:
+            from rig.commands.run_progress import RichProgress
+
+            progress = RichProgress(cfg, remaining, previous)
+            stack.callback(progress.close)
         handle = _rig_handle(session)
         runner = TobRunner(
             cfg, handle, operator, session=session_id, sinks=sinks, progress=progress,
@@ -321,17 +380,18 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
             summary = getattr(runner, "summary", None)  # results so far are still written
             raise
     finally:
-        stack.close()  # progress, keyboard, live view, recorder (finishes the file), session
-        if summary is not None:
-            write_results_csv(results_csv, summary.results)
-            write_results_json(results_json, summary.results, {
-                "session": session_id, "status": summary.status, "reason": summary.reason,
-                "protocol": cfg.path, "recording": str(recording),
-                "wob_checks": [_plain(w) for w in summary.wob_checks],
-                "duration_sim_s": summary.duration_sim_s, "wall_s": summary.wall_s,
-            })
-            plot_tob_curves(plot, summary.results,
-                            title=f"TOB characteristic, session {session_id}")
+        with shielded():  # a stop signal now waits until the files are finished
+            stack.close()  # progress, keyboard, live view, recorder (finishes the file), session
+            if summary is not None:
+                write_results_csv(results_csv, summary.results)
+                write_results_json(results_json, summary.results, {
+                    "session": session_id, "status": summary.status, "reason": summary.reason,
+                    "protocol": cfg.path, "recording": str(recording),
+                    "wob_checks": [_plain(w) for w in summary.wob_checks],
+                    "duration_sim_s": summary.duration_sim_s, "wall_s": summary.wall_s,
+                })
+                plot_tob_curves(plot, summary.results,
+                                title=f"TOB characteristic, session {session_id}")
     assert summary is not None
     return TobRunOutcome(session_id, summary.status, summary.reason, rec_dir, recording,
                          results_csv, results_json, plot, rrd_path, summary)
@@ -387,38 +447,12 @@ def _plain(obj: Any) -> Any:
             for k, v in d.items()}
 
 
-class _RunStack:
-    """Closes what was opened, last first; every close runs even if one fails."""
-
-    def __init__(self) -> None:
-        self._items: list[Any] = []
-
-    def push(self, item: Any) -> Any:
-        self._items.append(item)
-        return item
-
-    def close(self) -> None:
-        import logging
-
-        errors = []
-        while self._items:
-            item = self._items.pop()
-            try:
-                item.close()
-            except Exception as err:
-                logging.getLogger("rig.run").error("closing %r failed: %s", item, err)
-                errors.append(err)
-        if errors:
-            raise errors[0]
-
-
 def _open_session(bus_spec: str, rig_config: Any, options: TobRunOptions) -> Any:
     from rig.session.core import Session
 
-    if bus_spec == "sim" and options.realtime:
-        return _RealtimeSimSession(rig_config, options)
     return Session(bus_spec, config=rig_config, seed=options.seed, faults=options.faults,
-                   plant_config=_plant_config(options))
+                   plant_config=_plant_config(options),
+                   realtime=bus_spec == "sim" and options.realtime)
 
 
 def _plant_config(options: TobRunOptions) -> dict[str, Any] | None:
@@ -427,46 +461,6 @@ def _plant_config(options: TobRunOptions) -> dict[str, Any] | None:
     from rig.config.sim import load_plant_config
 
     return load_plant_config(options.plant)
-
-
-class _RealtimeSimSession:
-    """The built-in simulated rig pacing itself to the wall clock on a private virtual bus,
-    and a real-time session on that bus (``--realtime``)."""
-
-    def __init__(self, rig_config: Any, options: TobRunOptions) -> None:
-        import os
-        import threading
-
-        import can
-
-        from rig.session.core import Session
-        from sim.rig import SimulatedRig
-
-        channel = f"rig-rt-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-        db = rig_config.load_dbc()
-        self._sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-        self.sim = SimulatedRig(self._sim_bus, db, rig_config.raw,
-                                plant_config=_plant_config(options), seed=options.seed,
-                                faults=tuple(options.faults))
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run_sim, name="sim-realtime", daemon=True)
-        self._thread.start()
-        self.session = Session(f"virtual:{channel}", config=rig_config, db=db)
-
-    def _run_sim(self) -> None:
-        self.sim.run_realtime(stop_event=self._stop)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self.session, name)
-
-    def close(self) -> None:
-        try:
-            self.session.close()
-        finally:
-            self._stop.set()
-            self._thread.join(timeout=5.0)
-            self.sim.close()
-            self._sim_bus.shutdown()
 
 
 def _open_recorder(
@@ -531,83 +525,14 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
 
 
 def _rig_handle(session: Any) -> Any:
-    from rig.run.runner import DriverMotorControl, RigHandle
+    from rig.run.engine import DriverMotorControl
+    from rig.run.tob_data import RigHandle
 
     drivers = session.drivers
     return RigHandle(
         clock=session.clock,
-        motor=DriverMotorControl(drivers.motor),
+        motor=DriverMotorControl(drivers.motor, session.db),
         drivers=dict(drivers.drivers),
         simulated_rig=getattr(session, "sim", None),
         accelerated=getattr(session, "mode", "") == "accelerated",
     )
-
-
-class RichProgress:
-    """A progress bar on stderr: current stack and step, steps done, ETA.
-
-    The bar advances by each step's estimated duration (ramp, settle, whole revolutions:
-    ``rig.plans.tob.estimate_step_s``), so the ETA weighs a 0.5 rpm step (two minutes of
-    averaging) more than a 54 rpm one.
-    """
-
-    def __init__(self, cfg: Any, remaining: list[Any], previous: list[Any]) -> None:
-        from rich.console import Console
-        from rich.progress import (
-            BarColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
-
-        from rig.plans.tob import estimate_step_s
-
-        self.cfg = cfg
-        self.total_steps = len(remaining) + len(previous)
-        self.done_steps = len(previous)
-        self.n_stacks = len(cfg.stacks)
-        self.estimate: dict[str, float] = {}
-        last: dict[int, float] = {}
-        for step in remaining:
-            prev = last.get(step.stack.index, 0.0)
-            self.estimate[step.step_id] = estimate_step_s(cfg, step, prev)
-            last[step.stack.index] = step.speed_cmd_rpm
-        self.progress = Progress(
-            TextColumn("{task.description}"),
-            BarColumn(),
-            TextColumn("{task.fields[steps]}"),
-            TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            console=Console(stderr=True),
-            transient=False,
-        )
-        self.task = self.progress.add_task(
-            "starting", total=max(sum(self.estimate.values()), 1e-9), steps=self._steps_text()
-        )
-        self.progress.start()
-        self.stack_text = ""
-
-    def _steps_text(self) -> str:
-        return f"{self.done_steps}/{self.total_steps} steps"
-
-    def stack_changed(self, stack: Any) -> None:
-        self.stack_text = (f"stack {stack.index + 1}/{self.n_stacks} "
-                           f"({stack.wob_nominal_kN:.2f} kN)")
-        self.progress.update(self.task, description=f"{self.stack_text} disk change")
-
-    def step_started(self, step: Any) -> None:
-        self.progress.update(
-            self.task,
-            description=f"{self.stack_text} step {step.step_index + 1}/{self.total_steps} "
-            f"{step.speed_cmd_rpm:g} rpm",
-        )
-
-    def step_done(self, step: Any, result: Any) -> None:
-        self.done_steps += 1
-        self.progress.update(self.task, advance=self.estimate.get(step.step_id, 0.0),
-                             steps=self._steps_text())
-
-    def close(self) -> None:
-        self.progress.stop()

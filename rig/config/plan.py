@@ -111,6 +111,11 @@ class InterlockSpec:
     stop_timeout_s: Positive
     stick_slip_speed_fraction: Fraction
     stick_slip_time_fraction: Fraction
+    hold_off_s: NonNegative = 2.0  # after a trip: every condition clear this long before going on
+    max_trips_per_stack: Annotated[Integer, Field(ge=0)] = 2  # more trips in a stack abort the run
+    #: rig.run.suspenders names or {name, action} mappings (checked by rig.run.validate before
+    #: any bus opens); None: all of them
+    suspenders: tuple[Any, ...] | None = None
 
 
 @dataclass(frozen=True)
