@@ -70,7 +70,7 @@ def _replay_in_thread(argv: list[str]) -> tuple[list[int], threading.Thread]:
 def test_replay_to_bus_reproduces_frames_exactly(
     recorded: RecordedSession, receiver: _Receiver
 ) -> None:
-    from rig.view.replay import replay_to_bus
+    from rig.recording.to_bus import replay_to_bus
 
     sender = can.Bus(interface="virtual", channel=receiver.channel, ignore_config=True)
     try:
@@ -101,7 +101,7 @@ def test_replay_refuses_motor_commands_without_the_flag(
 
 def test_replay_keeps_relative_timing(recorded: RecordedSession, receiver: _Receiver) -> None:
     """At speed 2, one second of recording takes half a second, frame gaps scaled alike."""
-    from rig.view.replay import replay_to_bus
+    from rig.recording.to_bus import replay_to_bus
 
     sender = can.Bus(interface="virtual", channel=receiver.channel, ignore_config=True)
     try:

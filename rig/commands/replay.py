@@ -60,7 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rig.errors import RigError
-    from rig.view.replay import replay_to_bus, replay_to_view
+    from rig.recording.to_bus import replay_to_bus
+    from rig.view.replay import replay_to_view
 
     if args.speed is not None and not args.speed > 0:
         raise RigError(f"--speed: expected a factor > 0, found {args.speed}")

@@ -18,92 +18,32 @@ from __future__ import annotations
 import logging
 import math
 import os
-import tempfile
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from rig.errors import RecordingError
 from rig.recording.reader import (
     DEVICE_TOPIC_PREFIX,
     EVENTS_TOPIC,
     STEPS_TOPIC,
     RecordingReader,
-    array_to_messages,
     open_recording,
+)
+from rig.recording.to_bus import (  # noqa: F401 - replay_to_bus, actuator_ids kept importable
+    ReplayReport,
+    _pace,
+    _time_bounds,
+    actuator_ids,
+    recording_config,
+    replay_to_bus,
 )
 
 log = logging.getLogger(__name__)
 
 #: seconds of recording decoded at once (bounds memory for long sessions)
 WINDOW_S = 30.0
-HOST_NODE = "HOST"
-
-
-@dataclass
-class ReplayReport:
-    """What a replay did."""
-
-    frames: int = 0
-    refused_actuator_frames: int = 0
-    points: dict[str, int] = field(default_factory=dict)
-    events: int = 0
-    steps: int = 0
-    recording_s: float = 0.0
-    wall_s: float = 0.0
-
-    @property
-    def speedup(self) -> float:
-        """Recording seconds replayed per wall second."""
-        return self.recording_s / self.wall_s if self.wall_s > 0 else math.inf
-
-
-def recording_config(rec: RecordingReader) -> tuple[Any, Any]:
-    """``(rig_config_raw, cantools_db)`` as used for the recording.
-
-    From the recording's attachments (the rig YAML and the DBC) when present, else the
-    project's ``config/rig.yaml`` and the DBC it names.
-    """
-    from rig.config.rig import load_dbc, load_rig_config, parse_rig_config
-
-    attachments = rec.attachments()
-    yaml_name = next((n for n in attachments if n.endswith((".yaml", ".yml")) and "rig" in n), None)
-    dbc_name = next((n for n in attachments if n.lower().endswith(".dbc")), None)
-    if yaml_name is None or dbc_name is None:
-        default = load_rig_config()
-    with tempfile.TemporaryDirectory() as tmp:
-        if dbc_name is not None:
-            dbc_path = Path(tmp) / dbc_name
-            dbc_path.write_bytes(attachments[dbc_name])
-            db = load_dbc(dbc_path)
-        else:
-            db = default.load_dbc()
-        if yaml_name is not None:
-            import yaml
-
-            try:
-                raw = yaml.safe_load(attachments[yaml_name].decode())
-                if dbc_name is not None:
-                    raw = dict(raw)
-                    raw["dbc"] = str(dbc_path)
-                    raw = parse_rig_config(raw, f"{rec.path}:{yaml_name}", check_dbc=False).raw
-            except Exception as err:
-                log.warning(
-                    "%s: attached %s unusable (%s); using config/rig.yaml", rec.path, yaml_name, err
-                )
-                raw = load_rig_config().raw
-        else:
-            raw = default.raw
-    return raw, db
-
-
-def actuator_ids(db: Any) -> set[int]:
-    """Frame ids the host sends to actuators (DBC messages whose sender is HOST)."""
-    return {m.frame_id for m in db.messages if HOST_NODE in (m.senders or [])}
 
 
 def _decimate(n: int, rate_hz: float, display_hz: float | None) -> slice:
@@ -176,15 +116,6 @@ def _windows(
             group, window_end = [], None
     if group:
         yield group
-
-
-def _time_bounds(
-    rec: RecordingReader, start_s: float | None, end_s: float | None
-) -> tuple[float, float | None, float | None]:
-    t0 = rec.time_range_ns()[0] / 1e9
-    lo = None if start_s is None else t0 + start_s
-    hi = None if end_s is None else t0 + end_s
-    return t0, lo, hi
 
 
 def replay_to_view(
@@ -274,15 +205,6 @@ def _slices(group: list[np.ndarray], dt_s: float) -> list[list[np.ndarray]]:
     return [[part] for part in np.split(frames, idx) if len(part)]
 
 
-def _pace(wall0: float, recording_elapsed_s: float, speed: float) -> None:
-    if not speed or not math.isfinite(speed):
-        return
-    due = wall0 + recording_elapsed_s / speed
-    delay = due - time.monotonic()
-    if delay > 0:
-        time.sleep(delay)
-
-
 def _replay_device_channels(
     rec: RecordingReader,
     view: Any,
@@ -355,61 +277,3 @@ def _replay_events(
         report.steps += 1
 
 
-def replay_to_bus(
-    path: str | os.PathLike[str],
-    bus: Any,
-    *,
-    start_s: float | None = None,
-    end_s: float | None = None,
-    speed: float = 1.0,
-    allow_actuation: bool = False,
-    db: Any = None,
-) -> ReplayReport:
-    """Send the raw frames of a recording onto ``bus`` with their original relative timing.
-
-    ``speed`` > 1 replays faster (``inf``: no waiting). Actuator frames (see
-    :func:`actuator_ids`) are not sent unless ``allow_actuation``; they are counted in
-    ``refused_actuator_frames``.
-    """
-    import can
-
-    if not (speed > 0):
-        raise RecordingError(f"replay: --speed must be > 0, found {speed}")
-    report = ReplayReport()
-    wall0 = time.monotonic()
-    with open_recording(path) as rec:
-        if not rec.has_frames():
-            raise RecordingError(
-                f"{rec.path}: no raw frames to replay (channel /can/raw is missing)"
-            )
-        if db is None:
-            _, db = recording_config(rec)
-        refused = set() if allow_actuation else actuator_ids(db)
-        _, lo, hi = _time_bounds(rec, start_s, end_s)
-        first: float | None = None
-        last = 0.0
-        for batch in rec.frame_batches(lo, hi):
-            if refused:
-                mask = np.isin(batch["arbitration_id"], list(refused)) & (
-                    (batch["flags"] & 0x01) == 0
-                )
-                report.refused_actuator_frames += int(mask.sum())
-                batch = batch[~mask]
-                if not len(batch):
-                    continue
-            for msg in array_to_messages(batch):
-                if first is None:
-                    first = msg.timestamp
-                last = msg.timestamp
-                _pace(wall0, msg.timestamp - first, speed)
-                try:
-                    bus.send(msg)
-                except can.CanError as err:
-                    raise RecordingError(
-                        f"replay: sending frame {report.frames + 1} "
-                        f"(0x{msg.arbitration_id:X}) failed: {err}"
-                    ) from err
-                report.frames += 1
-        report.recording_s = 0.0 if first is None else last - first
-    report.wall_s = time.monotonic() - wall0
-    return report

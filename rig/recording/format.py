@@ -1,0 +1,146 @@
+"""The recording format: topic names, the 22-byte frame layout of ``/can/raw``, schemas.
+
+A recording is one MCAP file with these channels (see ``docs/ARCHITECTURE.md``):
+
+``/can/raw``
+    every CAN frame, in arrival order, packed in batches: one MCAP message holds up to
+    :data:`FRAMES_PER_BATCH` frames as consecutive little-endian records of
+    :data:`FRAME_STRUCT` (22 bytes: ``timestamp`` float64 s, ``arbitration_id`` uint32,
+    ``flags`` uint8, ``dlc`` uint8, ``data`` 8 bytes zero-padded). ``flags`` bits: see
+    :data:`FRAME_FLAGS`. The message's ``log_time`` is its first frame's time and its
+    ``publish_time`` its last frame's time (ns). The channel's schema (encoding
+    :data:`RAW_SCHEMA_ENCODING`) is a JSON document that spells this layout out.
+``/devices/<device>``
+    decoded samples, one JSON object per sample, with a JSON Schema whose properties carry
+    ``unit``; ``log_time`` is the host receive time of the sample (``rx_time_s``).
+``/events``, ``/results/steps``
+    run events and per-step results, JSON.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterator
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # pragma: no cover
+    import can
+    import numpy as np
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+RAW_TOPIC = "/can/raw"
+EVENTS_TOPIC = "/events"
+STEPS_TOPIC = "/results/steps"
+DEVICE_TOPIC_PREFIX = "/devices/"
+
+#: one CAN frame inside a ``/can/raw`` batch
+FRAME_STRUCT = struct.Struct("<dIBB8s")
+FRAME_SIZE = FRAME_STRUCT.size  # 22
+FRAMES_PER_BATCH = 1024
+#: bit of each flag in the ``flags`` byte of a frame record
+FRAME_FLAGS = {
+    "is_extended_id": 0x01,
+    "is_remote_frame": 0x02,
+    "is_error_frame": 0x04,
+    "is_fd": 0x08,
+    "bitrate_switch": 0x10,
+    "error_state_indicator": 0x20,
+    "is_rx": 0x40,
+}
+RAW_MESSAGE_ENCODING = "x-aberdeen-can-frames"
+RAW_SCHEMA_NAME = "aberdeen.CanFrameBatch.v1"
+RAW_SCHEMA_ENCODING = "x-aberdeen-struct"
+RAW_SCHEMA: dict[str, Any] = {
+    "title": RAW_SCHEMA_NAME,
+    "description": (
+        "A batch of raw CAN frames in arrival order: the message payload is a concatenation "
+        "of fixed-size little-endian records, no header. log_time = first frame's timestamp, "
+        "publish_time = last frame's timestamp (ns). data is zero-padded to 8 bytes; the "
+        "frame's bytes are data[:dlc] (none for a remote frame)."
+    ),
+    "byte_order": "little",
+    "struct": FRAME_STRUCT.format,
+    "record_size": FRAME_SIZE,
+    "fields": [
+        {"name": "timestamp", "type": "float64", "unit": "s"},
+        {"name": "arbitration_id", "type": "uint32"},
+        {"name": "flags", "type": "uint8", "bits": FRAME_FLAGS},
+        {"name": "dlc", "type": "uint8"},
+        {"name": "data", "type": "uint8[8]"},
+    ],
+}
+JSON_ENCODING = "json"
+JSON_SCHEMA_ENCODING = "jsonschema"
+
+#: metadata records this project writes
+METADATA_NAMES = ("rig", "protocol", "software", "session", "recorder")
+
+
+def frame_dtype() -> "np.dtype":
+    """The numpy structured dtype equal to :data:`FRAME_STRUCT` (22 bytes, unaligned)."""
+    import numpy as np
+
+    return np.dtype(
+        [
+            ("timestamp", "<f8"),
+            ("arbitration_id", "<u4"),
+            ("flags", "u1"),
+            ("dlc", "u1"),
+            ("data", "u1", (8,)),
+        ]
+    )
+
+
+def array_to_messages(frames: "np.ndarray") -> Iterator["can.Message"]:
+    """Turn a structured array of :func:`frame_dtype` into ``can.Message`` objects."""
+    import can
+
+    ext, rtr, err, fd, brs, esi, rx = (FRAME_FLAGS[k] for k in FRAME_FLAGS)
+    timestamps = frames["timestamp"].tolist()
+    ids = frames["arbitration_id"].tolist()
+    flags = frames["flags"].tolist()
+    dlcs = frames["dlc"].tolist()
+    data = frames["data"].tobytes()
+    for i, (ts, arb, fl, dlc) in enumerate(zip(timestamps, ids, flags, dlcs)):
+        start = 8 * i
+        remote = bool(fl & rtr)
+        yield can.Message(
+            timestamp=ts,
+            arbitration_id=arb,
+            is_extended_id=bool(fl & ext),
+            is_remote_frame=remote,
+            is_error_frame=bool(fl & err),
+            is_fd=bool(fl & fd),
+            bitrate_switch=bool(fl & brs),
+            error_state_indicator=bool(fl & esi),
+            is_rx=bool(fl & rx),
+            dlc=dlc,
+            data=None if remote else data[start : start + min(dlc, 8)],
+            check=False,
+        )
+
+
+# MCAP record header: opcode u8, length u64; a Message record then has channel_id u16,
+# sequence u32, log_time u64, publish_time u64, data.
+RECORD_HEADER = struct.Struct("<BQ")
+MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+MESSAGE_OPCODE = 0x05
+CHUNK_OPCODE = 0x06
+OPCODES = {
+    0x01: "header",
+    0x02: "footer",
+    0x03: "schema",
+    0x04: "channel",
+    0x05: "message",
+    0x06: "chunk",
+    0x07: "message_index",
+    0x08: "chunk_index",
+    0x09: "attachment",
+    0x0A: "attachment_index",
+    0x0B: "statistics",
+    0x0C: "metadata",
+    0x0D: "metadata_index",
+    0x0E: "summary_offset",
+    0x0F: "data_end",
+}

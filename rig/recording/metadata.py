@@ -1,0 +1,97 @@
+"""The metadata records of a recording: software versions, session, media types."""
+
+from __future__ import annotations
+
+import datetime as _dt
+import getpass
+import json
+import os
+import platform
+import socket
+import subprocess
+from pathlib import Path
+from typing import Any
+
+from rig.recording.schema import _plain
+
+
+def git_commit(path: str | os.PathLike[str] | None = None) -> str:
+    """The git commit of the source tree (``-dirty`` if modified), or ``unknown``."""
+    where = Path(path) if path else Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=5
+        )
+        if commit.returncode != 0:
+            return "unknown"
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=where,
+            capture_output=True,
+            text=True,
+            timeout=5,
+        )
+        return commit.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def software_metadata() -> dict[str, str]:
+    """The ``software`` metadata record: versions of this package and its key libraries."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from rig import __version__
+
+    out = {
+        "package": "aberdeen-rig",
+        "version": __version__,
+        "git_commit": git_commit(),
+        "python": platform.python_version(),
+    }
+    for dist in ("python-can", "cantools", "mcap", "rerun-sdk", "numpy"):
+        try:
+            out[dist] = version(dist)
+        except PackageNotFoundError:
+            pass
+    return out
+
+
+def session_metadata(
+    bus: str = "",
+    operator_name: str | None = None,
+    bit: str = "",
+    rock: str = "",
+    notes: str = "",
+    **extra: Any,
+) -> dict[str, str]:
+    """The ``session`` metadata record: who, where, when, on which bus, bit and rock."""
+    try:
+        user = operator_name or getpass.getuser()
+    except (KeyError, OSError):
+        user = operator_name or "unknown"
+    out = {
+        "host": socket.gethostname(),
+        "operator": user,
+        "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "bus": bus,
+        "bit": bit,
+        "rock": rock,
+        "notes": notes,
+    }
+    out.update({k: _metadata_value(v) for k, v in extra.items()})
+    return out
+
+
+def _metadata_value(value: Any) -> str:
+    if isinstance(value, str):
+        return value
+    return json.dumps(_plain(value))
+
+
+_MEDIA_TYPES = {
+    ".yaml": "application/yaml",
+    ".yml": "application/yaml",
+    ".dbc": "text/plain",
+    ".json": "application/json",
+    ".txt": "text/plain",
+}

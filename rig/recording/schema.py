@@ -1,0 +1,335 @@
+"""JSON encoding of decoded samples and the JSON Schemas of the recording's JSON channels."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import operator
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from rig.errors import RecordingError
+
+# -- units from key suffixes (DESIGN.md: keys carry units) --------------------------------
+_UNIT_SUFFIXES = (
+    ("_rpm_per_s", "rpm/s"),
+    ("_rad_s2", "rad/s^2"),
+    ("_rad_s", "rad/s"),
+    ("_m_per_h", "m/h"),
+    ("_m_per_s", "m/s"),
+    ("_Nm", "N m"),
+    ("_kN", "kN"),
+    ("_rpm", "rpm"),
+    ("_rad", "rad"),
+    ("_deg", "deg"),
+    ("_mm", "mm"),
+    ("_mV", "mV"),
+    ("_pC", "pC"),
+    ("_Hz", "Hz"),
+    ("_N", "N"),
+    ("_m", "m"),
+    ("_s", "s"),
+    ("_V", "V"),
+)
+
+
+def unit_of(name: str) -> str | None:
+    """The unit a key carries in its suffix (``fz_N`` -> ``N``), or None."""
+    for suffix, unit in _UNIT_SUFFIXES:
+        if name.endswith(suffix):
+            return unit
+    return None
+
+
+def _property(name: str, json_type: Any, description: str | None = None) -> dict[str, Any]:
+    prop: dict[str, Any] = {"type": json_type}
+    unit = unit_of(name)
+    if unit:
+        prop["unit"] = unit
+        prop["description"] = f"{description + ', ' if description else ''}in {unit}"
+    elif description:
+        prop["description"] = description
+    return prop
+
+
+_FLOAT_TYPE = ["number", "null"]  # null: a non-finite value (JSON has no NaN)
+
+
+def _json_type_of_annotation(annotation: Any) -> str:
+    text = (
+        annotation
+        if isinstance(annotation, str)
+        else getattr(annotation, "__name__", str(annotation))
+    )
+    text = text.replace(" ", "")
+    base = text.replace("|None", "").replace("Optional[", "").rstrip("]")
+    return {"float": "float", "int": "int", "bool": "bool", "str": "str"}.get(base, "any")
+
+
+def _json_type_of_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, int):
+        return "int"
+    if isinstance(value, float):
+        return "float"
+    if isinstance(value, str):
+        return "str"
+    return "any"
+
+
+_SCHEMA_TYPES: dict[str, Any] = {
+    "float": _FLOAT_TYPE,
+    "int": "integer",
+    "bool": "boolean",
+    "str": "string",
+}
+
+
+def _plain(value: Any) -> Any:
+    """A value made JSON-safe (non-finite floats become None, enums their value)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, (bool, int, str)) or value is None:
+        return value.value if hasattr(value, "value") and not isinstance(value, bool) else value
+    if hasattr(value, "value"):
+        return _plain(value.value)
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if hasattr(value, "tolist"):
+        return _plain(value.tolist())
+    return str(value)
+
+
+_BOOL_JSON = ("false", "true")
+FLOAT_FORMAT = "%.12g"
+_TIME_FIELDS = ("t_s", "rx_time_s")
+
+
+class SampleEncoder:
+    """Encodes samples of one class to JSON bytes, with the matching JSON Schema.
+
+    Dataclass samples get a precompiled ``%``-format over their fields: times (``t_s``,
+    ``*_time_s``) with ``%.9f`` (ns), other floats with ``%.12g`` (12 significant digits:
+    a relative rounding below 1e-12, far finer than any sensor, and no float noise digits to
+    spoil compression), ints with ``%d``, bools mapped to ``true``/``false``. One sum over
+    the float fields checks they are all finite; anything the fast path cannot express
+    exactly (NaN, None, enums, strings) falls back to ``json.dumps`` for that sample.
+    Mapping samples always take ``json.dumps``.
+    """
+
+    def __init__(self, device: str, first: Any) -> None:
+        self.device = device
+        if dataclasses.is_dataclass(first) and not isinstance(first, type):
+            fields = dataclasses.fields(first)
+            self.names = [f.name for f in fields]
+            kinds = [_json_type_of_annotation(f.type) for f in fields]
+            kinds = [
+                k if k != "any" else _json_type_of_value(getattr(first, n))
+                for k, n in zip(kinds, self.names)
+            ]
+            getter = operator.attrgetter(*self.names)
+            self._getter: Callable[[Any], Any] | None = (
+                getter if len(self.names) > 1 else (lambda obj, g=getter: (g(obj),))
+            )
+        elif isinstance(first, Mapping):
+            self.names = [str(k) for k in first]
+            kinds = [_json_type_of_value(v) for v in first.values()]
+            self._getter = None
+        else:
+            raise RecordingError(
+                f"device {device!r}: cannot record a sample of type {type(first).__name__} "
+                "(expected a dataclass or a mapping)"
+            )
+        self.kinds = kinds
+        self._bool_fields = [i for i, k in enumerate(kinds) if k == "bool"]
+        float_fields = [i for i, k in enumerate(kinds) if k == "float"]
+        self._floats: Callable[[Any], Any] | None = None
+        if float_fields:
+            picker = operator.itemgetter(*float_fields)
+            self._floats = picker if len(float_fields) > 1 else (lambda v, p=picker: (p(v),))
+        self._time_index = next(
+            (self.names.index(n) for n in ("rx_time_s", "t_s") if n in self.names), None
+        )
+        specs = []
+        for name, kind in zip(self.names, kinds):
+            if kind == "float":
+                specs.append(
+                    "%.9f" if name in _TIME_FIELDS or name.endswith("_time_s") else FLOAT_FORMAT
+                )
+            else:
+                specs.append({"int": "%d", "bool": "%s"}.get(kind, "%s"))
+        self._fast = self._getter is not None and all(k in ("float", "int", "bool") for k in kinds)
+        self._format = (
+            "{" + ",".join(f"{json.dumps(n)}:{spec}" for n, spec in zip(self.names, specs)) + "}"
+        )
+        self._batch: tuple[Callable[[Any], Any], Callable[[Any], Any] | None, Any,
+                           int | None, Callable[[Any], Any] | None] | None = None
+        if self._fast and len(self._bool_fields) <= 1:
+            self._batch = self._batch_plan(specs)
+        cls_name = type(first).__name__
+        self.schema: dict[str, Any] = {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": f"{device} sample ({cls_name})",
+            "description": (
+                f"decoded samples of device {device}; SI units, each key carries its unit"
+            ),
+            "type": "object",
+            "properties": {
+                n: _property(n, _SCHEMA_TYPES.get(k, {}) if k != "any" else None)
+                for n, k in zip(self.names, kinds)
+            },
+            "required": list(self.names),
+        }
+        for prop in self.schema["properties"].values():
+            if prop["type"] is None or prop["type"] == {}:
+                del prop["type"]
+        self.schema_name = f"aberdeen.{cls_name}"
+
+    def _batch_plan(self, specs: list[str]) -> tuple[Any, ...]:
+        """What :meth:`encode_many` needs: a getter of the non-bool fields, a getter of the
+        (at most one) bool field, the format (a pair false/true with the bool as a literal),
+        the time's index and a picker of the floats, both in the non-bool row."""
+        names, kinds = self.names, self.kinds
+        keep = [i for i, k in enumerate(kinds) if k != "bool"]
+        if not keep:
+            return None  # type: ignore[return-value]
+        row_getter = operator.attrgetter(*(names[i] for i in keep))
+        if len(keep) == 1:
+            def row_getter(obj, g=row_getter):
+                return ((g(obj),))  # type: ignore[misc]
+
+        def fmt(literal: str | None) -> str:
+            parts = [
+                f"{json.dumps(n)}:{literal if i in self._bool_fields else spec}"
+                for i, (n, spec) in enumerate(zip(names, specs))
+            ]
+            return "{" + ",".join(parts) + "}"
+
+        bool_getter = None
+        formats: Any = fmt(None)
+        if self._bool_fields:
+            bool_getter = operator.attrgetter(names[self._bool_fields[0]])
+            formats = (fmt(_BOOL_JSON[0]), fmt(_BOOL_JSON[1]))
+        floats = [j for j, i in enumerate(keep) if kinds[i] == "float"]
+        picker = None
+        if floats:
+            picker = operator.itemgetter(*floats)
+            if len(floats) == 1:
+                def picker(v, p=picker):
+                    return ((p(v),))  # type: ignore[misc]
+        time_index = None
+        if self._time_index is not None:
+            time_index = keep.index(self._time_index)
+        return row_getter, bool_getter, formats, time_index, picker
+
+    def encode_many(self, samples: list[Any]) -> tuple[list[bytes], list[Any]]:
+        """``(JSON bytes, times)`` of many samples of this class: the same bytes and times as
+        :meth:`encode` one by one (which it falls back to when a value is not finite)."""
+        plan = self._batch
+        if plan is not None:
+            row_getter, bool_getter, formats, time_index, picker = plan
+            rows = list(map(row_getter, samples))
+            try:
+                finite = picker is None or math.isfinite(sum(map(sum, map(picker, rows))))
+            except (TypeError, ValueError):
+                finite = False
+            if finite:
+                try:
+                    if bool_getter is None:
+                        datas = [(formats % row).encode() for row in rows]
+                    else:
+                        datas = [
+                            (formats[bool(b)] % row).encode()
+                            for b, row in zip(map(bool_getter, samples), rows)
+                        ]
+                except (TypeError, ValueError):
+                    pass
+                else:
+                    if time_index is None:
+                        return datas, [None] * len(datas)
+                    return datas, [row[time_index] for row in rows]
+        encoded = [self.encode(sample) for sample in samples]
+        return [e[0] for e in encoded], [e[1] for e in encoded]
+
+    def to_dict(self, sample: Any) -> dict[str, Any]:
+        """The sample as a JSON-safe dict."""
+        if self._getter is None:
+            return {str(k): _plain(v) for k, v in sample.items()}
+        return {n: _plain(v) for n, v in zip(self.names, self._getter(sample))}
+
+    def encode(self, sample: Any) -> tuple[bytes, float | None]:
+        """``(JSON bytes, time of the sample in s or None)``: rx_time_s, else t_s."""
+        if self._fast:
+            values = self._getter(sample)  # type: ignore[misc]
+            t = values[self._time_index] if self._time_index is not None else None
+            try:
+                finite = self._floats is None or math.isfinite(sum(self._floats(values)))
+                if finite:
+                    if self._bool_fields:
+                        values = list(values)
+                        for i in self._bool_fields:
+                            values[i] = _BOOL_JSON[bool(values[i])]
+                        values = tuple(values)
+                    return (self._format % values).encode(), t
+            except (TypeError, ValueError):
+                pass
+            return json.dumps(self.to_dict(sample), separators=(",", ":")).encode(), _time_or_none(
+                t
+            )
+        plain = self.to_dict(sample)
+        t = plain.get("rx_time_s", plain.get("t_s"))
+        return json.dumps(plain, separators=(",", ":")).encode(), _time_or_none(t)
+
+
+def _time_or_none(t: Any) -> float | None:
+    return float(t) if isinstance(t, (int, float)) and math.isfinite(t) else None
+
+
+EVENT_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "run event",
+    "description": (
+        "a run event; kind is one of run_started, stack_changed, wob_checked, step_started, "
+        "step_settled, step_done, interlock_tripped, paused, resumed, operator_note, "
+        "checkpoint, run_ended (others allowed); further keys depend on the kind"
+    ),
+    "type": "object",
+    "properties": {
+        "kind": {"type": "string"},
+        "t_s": _property("t_s", "number", "sample time of the event"),
+    },
+    "required": ["kind", "t_s"],
+}
+
+_STEP_FIELDS: dict[str, Any] = {
+    "session": "string",
+    "stack_index": "integer",
+    "n_disks": "integer",
+    "wob_nominal_N": _FLOAT_TYPE,
+    "wob_mean_N": _FLOAT_TYPE,
+    "wob_std_N": _FLOAT_TYPE,
+    "speed_cmd_rpm": _FLOAT_TYPE,
+    "top_speed_mean_rpm": _FLOAT_TYPE,
+    "bottom_speed_mean_rpm": _FLOAT_TYPE,
+    "tob_mean_Nm": _FLOAT_TYPE,
+    "tob_std_Nm": _FLOAT_TYPE,
+    "revolutions": _FLOAT_TYPE,
+    "rop_m_per_h": _FLOAT_TYPE,
+    "settled": "boolean",
+    "settle_time_s": _FLOAT_TYPE,
+    "window_start_s": _FLOAT_TYPE,
+    "window_end_s": _FLOAT_TYPE,
+    "tripped": "boolean",
+    "stick_slip": "boolean",
+}
+STEP_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "TOB step result",
+    "description": "one finished step of the TOB experiment (docs/ARCHITECTURE.md)",
+    "type": "object",
+    "properties": {name: _property(name, t) for name, t in _STEP_FIELDS.items()},
+}
