@@ -8,8 +8,11 @@ is simulated time). Ctrl-C finishes the file.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
 import sys
 import time
+from typing import Any
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,9 +23,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(default: the bus of the rig config)",
     )
     parser.add_argument("--out", "-o", required=True, help="the MCAP file to write")
+    parser.add_argument("--force", action="store_true", help="replace an existing --out file")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
         "--duration",
-        type=float,
         default=None,
         help="seconds to record (default: until Ctrl-C; required for --bus sim)",
     )
@@ -41,21 +45,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+#: slice of an accelerated recording between two checks of the recorder
+CHECK_EVERY_S = 0.5
+
+
 def run(args: argparse.Namespace) -> int:
+    from rig.commands.flags import number, rrd_path
+    from rig.output import atomic_output, check_output
+
+    duration = number("--duration", args.duration, "seconds > 0", minimum=0.0, strict=True)
+    check_output(args.out, force=args.force)
+    if args.rrd:
+        rrd_path(args.rrd, force=args.force, inputs=(args.out,))
+    with contextlib.ExitStack() as outputs:
+        rrd = outputs.enter_context(atomic_output(args.rrd, force=args.force, inputs=(args.out,))) \
+            if args.rrd else None
+        return _run(args, duration, rrd)
+
+
+def _run(args: argparse.Namespace, duration: float | None, rrd: Any) -> int:
     from rig.errors import RigError
     from rig.recording.writer import record_session
     from rig.session.core import Session
 
-    if args.duration is not None and args.duration <= 0:
-        raise RigError(f"--duration: expected seconds > 0, found {args.duration}")
     session = Session(args.bus, config=args.config, control=False, seed=args.seed)
     view = None
     try:
-        if session.mode == "accelerated" and args.duration is None:
+        if session.mode == "accelerated" and duration is None:
             raise RigError("--bus sim: give --duration S (simulated seconds)")
         recorder = record_session(
             session,
             args.out,
+            force=args.force,
             operator_name=args.operator,
             bit=args.bit,
             rock=args.rock,
@@ -65,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
             from rig.view.liveview import LiveView
 
             sink = "serve" if args.serve else ("rrd" if args.rrd else "spawn")
-            view = LiveView(str(args.out), sink=sink, rrd_path=args.rrd)
+            view = LiveView(str(args.out), sink=sink, rrd_path=rrd)
             if view.url:
                 print(f"live view: {view.web_url}", file=sys.stderr)
             for device, driver in session.drivers.drivers.items():
@@ -73,24 +94,49 @@ def run(args: argparse.Namespace) -> int:
         start = time.monotonic()
         interrupted = False
         try:
-            if session.mode == "accelerated":
-                session.sleep(float(args.duration))
-            else:
-                deadline = None if args.duration is None else start + args.duration
-                while deadline is None or time.monotonic() < deadline:
-                    session.sleep(
-                        0.2 if deadline is None else min(0.2, max(0.0, deadline - time.monotonic()))
-                    )
+            _record(session, recorder, duration, start)
         except KeyboardInterrupt:
             interrupted = True
         session.close()  # stops the recorder: the file is finished
+        if recorder.failed is not None:  # session.close only warns: the command must fail
+            raise RigError(recorder.failure_message())
         stats = recorder.stats
-        print(
-            f"{args.out}: {stats.frames} frames, {stats.samples} samples in "
-            f"{time.monotonic() - start:.1f} s wall" + (" (interrupted)" if interrupted else "")
-        )
+        wall_s = time.monotonic() - start
+        if args.json:
+            print(json.dumps({"path": str(args.out), "frames": stats.frames,
+                              "samples": stats.samples, "wall_s": round(wall_s, 3),
+                              "interrupted": interrupted}))
+        else:
+            print(
+                f"{args.out}: {stats.frames} frames, {stats.samples} samples in "
+                f"{wall_s:.1f} s wall" + (" (interrupted)" if interrupted else "")
+            )
         return 130 if interrupted else 0
     finally:
         session.close()
         if view is not None:
             view.close()
+
+
+def _record(session: Any, recorder: Any, duration: float | None, start: float) -> None:
+    """Record until ``duration`` (or Ctrl-C), checking the recorder between slices: a failed
+    write (ENOSPC, EIO, ...) stops the recording at once."""
+    from rig.errors import RigError
+
+    def check() -> None:
+        if recorder.failed is not None:
+            raise RigError(recorder.failure_message())
+
+    if session.mode == "accelerated":
+        assert duration is not None
+        done = 0.0
+        while done < duration:
+            step = min(CHECK_EVERY_S, duration - done)
+            session.sleep(step)
+            done += step
+            check()
+        return
+    deadline = None if duration is None else start + duration
+    while deadline is None or time.monotonic() < deadline:
+        session.sleep(0.2 if deadline is None else min(0.2, max(0.0, deadline - time.monotonic())))
+        check()

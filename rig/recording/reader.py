@@ -23,9 +23,11 @@ Every failure to read is a :class:`rig.errors.RecordingError` naming the file.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,6 +35,7 @@ from typing import IO, TYPE_CHECKING, Any
 
 from rig.errors import RecordingError
 from rig.recording.format import (  # noqa: F401 - names re-exported for older imports
+    CHUNK_OPCODE,
     DEVICE_TOPIC_PREFIX,
     EVENTS_TOPIC,
     FRAME_FLAGS,
@@ -41,12 +44,16 @@ from rig.recording.format import (  # noqa: F401 - names re-exported for older i
     FRAMES_PER_BATCH,
     JSON_ENCODING,
     JSON_SCHEMA_ENCODING,
+    MCAP_MAGIC,
+    MESSAGE_HEADER,
+    MESSAGE_OPCODE,
     METADATA_NAMES,
     RAW_MESSAGE_ENCODING,
     RAW_SCHEMA,
     RAW_SCHEMA_ENCODING,
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
+    RECORD_HEADER,
     STEPS_TOPIC,
     array_to_messages,
     frame_dtype,
@@ -78,12 +85,20 @@ class ChannelInfo:
             ) from err
 
 
-# MCAP record header inside a chunk: opcode u8, length u64; a Message record then has
-# channel_id u16, sequence u32, log_time u64, publish_time u64, data.
-_RECORD_HEADER = struct.Struct("<BQ")
-_MESSAGE_HEADER = struct.Struct("<BQHIQQ")
+_RECORD_HEADER = RECORD_HEADER
+_MESSAGE_HEADER = MESSAGE_HEADER
 _SCAN_HEADER = struct.Struct("<BQH")  # opcode, length, and channel_id if it is a Message
-_MESSAGE_OPCODE = 0x05
+_MESSAGE_OPCODE = MESSAGE_OPCODE
+#: a chunk header claiming more uncompressed bytes than this is damaged (ours are 2 MiB)
+MAX_CHUNK_BYTES = 1 << 30
+
+
+def _cause(err: object) -> str:
+    """An exception as a short cause for one error line."""
+    if isinstance(err, BaseException):
+        text = str(err).splitlines()[0] if str(err) else ""
+        return f"{type(err).__name__}: {text}" if text else type(err).__name__
+    return str(err)
 
 
 class RecordingReader:
@@ -95,8 +110,6 @@ class RecordingReader:
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
-        from mcap.exceptions import McapError
-        from mcap.reader import SeekingReader
 
         self.path = Path(path)
         try:
@@ -104,25 +117,13 @@ class RecordingReader:
         except OSError as err:
             raise RecordingError(f"{self.path}: cannot open ({err.strerror})") from err
         try:
+            self._size = os.fstat(self._file.fileno()).st_size
             head = self._file.read(8)
-            if head != b"\x89MCAP0\r\n":
+            if head != MCAP_MAGIC:
                 raise RecordingError(
                     f"{self.path}: not an MCAP file (expected the MCAP magic, found {head[:8]!r})"
                 )
-            self._file.seek(0)
-            self._reader = SeekingReader(self._file)
-            try:
-                summary = self._reader.get_summary()
-            except (McapError, struct.error, ValueError, OSError, StopIteration):
-                summary = None
-                cause = "no MCAP footer at the end of the file"
-            else:
-                cause = "no summary section"
-            if summary is None:
-                raise RecordingError(
-                    f"{self.path}: truncated or unfinished MCAP file ({cause}); "
-                    f"rebuild it with: rig recover {self.path} -o FIXED.mcap"
-                )
+            summary = self._read_summary()
         except BaseException:
             self._file.close()
             raise
@@ -141,6 +142,53 @@ class RecordingReader:
                 messages=int(counts.get(channel.id, 0)),
             )
         self._chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+        self._chunk_number = {c.chunk_start_offset: i + 1 for i, c in enumerate(self._chunks)}
+
+    def _read_summary(self) -> Any:
+        """The MCAP summary; a missing or damaged one is one RecordingError line with the
+        byte offset (the footer's, or the summary section's)."""
+        from mcap.reader import SeekingReader
+
+        recover = f"rebuild it with: rig recover {self.path} -o FIXED.mcap"
+        tail_at = self._size - len(MCAP_MAGIC)
+        self._file.seek(max(0, tail_at))
+        if self._size < 2 * len(MCAP_MAGIC) + 29 or self._file.read(8) != MCAP_MAGIC:
+            raise RecordingError(
+                f"{self.path}: truncated or unfinished MCAP file (no MCAP footer at the end, "
+                f"byte {self._size}); {recover}"
+            )
+        footer_at = tail_at - 29
+        self._file.seek(footer_at)
+        opcode, length, summary_start, _offsets, _crc = struct.unpack("<BQQQI", self._file.read(29))
+        where = f"byte {summary_start}" if summary_start else f"the footer at byte {footer_at}"
+        if opcode != 0x02 or length != 20 or summary_start > footer_at:
+            raise RecordingError(
+                f"{self.path}: damaged MCAP footer at byte {footer_at} (expected a footer "
+                f"record, found opcode 0x{opcode:02x}, length {length}); {recover}"
+            )
+        self._file.seek(0)
+        self._reader = SeekingReader(self._file)
+        try:
+            summary = self._reader.get_summary()
+        except Exception as err:  # mcap raises plain errors on damaged records
+            raise RecordingError(
+                f"{self.path}: damaged summary section at {where} "
+                f"({_cause(err)}); {recover}"
+            ) from err
+        if summary is None:
+            raise RecordingError(
+                f"{self.path}: unfinished MCAP file (no summary section); {recover}"
+            )
+        return summary
+
+    def _damaged(self, chunk_index: Any, cause: object) -> RecordingError:
+        offset = chunk_index.chunk_start_offset
+        number = self._chunk_number.get(offset, 0)
+        return RecordingError(
+            f"{self.path}: chunk {number} of {len(self._chunks)} at byte {offset} is damaged "
+            f"({_cause(cause)}); rebuild the intact chunks with: rig recover {self.path} "
+            "-o FIXED.mcap"
+        )
 
     # -- context manager -------------------------------------------------------------------
     def close(self) -> None:
@@ -164,49 +212,87 @@ class RecordingReader:
             ) from None
 
     def _read_chunk_data(self, chunk_index: Any) -> bytes:
+        """The chunk's records, decompressed and checked against the chunk's CRC; any damage
+        is one RecordingError naming the chunk and its byte offset."""
+        try:
+            return self._chunk_records(chunk_index)
+        except RecordingError:
+            raise
+        except Exception as err:  # zstd, lz4, struct, MemoryError: all say "damaged"
+            raise self._damaged(chunk_index, err) from err
+
+    def _chunk_records(self, chunk_index: Any) -> bytes:
         import zstandard
 
+        start = chunk_index.chunk_start_offset
         stream = self._file
-        stream.seek(chunk_index.chunk_start_offset + 9)
-        head = stream.read(8 + 8 + 8 + 4 + 4)
-        if len(head) < 32:
-            raise RecordingError(
-                f"{self.path}: chunk at {chunk_index.chunk_start_offset} is cut short"
+        stream.seek(start)
+        head = stream.read(9 + 32)
+        if len(head) < 41:
+            raise self._damaged(chunk_index, "cut short")
+        opcode, length, _t0, _t1, size, crc, comp_len = struct.unpack("<BQQQQII", head)
+        if opcode != CHUNK_OPCODE or start + 9 + length > self._size:
+            raise self._damaged(
+                chunk_index, f"expected a chunk record, found opcode 0x{opcode:02x} "
+                f"of {length} bytes"
             )
-        _, _, uncompressed_size, _, comp_len = struct.unpack("<QQQII", head)
-        compression = stream.read(comp_len).decode()
+        if comp_len > 16 or size != chunk_index.uncompressed_size or size > MAX_CHUNK_BYTES:
+            raise self._damaged(chunk_index, "chunk header disagrees with the chunk index")
+        compression = stream.read(comp_len).decode("ascii")
         (data_len,) = struct.unpack("<Q", stream.read(8))
+        if data_len > length:
+            raise self._damaged(chunk_index, "records longer than the chunk")
         data = stream.read(data_len)
         if len(data) != data_len:
-            raise RecordingError(
-                f"{self.path}: chunk at {chunk_index.chunk_start_offset} is cut short"
-            )
+            raise self._damaged(chunk_index, "cut short")
         if compression == "zstd":
-            return zstandard.ZstdDecompressor().decompress(data, max_output_size=uncompressed_size)
-        if compression == "":
-            return data
-        if compression == "lz4":
+            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        elif compression == "":
+            out = data
+        elif compression == "lz4":
             try:
                 import lz4.frame  # type: ignore[import-not-found]
             except ImportError as err:
                 raise RecordingError(f"{self.path}: lz4 chunks need the lz4 package") from err
-            return bytes(lz4.frame.decompress(data))
-        raise RecordingError(f"{self.path}: unknown chunk compression {compression!r}")
+            out = bytes(lz4.frame.decompress(data))
+        else:
+            raise self._damaged(chunk_index, f"unknown chunk compression {compression!r}")
+        if len(out) != size:
+            raise self._damaged(chunk_index, f"{len(out)} bytes where the chunk says {size}")
+        if crc and zlib.crc32(out) != crc:
+            raise self._damaged(chunk_index, "CRC mismatch")
+        return out
 
     def _message_offsets(self, chunk_index: Any, channel_id: int) -> list[int]:
         offset = chunk_index.message_index_offsets.get(channel_id)
         if offset is None:
             return []
-        self._file.seek(offset)
-        opcode, length = _RECORD_HEADER.unpack(self._file.read(9))
-        body = self._file.read(length)
-        if opcode != 0x07 or len(body) < 6:
-            raise RecordingError(f"{self.path}: bad message index at byte {offset}")
-        (records_len,) = struct.unpack_from("<I", body, 2)
-        pairs = struct.unpack_from(f"<{records_len // 8}Q", body, 6)
+        try:
+            self._file.seek(offset)
+            opcode, length = _RECORD_HEADER.unpack(self._file.read(9))
+            if opcode != 0x07 or length > self._size - offset:
+                raise ValueError("not a message index")
+            body = self._file.read(length)
+            (records_len,) = struct.unpack_from("<I", body, 2)
+            pairs = struct.unpack_from(f"<{records_len // 8}Q", body, 6)
+        except (struct.error, ValueError, OverflowError) as err:
+            raise self._damaged(
+                chunk_index, f"its message index at byte {offset} is damaged: {err}"
+            ) from err
         return sorted(pairs[1::2])
 
     def _chunk_messages(
+        self, chunk_index: Any, channel_ids: frozenset[int]
+    ) -> Iterator[tuple[int, int, int, bytes]]:
+        """:meth:`_chunk_messages_unchecked`, with any damage one RecordingError line."""
+        try:
+            yield from self._chunk_messages_unchecked(chunk_index, channel_ids)
+        except RecordingError:
+            raise
+        except (struct.error, ValueError, IndexError, OverflowError, MemoryError) as err:
+            raise self._damaged(chunk_index, err) from err
+
+    def _chunk_messages_unchecked(
         self, chunk_index: Any, channel_ids: frozenset[int]
     ) -> Iterator[tuple[int, int, int, bytes]]:
         """``(channel_id, log_time, publish_time, payload)`` of the wanted channels in one chunk,
@@ -225,8 +311,8 @@ class RecordingReader:
             data = self._read_chunk_data(chunk_index)
             for off in offsets:
                 opcode, length, cid, _seq, log_time, publish_time = unpack(data, off)
-                if opcode != _MESSAGE_OPCODE or cid not in channel_ids:
-                    raise RecordingError(f"{self.path}: message index points at a wrong record")
+                if opcode != _MESSAGE_OPCODE or cid not in channel_ids or off + 9 + length > len(data):
+                    raise self._damaged(chunk_index, "its message index points at a wrong record")
                 yield cid, log_time, publish_time, data[off + 31 : off + 9 + length]
             return
         data = self._read_chunk_data(chunk_index)
@@ -242,9 +328,7 @@ class RecordingReader:
         except struct.error:
             off = -1
         if off != end:
-            raise RecordingError(
-                f"{self.path}: chunk at byte {chunk_index.chunk_start_offset} is damaged"
-            )
+            raise self._damaged(chunk_index, "a record runs past the end of the chunk")
 
     def iter_topics(
         self, topics: Iterable[str], start_ns: int | None = None, end_ns: int | None = None
@@ -427,22 +511,50 @@ class RecordingReader:
             yield parse()
 
     # -- metadata, attachments, summary --------------------------------------------------
+    def _summary_record(self, offset: int, opcode: int, what: str) -> Any:
+        """The body of the record at ``offset`` (from the summary's indexes) as a stream."""
+        from mcap.data_stream import ReadDataStream
+
+        self._file.seek(offset)
+        found, length = _RECORD_HEADER.unpack(self._file.read(9))
+        if found != opcode or offset + 9 + length > self._size:
+            raise ValueError(f"expected a {what} record, found opcode 0x{found:02x}")
+        body = self._file.read(length)
+        if opcode == 0x09 and zlib.crc32(body[:-4]) != struct.unpack_from("<I", body, len(body) - 4)[0]:
+            raise ValueError("CRC mismatch")
+        return ReadDataStream(io.BytesIO(body))
+
+    def _record_error(self, what: str, name: str, offset: int, err: Exception) -> RecordingError:
+        return RecordingError(
+            f"{self.path}: {what} {name!r} at byte {offset} is damaged ({_cause(err)}); "
+            f"rebuild the recording with: rig recover {self.path} -o FIXED.mcap"
+        )
+
     def metadata(self) -> dict[str, dict[str, str]]:
         """Metadata records by name (a later record of the same name updates the earlier)."""
+        from mcap.records import Metadata
+
         out: dict[str, dict[str, str]] = {}
-        try:
-            for record in self._reader.iter_metadata():
-                out.setdefault(record.name, {}).update(record.metadata)
-        except Exception as err:  # mcap raises plain errors on damaged indexes
-            raise RecordingError(f"{self.path}: cannot read metadata ({err})") from err
+        for index in sorted(self._summary.metadata_indexes, key=lambda m: m.offset):
+            try:
+                record = Metadata.read(self._summary_record(index.offset, 0x0C, "metadata"))
+            except Exception as err:  # mcap raises plain errors on damaged records
+                raise self._record_error("metadata record", index.name, index.offset, err) from err
+            out.setdefault(record.name, {}).update(record.metadata)
         return out
 
     def attachments(self) -> dict[str, bytes]:
-        """Attachments (config files, DBC) by name."""
-        try:
-            return {a.name: bytes(a.data) for a in self._reader.iter_attachments()}
-        except Exception as err:
-            raise RecordingError(f"{self.path}: cannot read attachments ({err})") from err
+        """Attachments (config files, DBC) by name, each checked against its CRC."""
+        from mcap.records import Attachment
+
+        out: dict[str, bytes] = {}
+        for index in sorted(self._summary.attachment_indexes, key=lambda a: a.offset):
+            try:
+                record = Attachment.read(self._summary_record(index.offset, 0x09, "attachment"))
+            except Exception as err:
+                raise self._record_error("attachment", index.name, index.offset, err) from err
+            out[record.name] = bytes(record.data)
+        return out
 
     def attachment_names(self) -> list[str]:
         """Names of the attachments, from the index (no data read)."""

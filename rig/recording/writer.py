@@ -36,6 +36,7 @@ from typing import Any
 import can
 
 from rig.errors import RecordingError
+from rig.output import open_locked
 from rig.recording.chunks import _ChunkAppender
 from rig.recording.format import (
     DEVICE_TOPIC_PREFIX,
@@ -111,6 +112,8 @@ class Recorder(can.Listener):
         attachments: files to attach, by name: a path, or bytes.
         flush_interval_s: close the chunk and flush the file at least this often (wall time).
         chunk_size: bytes of uncompressed messages per chunk at most.
+        force: replace an existing file (never one another recorder is writing: the file
+            holds an exclusive lock while it is written, see :func:`rig.output.open_locked`).
     """
 
     def __init__(
@@ -123,9 +126,8 @@ class Recorder(can.Listener):
         | None = None,
         flush_interval_s: float = 1.0,
         chunk_size: int = 2 * 1024 * 1024,
+        force: bool = False,
     ) -> None:
-        from mcap.writer import CompressionType, IndexType, Writer
-
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
         self.stats = RecorderStats()
@@ -140,13 +142,27 @@ class Recorder(can.Listener):
         self._close_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = False
+        files = self._attachment_items(attachments)  # read before the output is created
+        self._file = open_locked(self.path, force=force)
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")
-        except OSError as err:
-            raise RecordingError(
-                f"{self.path}: cannot create the recording ({err.strerror})"
-            ) from err
+            self._start(metadata, files, chunk_size)
+        except BaseException as err:
+            self._file.close()
+            self.path.unlink(missing_ok=True)  # ours, and not even started
+            if isinstance(err, OSError) and not isinstance(err, RecordingError):
+                raise RecordingError(
+                    f"{self.path}: cannot write the recording ({err.strerror or err})"
+                ) from err
+            raise
+        self._thread = threading.Thread(
+            target=self._run, name=f"recorder {self.path.name}", daemon=True
+        )
+        self._thread.start()
+        _open_recorders.add(self)
+
+    def _start(self, metadata: Any, files: list[tuple[str, bytes]], chunk_size: int) -> None:
+        from mcap.writer import CompressionType, IndexType, Writer
+
         # All the MCAP indexes, message indexes included (16 bytes a message, uncompressed,
         # about a third of the file): readers then seek to one channel's messages (the raw
         # frames for replay and analysis) without walking the decoded samples.
@@ -164,7 +180,7 @@ class Recorder(can.Listener):
         meta.setdefault("software", software_metadata())
         for name, values in meta.items():
             self._writer.add_metadata(name, {str(k): _metadata_value(v) for k, v in values.items()})
-        for name, data in self._attachment_items(attachments):
+        for name, data in files:
             now = time.time_ns()
             media = _MEDIA_TYPES.get(Path(name).suffix.lower(), "application/octet-stream")
             self._writer.add_attachment(now, now, name, media, data)
@@ -180,11 +196,6 @@ class Recorder(can.Listener):
         self._events_channel = self._json_channel(EVENTS_TOPIC, "aberdeen.RunEvent", EVENT_SCHEMA)
         self._steps_channel = self._json_channel(STEPS_TOPIC, "aberdeen.StepResult", STEP_SCHEMA)
         self._writer.flush()
-        self._thread = threading.Thread(
-            target=self._run, name=f"recorder {self.path.name}", daemon=True
-        )
-        self._thread.start()
-        _open_recorders.add(self)
 
     @staticmethod
     def _attachment_items(attachments: Any) -> list[tuple[str, bytes]]:
@@ -282,11 +293,19 @@ class Recorder(can.Listener):
         """The error that stopped the writer thread, if any."""
         return self._failure
 
+    def failure_message(self) -> str:
+        """One line: which file failed, why, and that ``rig recover`` rebuilds it."""
+        err = self._failure
+        cause = (err.strerror or str(err)) if isinstance(err, OSError) else str(err)
+        return (
+            f"{self.path}: writing the recording failed ({cause or type(err).__name__}); "
+            f"it stopped after {self.stats.frames} frames; rebuild what was written with: "
+            f"rig recover {self.path} -o FIXED.mcap"
+        )
+
     def _check_alive(self) -> None:
         if self._failure is not None:
-            raise RecordingError(
-                f"{self.path}: the recorder stopped: {self._failure}"
-            ) from self._failure
+            raise RecordingError(self.failure_message()) from self._failure
         if self._closed:
             raise RecordingError(f"{self.path}: the recording is already closed")
 
@@ -301,9 +320,7 @@ class Recorder(can.Listener):
         self._thread.join()
         _open_recorders.discard(self)
         if self._failure is not None:
-            raise RecordingError(
-                f"{self.path}: the recorder failed: {self._failure}"
-            ) from self._failure
+            raise RecordingError(self.failure_message()) from self._failure
 
     stop = close  # can.Listener API
 
@@ -342,6 +359,7 @@ class Recorder(can.Listener):
                     return
         except BaseException as err:
             self._failure = err
+            self._frames = collections.deque(maxlen=1)  # producers' appends now go nowhere
             log.error("recorder %s: writer thread stopped: %s", self.path, err)
             try:
                 self._file.close()
