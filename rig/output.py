@@ -106,11 +106,23 @@ def check_output(
         if is_locked(out):
             raise OutputError(f"{out}: expected a file no one writes, found it locked by a "
                               "recording in progress")
-        if not force and not (folder and not any(out.iterdir())):
+        if not force and not folder:
             raise OutputError(f"{out}: expected a new file, found an existing one "
                               "(give --force to replace it)")
     _writable_folder(out)
     return out
+
+
+def check_folder_files(folder: PathLike, names: Iterable[str], *, force: bool = False) -> None:
+    """Before any work: refuse when ``folder`` already holds one of ``names`` (the files a
+    command will write there), unless ``force``."""
+    if force:
+        return
+    for name in names:
+        target = Path(folder) / name
+        if target.exists() and not target.is_dir():
+            raise OutputError(f"{target}: expected a new file, found an existing one "
+                              "(give --force to replace it)")
 
 
 def _make_parent(out: Path) -> None:
@@ -130,7 +142,18 @@ def _temp_sibling(out: Path, folder: bool = False) -> Path:
     except OSError as err:
         raise OutputError(f"{out}: cannot write in {out.parent} ({_describe(err)})") from err
     os.close(fd)
+    os.chmod(name, 0o666 & ~_umask())  # mkstemp makes 0600; the final file gets the usual mode
     return Path(name)
+
+
+def _umask() -> int:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    return 0o022
 
 
 def _fsync(path: Path) -> None:
@@ -195,8 +218,9 @@ def atomic_folder(
     path: PathLike, *, force: bool = False, inputs: Iterable[PathLike] = ()
 ) -> Iterator[Path]:
     """Like :func:`atomic_output` for a folder of files (figures): they are written into a
-    temporary sibling folder and moved into ``path`` on success (each file replacing an older
-    one only with ``force``)."""
+    temporary sibling folder and moved into ``path`` on success. The folder may exist and hold
+    other files; a file of the same name is replaced only with ``force`` (checked for all of
+    them before the first is moved)."""
     out = check_output(path, force=force, inputs=inputs, folder=True)
     tmp = _temp_sibling(out, folder=True)
     try:
@@ -204,7 +228,14 @@ def atomic_folder(
         if not out.exists():
             os.rename(tmp, out)
             return
-        for item in sorted(tmp.rglob("*")):
+        items = sorted(tmp.rglob("*"))
+        if not force:
+            clash = [out / i.relative_to(tmp) for i in items if not i.is_dir()]
+            clash = [c for c in clash if c.exists()]
+            if clash:
+                raise OutputError(f"{clash[0]}: expected a new file, found an existing one "
+                                  "(give --force to replace it)")
+        for item in items:
             target = out / item.relative_to(tmp)
             if item.is_dir():
                 target.mkdir(exist_ok=True)

@@ -1,12 +1,18 @@
-"""``rig export PATH --format candump|blf|asc|csv -o OUT``."""
+"""``rig export PATH --format candump|blf|asc|csv -o OUT [--force] [--json]``.
+
+The output's suffix must match ``--format`` (.log, .blf, .asc, .csv); frames the host sends
+are marked Tx. ``--time`` writes frame times as recorded, relative to the first frame, or as
+absolute epoch seconds (a simulated recording: its session start plus the offset).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from rig.recording.export import FORMATS
+    from rig.recording.export import FORMATS, TIME_BASES
 
     parser.add_argument("path", help="the recording (.mcap)")
     parser.add_argument(
@@ -17,23 +23,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(decoded device samples)",
     )
     parser.add_argument("-o", "--output", required=True, help="file to write")
+    parser.add_argument("--force", action="store_true", help="replace an existing OUT file")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
         "--channel", default="can0", help="channel name in candump lines (default can0)"
     )
     parser.add_argument("--device", action="append", help="csv: only this device (repeatable)")
+    parser.add_argument("--from", dest="start_s", help="seconds from the start (raw formats)")
+    parser.add_argument("--to", dest="end_s", help="seconds from the start (raw formats)")
     parser.add_argument(
-        "--from", dest="start_s", type=float, help="seconds from the start (raw formats)"
-    )
-    parser.add_argument(
-        "--to", dest="end_s", type=float, help="seconds from the start (raw formats)"
+        "--time", dest="time_base", choices=TIME_BASES, default="recorded",
+        help="raw formats: frame times as recorded (default), relative to the first frame, "
+        "or absolute (epoch seconds)",
     )
 
 
 def run(args: argparse.Namespace) -> int:
-    from rig.recording.export import export_csv, export_frames
+    from rig.commands.flags import FlagError, suffix, time_window
+    from rig.output import check_output
+    from rig.recording.export import SUFFIXES, export_csv, export_frames
 
+    start_s, end_s = time_window(args.start_s, args.end_s)
+    suffix("-o", args.output, (SUFFIXES[args.format],), f"a {args.format} file name")
+    if args.format == "csv" and (start_s is not None or end_s is not None):
+        raise FlagError("--from/--to", "a raw format (candump, blf, asc)", "--format csv")
+    check_output(args.output, force=args.force, inputs=(args.path,))
     if args.format == "csv":
-        counts = export_csv(args.path, args.output, args.device)
+        counts = export_csv(args.path, args.output, args.device, force=args.force)
+        if args.json:
+            print(json.dumps({"path": str(args.output), "format": "csv",
+                              "samples": sum(counts.values()), "devices": counts}))
+            return 0
         print(
             f"{args.output}: {sum(counts.values())} samples "
             f"({', '.join(f'{d} {n}' for d, n in counts.items())})"
@@ -44,8 +64,13 @@ def run(args: argparse.Namespace) -> int:
         args.output,
         args.format,
         channel=args.channel,
-        start_s=args.start_s,
-        end_s=args.end_s,
+        start_s=start_s,
+        end_s=end_s,
+        force=args.force,
+        time_base=args.time_base,
     )
+    if args.json:
+        print(json.dumps({"path": str(args.output), "format": args.format, "frames": n}))
+        return 0
     print(f"{args.output}: {n} frames ({args.format})")
     return 0

@@ -12,9 +12,11 @@
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import sys
 import time
+from typing import Any
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,19 +31,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     where.add_argument(
         "--to-bus", metavar="SPEC", help="re-emit the raw frames on a bus, like canplayer"
     )
+    parser.add_argument("--force", action="store_true", help="replace an existing --rrd file")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
         "--speed",
-        type=float,
         default=None,
         help="replay speed factor (default 1 to the viewer and a bus; "
         "--rrd runs as fast as possible)",
     )
     parser.add_argument(
-        "--from", dest="start_s", type=float, default=None, help="start, s from the beginning"
+        "--from", dest="start_s", default=None, help="start, s from the beginning"
     )
-    parser.add_argument(
-        "--to", dest="end_s", type=float, default=None, help="end, s from the beginning"
-    )
+    parser.add_argument("--to", dest="end_s", default=None, help="end, s from the beginning")
     parser.add_argument(
         "--allow-actuation",
         action="store_true",
@@ -49,8 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--rate",
-        type=float,
-        default=200.0,
+        default="200",
         help="viewer: at most this many points per second per series, as the live view "
         "(default 200; 0 = every sample)",
     )
@@ -59,14 +59,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rig.commands.flags import number, rrd_path, time_window
+    from rig.output import atomic_output
+
+    if args.speed is not None and args.speed.strip().lower() in ("inf", "+inf", "infinity"):
+        speed: float | None = math.inf  # as fast as possible: the one non-finite value that fits
+    else:
+        speed = number("--speed", args.speed, "a factor > 0", minimum=0.0, strict=True)
+    args.start_s, args.end_s = time_window(args.start_s, args.end_s)
+    args.speed = speed
+    args.rate = number("--rate", args.rate, "points per second >= 0", minimum=0.0)
+    if args.rrd:
+        rrd_path(args.rrd, force=args.force, inputs=(args.path,))
+        with atomic_output(args.rrd, force=args.force, inputs=(args.path,)) as tmp:
+            return _run(args, tmp)
+    return _run(args, None)
+
+
+def _print(args: argparse.Namespace, summary: dict[str, Any], line: str) -> None:
+    print(json.dumps(summary) if args.json else line)
+
+
+def _run(args: argparse.Namespace, rrd: Any) -> int:
     from rig.errors import RigError
     from rig.recording.to_bus import replay_to_bus
     from rig.view.replay import replay_to_view
 
-    if args.speed is not None and not args.speed > 0:
-        raise RigError(f"--speed: expected a factor > 0, found {args.speed}")
-    if args.start_s is not None and args.end_s is not None and args.end_s < args.start_s:
-        raise RigError(f"--to {args.end_s} is before --from {args.start_s}")
     if args.to_bus:
         from rig.session.bus import open_bus
 
@@ -82,10 +100,11 @@ def run(args: argparse.Namespace) -> int:
             )
         finally:
             bus.shutdown()
-        print(
-            f"{args.to_bus}: sent {report.frames} frames of {report.recording_s:.3f} s in "
-            f"{report.wall_s:.3f} s"
-        )
+        _print(args, {"bus": args.to_bus, "frames": report.frames,
+                      "refused_actuator_frames": report.refused_actuator_frames,
+                      "recording_s": report.recording_s, "wall_s": report.wall_s},
+               f"{args.to_bus}: sent {report.frames} frames of {report.recording_s:.3f} s in "
+               f"{report.wall_s:.3f} s")
         if report.refused_actuator_frames:
             print(
                 f"refused {report.refused_actuator_frames} actuator frames (motor commands); "
@@ -109,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
     view = LiveView(
         str(args.path),
         sink=sink,
-        rrd_path=args.rrd,
+        rrd_path=rrd,
         grpc_port=args.grpc_port,
         web_port=args.web_port,
         display_rate_hz=None,
@@ -128,12 +147,13 @@ def run(args: argparse.Namespace) -> int:
             display_rate_hz=args.rate or None,
         )
         points = sum(report.points.values())
-        print(
-            f"{args.rrd or sink}: {report.frames} frames -> {points} points, "
-            f"{report.events} events, {report.steps} steps; "
-            f"{report.recording_s:.2f} s of recording in {report.wall_s:.2f} s"
-            + (f" ({report.speedup:.0f}x real time)" if math.isfinite(report.speedup) else "")
-        )
+        _print(args, {"sink": sink, "rrd": args.rrd, "frames": report.frames,
+                      "points": points, "events": report.events, "steps": report.steps,
+                      "recording_s": report.recording_s, "wall_s": report.wall_s},
+               f"{args.rrd or sink}: {report.frames} frames -> {points} points, "
+               f"{report.events} events, {report.steps} steps; "
+               f"{report.recording_s:.2f} s of recording in {report.wall_s:.2f} s"
+               + (f" ({report.speedup:.0f}x real time)" if math.isfinite(report.speedup) else ""))
         if sink == "serve":
             try:
                 while True:

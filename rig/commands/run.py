@@ -42,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rrd", metavar="PATH",
                         help="write the live view to this .rrd file (default with no display: "
                         "<recording folder>/<session>.rrd)")
+    parser.add_argument("--force", action="store_true", help="replace an existing --rrd file")
     parser.add_argument("--fault", metavar="SPEC", action="append", default=[],
                         help="simulated rig fault NAME@T (repeatable), e.g. torque_spike@30")
     parser.add_argument("--operator", choices=["auto", "terminal", "unattended"], default=None,
@@ -70,6 +71,7 @@ def run(args: argparse.Namespace) -> int:
         resume=args.resume,
         live=args.live,
         rrd=args.rrd,
+        force=args.force,
         faults=list(args.fault),
         seed=args.seed,
         plant=args.plant,
@@ -109,6 +111,7 @@ class TobRunOptions:
     resume: str | None = None
     live: bool | None = None  # None: on, as the viewer with a display, else an .rrd file
     rrd: str | None = None
+    force: bool = False  # replace an existing --rrd file (rig.output)
     faults: list[str] = field(default_factory=list)
     seed: int = 0
     plant: str | None = None  # plant config of the built-in simulated rig (config/sim.yaml)
@@ -224,6 +227,7 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     )
     from rig.config.rig import load_rig_config
     from rig.errors import ConfigError
+    from rig.output import atomic_output
     from rig.plans.tob import plan_steps, tob_plan
     from rig.run.operator import KeyboardControl
     from rig.run.results import plot_tob_curves, write_results_csv, write_results_json
@@ -303,15 +307,18 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     finally:
         stack.close()  # progress, keyboard, live view, recorder (finishes the file), session
         if summary is not None:
-            write_results_csv(results_csv, summary.results)
-            write_results_json(results_json, summary.results, {
+            with atomic_output(results_csv) as tmp:
+                write_results_csv(tmp, summary.results)
+            with atomic_output(results_json) as tmp:
+                write_results_json(tmp, summary.results, {
                 "session": session_id, "status": summary.status, "reason": summary.reason,
                 "protocol": cfg.path, "recording": str(recording),
                 "wob_checks": [_plain(w) for w in summary.wob_checks],
                 "duration_sim_s": summary.duration_sim_s, "wall_s": summary.wall_s,
-            })
-            plot_tob_curves(plot, summary.results,
-                            title=f"TOB characteristic, session {session_id}")
+                })
+            with atomic_output(plot) as tmp:
+                plot_tob_curves(tmp, summary.results,
+                                title=f"TOB characteristic, session {session_id}")
     assert summary is not None
     return TobRunOutcome(session_id, summary.status, summary.reason, rec_dir, recording,
                          results_csv, results_json, plot, rrd_path, summary)
@@ -339,6 +346,10 @@ def _check_options(options: TobRunOptions, bus_spec: str) -> None:
     if options.operator == "auto" and bus_spec != "sim":
         raise ConfigError("rig run tob", "--operator auto",
                           "the built-in simulated rig (--bus sim)", bus_spec)
+    if options.rrd:
+        from rig.commands.flags import rrd_path
+
+        rrd_path(options.rrd, force=options.force)
 
 
 def _operator(kind: str | None, session: Any, cfg: Any, keyboard: Any) -> Any:

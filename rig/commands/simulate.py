@@ -52,6 +52,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="time between CSV samples (default: every step, at most 200000)")
     parser.add_argument("--out", metavar="FILE.csv", default=None,
                         help="write the time histories as CSV")
+    parser.add_argument("--force", action="store_true", help="replace an existing --out file")
     parser.add_argument("--json", action="store_true", help="print the JSON summary only")
 
 
@@ -89,6 +90,12 @@ def run(args: argparse.Namespace) -> int:
     from sim.model.params import load_model, parse_blade_angles_deg, to_physical
     from sim.model.simulate import DEFAULT_DT, kernel_ready, simulate
 
+    if args.out is not None:  # refused before the (long) simulation, written only at its end
+        from rig.commands.flags import suffix
+        from rig.output import check_output
+
+        suffix("--out", args.out, (".csv",), "a CSV file name")
+        check_output(args.out, force=args.force, inputs=[p for p in (args.model,) if p])
     step = DEFAULT_DT if dt is None else dt
     if duration / step > 5e9:
         raise SimulateUsageError("--dt", f"a step giving at most 5e9 steps over {duration}",
@@ -120,11 +127,11 @@ def run(args: argparse.Namespace) -> int:
                               progress=lambda f: bar.update(task, completed=f), **kwargs)
 
     if args.out is not None:
-        try:
-            result.write_csv(args.out)
-        except OSError as err:
-            raise SimulateUsageError("--out", "a writable file",
-                                     f"{args.out} ({err.strerror})") from err
+        from rig.output import atomic_output
+
+        with atomic_output(args.out, force=args.force,
+                           inputs=[p for p in (args.model,) if p]) as tmp:
+            result.write_csv(tmp)
 
     summary = result.summary()
     if args.json:

@@ -15,6 +15,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 # The three labelled points of the seed's Fig. 3: (omega0, v).
@@ -51,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     chart.add_argument("--out", metavar="PNG", default=None, help="write the chart figure")
     chart.add_argument("--csv", metavar="CSV", default=None,
                        help="write omega0,v,abscissa,stable per grid point")
+    chart.add_argument("--force", action="store_true",
+                       help="replace an existing --out or --csv file")
 
 
 def _common(parser: argparse.ArgumentParser) -> None:
@@ -170,6 +173,7 @@ def _run_chart(args: argparse.Namespace) -> int:
         raise ConfigError("--workers", "workers", "an integer >= 1", args.workers)
     if args.overlay_uniform and args.blades_deg is None:
         raise ConfigError("--overlay-uniform", "blades", "--blades-deg as well", "no --blades-deg")
+    _check_chart_outputs(args)
     physical, model = _load(args)
     if args.json:
         chart = stability_chart(model, omega0, v, workers=args.workers)
@@ -189,12 +193,17 @@ def _run_chart(args: argparse.Namespace) -> int:
                 bar.refresh()
 
             chart = stability_chart(model, omega0, v, workers=args.workers, progress=progress)
+    from rig.output import atomic_output
+
+    inputs = [p for p in (args.model,) if p]
     if args.csv:
-        _write_csv(args.csv, chart)
+        with atomic_output(args.csv, force=args.force, inputs=inputs) as tmp:
+            _write_csv(str(tmp), chart)
     if args.out:
         uniform = physical.with_blades(len(model.blade_angles_rad)).dimensionless() \
             if args.overlay_uniform else None
-        plot_chart(chart, model, args.out, physical=physical, uniform_model=uniform)
+        with atomic_output(args.out, force=args.force, inputs=inputs) as tmp:
+            plot_chart(chart, model, str(tmp), physical=physical, uniform_model=uniform)
     if args.json:
         report = chart.as_dict()
         report["blade_angles_deg"] = [math.degrees(a) for a in model.blade_angles_rad]
@@ -209,6 +218,26 @@ def _run_chart(args: argparse.Namespace) -> int:
         if path:
             print(f"wrote {path}")
     return 0
+
+
+#: figure formats of --out (matplotlib picks the format from the suffix)
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _check_chart_outputs(args: argparse.Namespace) -> None:
+    """--out and --csv: right suffix, distinct, not an input, no clobber: before any work."""
+    from rig.commands.flags import FlagError, suffix
+    from rig.output import check_output
+
+    inputs = [p for p in (args.model,) if p]
+    if args.out:
+        suffix("--out", args.out, FIGURE_SUFFIXES, "a figure file name")
+        check_output(args.out, force=args.force, inputs=inputs)
+    if args.csv:
+        suffix("--csv", args.csv, (".csv",), "a CSV file name")
+        check_output(args.csv, force=args.force, inputs=inputs)
+    if args.out and args.csv and Path(args.out).resolve() == Path(args.csv).resolve():
+        raise FlagError("--csv", "a file other than --out", args.csv)
 
 
 def _write_csv(path: str, chart: Any) -> None:

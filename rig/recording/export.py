@@ -9,11 +9,17 @@ from pathlib import Path
 from typing import Any
 
 from rig.errors import RecordingError
+from rig.output import atomic_output
 from rig.recording.reader import DEVICE_TOPIC_PREFIX, open_recording
 
 #: format name -> file suffix python-can knows it by
 FRAME_FORMATS = {"candump": ".log", "blf": ".blf", "asc": ".asc"}
 FORMATS = (*FRAME_FORMATS, "csv")
+SUFFIXES = {**FRAME_FORMATS, "csv": ".csv"}
+#: how frame times are written: as recorded (the recording's clock), from 0 at the first
+#: frame, or as wall-clock epoch seconds (a simulated recording: its start time + offset)
+TIME_BASES = ("recorded", "relative", "absolute")
+EPOCH_THRESHOLD_S = 1e9  # timestamps above this (2001 on) are already epoch seconds
 
 
 def _frame_writer(fmt: str, output: Path, channel: str) -> Any:
@@ -28,6 +34,27 @@ def _frame_writer(fmt: str, output: Path, channel: str) -> Any:
     raise RecordingError(f"export: unknown format {fmt!r} (expected one of {', '.join(FORMATS)})")
 
 
+def _time_shift(rec: Any, time_base: str, t0: float) -> float:
+    """Seconds to add to each recorded timestamp for ``time_base``."""
+    if time_base == "recorded":
+        return 0.0
+    if time_base == "relative":
+        return -t0
+    if t0 >= EPOCH_THRESHOLD_S:
+        return 0.0
+    import datetime as dt
+
+    started = rec.metadata().get("session", {}).get("started_utc", "")
+    try:
+        epoch = dt.datetime.fromisoformat(started).timestamp()
+    except ValueError:
+        raise RecordingError(
+            f"{rec.path}: --time absolute: expected a session start time (metadata "
+            f"session.started_utc), found {started!r}"
+        ) from None
+    return epoch - t0
+
+
 def export_frames(
     path: str | os.PathLike[str],
     output: str | os.PathLike[str],
@@ -36,25 +63,36 @@ def export_frames(
     channel: str = "can0",
     start_s: float | None = None,
     end_s: float | None = None,
+    force: bool = False,
+    time_base: str = "recorded",
 ) -> int:
     """Write the raw frames of a recording as candump ``.log``, BLF or ASC; returns the count.
 
-    ``start_s``/``end_s`` are relative to the first frame of the recording.
+    ``start_s``/``end_s`` are relative to the first frame of the recording. Frames the host
+    sends (:func:`rig.recording.to_bus.host_sent_ids`) are marked Tx (``is_rx=False``), the
+    others Rx. ``time_base``: one of :data:`TIME_BASES`. The output follows
+    :mod:`rig.output` (temporary sibling, renamed into place when complete).
     """
-    output = Path(output)
-    with open_recording(path) as rec:
+    from rig.recording.to_bus import host_sent_ids
+
+    if time_base not in TIME_BASES:
+        raise RecordingError(f"export: time base: expected one of {', '.join(TIME_BASES)}, "
+                             f"found {time_base!r}")
+    with atomic_output(output, force=force, inputs=(path,)) as tmp, open_recording(path) as rec:
         if not rec.has_frames():
             raise RecordingError(f"{path}: no raw frames to export (channel /can/raw is missing)")
-        t0 = None
-        if start_s is not None or end_s is not None:
-            t0 = rec.time_range_ns()[0] / 1e9
-        lo = None if start_s is None else t0 + start_s  # type: ignore[operator]
-        hi = None if end_s is None else t0 + end_s  # type: ignore[operator]
-        output.parent.mkdir(parents=True, exist_ok=True)
-        writer = _frame_writer(fmt, output, channel)
+        t0 = rec.time_range_ns()[0] / 1e9
+        lo = None if start_s is None else t0 + start_s
+        hi = None if end_s is None else t0 + end_s
+        shift = _time_shift(rec, time_base, t0)
+        host = host_sent_ids(rec)
+        writer = _frame_writer(fmt, tmp, channel)
         count = 0
         try:
             for msg in rec.frames(lo, hi):
+                if not msg.is_extended_id:
+                    msg.is_rx = msg.arbitration_id not in host
+                msg.timestamp += shift
                 writer.on_message_received(msg)
                 count += 1
         finally:
@@ -66,6 +104,8 @@ def export_csv(
     path: str | os.PathLike[str],
     output: str | os.PathLike[str],
     devices: Iterable[str] | None = None,
+    *,
+    force: bool = False,
 ) -> dict[str, int]:
     """Write the decoded device samples as one CSV; returns the row count per device.
 
@@ -73,7 +113,7 @@ def export_csv(
     fields in their recorded order (blank where a device has no such field). Rows are grouped
     by device, in recorded order within a device.
     """
-    with open_recording(path) as rec:
+    with atomic_output(output, force=force, inputs=(path,)) as tmp, open_recording(path) as rec:
         topics = rec.device_topics()
         if devices:
             wanted = [DEVICE_TOPIC_PREFIX + d for d in devices]
@@ -92,9 +132,7 @@ def export_csv(
                 if name not in columns:
                     columns.append(name)
         counts: dict[str, int] = {}
-        output = Path(output)
-        output.parent.mkdir(parents=True, exist_ok=True)
-        with open(output, "w", newline="") as f:
+        with open(tmp, "w", newline="") as f:
             writer = csv.writer(f)
             writer.writerow(["device", "log_time_s", *columns])
             for topic in topics:

@@ -90,6 +90,35 @@ def actuator_ids(db: Any) -> set[int]:
     return {m.frame_id for m in db.messages if HOST_NODE in (m.senders or [])}
 
 
+def _command_ids(raw: Any, dbs: list[Any]) -> set[int]:
+    """Ids of the frames a rig config names as a device's ``command``, looked up in ``dbs``."""
+    names = set()
+    devices = raw.get("devices", {}) if isinstance(raw, dict) else {}
+    for device in devices.values() if isinstance(devices, dict) else ():
+        if isinstance(device, dict) and isinstance(device.get("command"), str):
+            names.add(device["command"])
+    ids = set()
+    for db in dbs:
+        for message in db.messages:
+            if message.name in names:
+                ids.add(message.frame_id)
+    return ids
+
+
+def host_sent_ids(rec: RecordingReader, db: Any = None) -> set[int]:
+    """Every frame id the host sends: the union of the HOST frames of the recording's DBC
+    (or ``db``), of the project's current DBC, and of the frames the recording's and the
+    current rig config name as a command. An edited attachment cannot shrink it below what
+    the project's own DBC and config say."""
+    from rig.config.rig import load_rig_config
+
+    raw, recorded_db = recording_config(rec)
+    current = load_rig_config()
+    dbs = [recorded_db, current.load_dbc()] + ([db] if db is not None else [])
+    ids = set().union(*(actuator_ids(d) for d in dbs))
+    return ids | _command_ids(raw, dbs) | _command_ids(current.raw, dbs)
+
+
 
 def _time_bounds(
     rec: RecordingReader, start_s: float | None, end_s: float | None
@@ -122,7 +151,8 @@ def replay_to_bus(
     """Send the raw frames of a recording onto ``bus`` with their original relative timing.
 
     ``speed`` > 1 replays faster (``inf``: no waiting). Actuator frames (see
-    :func:`actuator_ids`) are not sent unless ``allow_actuation``; they are counted in
+    :func:`host_sent_ids`: the recording's and the project's DBC and rig config, and ``db``
+    if given) are not sent unless ``allow_actuation``; they are counted in
     ``refused_actuator_frames``.
     """
     import can
@@ -136,9 +166,7 @@ def replay_to_bus(
             raise RecordingError(
                 f"{rec.path}: no raw frames to replay (channel /can/raw is missing)"
             )
-        if db is None:
-            _, db = recording_config(rec)
-        refused = set() if allow_actuation else actuator_ids(db)
+        refused = set() if allow_actuation else host_sent_ids(rec, db)
         _, lo, hi = _time_bounds(rec, start_s, end_s)
         first: float | None = None
         last = 0.0
