@@ -97,6 +97,11 @@ def _run(args: argparse.Namespace, duration: float | None, rrd: Any) -> int:
             _record(session, recorder, duration, start)
         except KeyboardInterrupt:
             interrupted = True
+        except RigError:
+            if recorder.failed is None:
+                raise
+            with contextlib.suppress(RigError):
+                recorder.close()  # already failed: close it here, the session need not warn
         session.close()  # stops the recorder: the file is finished
         if recorder.failed is not None:  # session.close only warns: the command must fail
             raise RigError(recorder.failure_message())

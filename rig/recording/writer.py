@@ -360,7 +360,9 @@ class Recorder(can.Listener):
         except BaseException as err:
             self._failure = err
             self._frames = collections.deque(maxlen=1)  # producers' appends now go nowhere
-            log.error("recorder %s: writer thread stopped: %s", self.path, err)
+            # info, not error: the failure is raised to the owner (flush, event, close) and a
+            # command reports it in one line
+            log.info("recorder %s: writer thread stopped: %s", self.path, err)
             try:
                 self._file.close()
             except OSError:
