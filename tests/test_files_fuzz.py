@@ -5,7 +5,7 @@ an intact summary).
 
 Mutations (seeded, reproducible): bit flips, truncations, duplicated chunks, swapped chunks,
 zeroed ranges, and flips aimed at chunk headers and at the summary section. FUZZ_CASES sets
-the count (default 320; about 2.5 min on the 2-core CI machine).
+the count (default 500: about 2 min on the 2-core CI machine), FUZZ_SEED the seed.
 """
 
 from __future__ import annotations
@@ -18,7 +18,8 @@ import pytest
 
 from tests.files_support import ChunkInfo, chunks_of, cli, make_recording, messages_of
 
-CASES = int(os.environ.get("FUZZ_CASES", "320"))
+CASES = int(os.environ.get("FUZZ_CASES", "500"))
+SEED = int(os.environ.get("FUZZ_SEED", "20261216"))
 KINDS = ("flip", "truncate", "duplicate", "swap", "zero", "flip_header", "flip_summary")
 
 
@@ -70,7 +71,8 @@ def mutate(data: bytes, chunks: list[ChunkInfo], summary_start: int,
 def expected_kept(mutated: bytes, data: bytes, chunks: list[ChunkInfo],
                   summary_start: int) -> set[tuple[str, int, int]]:
     """Messages of every chunk found intact in the mutated file, if their channels are known."""
-    summary_intact = mutated.endswith(data[summary_start:])
+    # the summary helps only where the offsets it holds still hold (no bytes added or cut)
+    summary_intact = len(mutated) == len(data) and mutated.endswith(data[summary_start:])
     intact = [c for c in chunks if mutated.find(data[c.offset : c.offset + c.length]) >= 0]
     definitions = [c for c in chunks if c.has_channels]
     channels_known = summary_intact or all(c in intact for c in definitions)
@@ -82,7 +84,7 @@ def expected_kept(mutated: bytes, data: bytes, chunks: list[ChunkInfo],
 def test_fuzz_mutated_recordings(original: tuple[bytes, list[ChunkInfo], int],
                                  tmp_path: Path) -> None:
     data, chunks, summary_start = original
-    rng = random.Random(20261216)
+    rng = random.Random(SEED)
     seen_rc: dict[str, set[int]] = {}
     for case in range(CASES):
         kind = KINDS[case % len(KINDS)]

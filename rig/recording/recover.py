@@ -72,7 +72,8 @@ class _State:
     t_first: int | None = None
     t_last: int | None = None
     last_raw_ns: int | None = None
-    orphans: int = 0
+    #: messages whose channel is not defined yet (a chunk moved before the one defining it)
+    orphans: dict[int, list[Any]] = field(default_factory=dict)
 
 
 def _body(data: bytes, offset: int) -> tuple[int, int, int]:
@@ -371,6 +372,8 @@ def _add_channel(state: _State, rec: Any) -> None:
         rec.topic, rec.message_encoding, state.schemas.get(rec.schema_id, 0), dict(rec.metadata)
     )
     state.topics[rec.id] = rec.topic
+    for message in state.orphans.pop(rec.id, ()):
+        _add_message(state, message)
 
 
 def _add_message(state: _State, rec: Any) -> None:
@@ -383,7 +386,7 @@ def _add_message(state: _State, rec: Any) -> None:
         if rec.channel_id not in state.channels and known is not None:
             _add_channel(state, known)
         if rec.channel_id not in state.channels:
-            state.orphans += 1
+            state.orphans.setdefault(rec.channel_id, []).append(rec)
             return
     state.writer.add_message(
         state.channels[rec.channel_id], rec.log_time, rec.data, rec.publish_time, rec.sequence
@@ -411,5 +414,6 @@ def _finish_report(state: _State) -> None:
     if state.t_first is not None and state.t_last and state.t_last > state.t_first:
         rate = report["frames"] / ((state.t_last - state.t_first) / 1e9)
     report["gaps"] = [gap.as_dict(rate) for gap in state.gaps]
-    if state.orphans:
-        report["orphaned_messages"] = state.orphans
+    lost = sum(len(v) for v in state.orphans.values())
+    if lost:
+        report["orphaned_messages"] = lost  # their channel was never defined
