@@ -277,6 +277,8 @@ def _walk(data: bytes, state: _State) -> None:
     while offset < len(data):
         try:
             opcode, start, end = _body(data, offset)
+            if opcode in _END and not _is_end(data, opcode, start, end):
+                raise _Damaged(f"a {OPCODES[opcode]} record where the data goes on")
             if opcode in _END:
                 report["complete"] = not state.gaps
                 report["stopped"] = "the file was complete" if not state.gaps else (
@@ -291,7 +293,11 @@ def _walk(data: bytes, state: _State) -> None:
             cause = f"{type(err).__name__}: {err}".split("\n")[0]
         else:
             continue
-        name = OPCODES.get(data[offset], f"opcode 0x{data[offset]:02x}")
+        if offset in indexed and data[offset] != CHUNK_OPCODE and _as_chunk(data, offset, state):
+            offset = good_end = offset + indexed[offset].chunk_length  # only its opcode was hit
+            continue
+        name = "chunk" if offset in indexed else OPCODES.get(data[offset],
+                                                              f"opcode 0x{data[offset]:02x}")
         if "cut short" not in cause and "inside a record header" not in cause:
             cause = f"{name} record at byte {offset} is damaged ({cause})"
         if name == "chunk":
@@ -309,6 +315,32 @@ def _walk(data: bytes, state: _State) -> None:
     else:
         report["stopped"] = f"file ends at byte {len(data)} without a footer"
     report["recovered_bytes"] = good_end
+
+
+def _as_chunk(data: bytes, offset: int, state: _State) -> bool:
+    """The summary says a chunk starts at ``offset`` but its opcode is damaged: the chunk is
+    still kept if the rest of it checks out (CRC)."""
+    try:
+        _opcode, start, end = _body(data, offset)
+        _chunk(data, start, end)
+    except Exception:
+        return False
+    _record(data, CHUNK_OPCODE, start, end, offset, state)
+    return True
+
+
+_SUMMARY_OPCODES = {0x02, 0x03, 0x04, 0x08, 0x0A, 0x0B, 0x0D, 0x0E}
+
+
+def _is_end(data: bytes, opcode: int, start: int, end: int) -> bool:
+    """A footer or data-end record that really ends the data section (a flipped chunk opcode
+    can read as either)."""
+    if opcode == 0x02:
+        return end - start == 20 and end == len(data) - len(MCAP_MAGIC) \
+            and data.endswith(MCAP_MAGIC)
+    if end - start != 4:
+        return False
+    return end == len(data) or data[end] in _SUMMARY_OPCODES
 
 
 def _record(data: bytes, opcode: int, start: int, end: int, offset: int, state: _State) -> None:
