@@ -442,9 +442,13 @@ def _finish_report(state: _State) -> None:
     report = state.report
     report["start_s"] = None if state.t_first is None else state.t_first / 1e9
     report["end_s"] = None if state.t_last is None else state.t_last / 1e9
-    rate = None
+    rate = None  # frames per second of the time the recovered frames cover (gaps left out)
     if state.t_first is not None and state.t_last and state.t_last > state.t_first:
-        rate = report["frames"] / ((state.t_last - state.t_first) / 1e9)
+        missing_ns = sum(max(0, g.after_ns - g.before_ns) for g in state.gaps
+                         if g.before_ns is not None and g.after_ns is not None)
+        covered_ns = state.t_last - state.t_first - missing_ns
+        if covered_ns > 0:
+            rate = report["frames"] / (covered_ns / 1e9)
     report["gaps"] = [gap.as_dict(rate) for gap in state.gaps]
     lost = sum(len(v) for v in state.orphans.values())
     if lost:
