@@ -240,7 +240,7 @@ class IndexedMcap:
             body = self._file.read(length)
             (records_len,) = struct.unpack_from("<I", body, 2)
             pairs = struct.unpack_from(f"<{records_len // 8}Q", body, 6)
-        except (struct.error, ValueError, OverflowError) as err:
+        except (struct.error, ValueError, OverflowError, OSError) as err:
             raise self._damaged(
                 chunk_index, f"its message index at byte {offset} is damaged: {err}"
             ) from err
@@ -254,7 +254,7 @@ class IndexedMcap:
             yield from self._chunk_messages_unchecked(chunk_index, channel_ids)
         except RecordingError:
             raise
-        except (struct.error, ValueError, IndexError, OverflowError, MemoryError) as err:
+        except (struct.error, ValueError, IndexError, OverflowError, MemoryError, OSError) as err:
             raise self._damaged(chunk_index, err) from err
 
     def _chunk_messages_unchecked(
