@@ -293,8 +293,9 @@ def _walk(data: bytes, state: _State) -> None:
             cause = f"{type(err).__name__}: {err}".split("\n")[0]
         else:
             continue
-        if offset in indexed and data[offset] != CHUNK_OPCODE and _as_chunk(data, offset, state):
-            offset = good_end = offset + indexed[offset].chunk_length  # only its opcode was hit
+        kept_end = _as_chunk(data, offset, state) if offset in indexed else None
+        if kept_end is not None:  # only the chunk's opcode was hit
+            offset = good_end = kept_end
             continue
         name = "chunk" if offset in indexed else OPCODES.get(data[offset],
                                                               f"opcode 0x{data[offset]:02x}")
@@ -317,16 +318,18 @@ def _walk(data: bytes, state: _State) -> None:
     report["recovered_bytes"] = good_end
 
 
-def _as_chunk(data: bytes, offset: int, state: _State) -> bool:
+def _as_chunk(data: bytes, offset: int, state: _State) -> int | None:
     """The summary says a chunk starts at ``offset`` but its opcode is damaged: the chunk is
-    still kept if the rest of it checks out (CRC)."""
+    still kept if the rest of it checks out (CRC). Returns its end, or None."""
+    if data[offset] == CHUNK_OPCODE:
+        return None  # a real chunk opcode: the damage is elsewhere in it
     try:
         _opcode, start, end = _body(data, offset)
         _chunk(data, start, end)
     except Exception:
-        return False
+        return None
     _record(data, CHUNK_OPCODE, start, end, offset, state)
-    return True
+    return end
 
 
 _SUMMARY_OPCODES = {0x02, 0x03, 0x04, 0x08, 0x0A, 0x0B, 0x0D, 0x0E}
