@@ -16,6 +16,8 @@ from rig.errors import RigError
 from rig.output import atomic_folder, atomic_output, check_output, open_locked
 from tests.files_support import cli, digest, make_recording
 
+QUICK_PROTOCOL = Path(__file__).resolve().parent.parent / "config" / "protocols" / "tob-quick.yaml"
+
 
 @pytest.fixture(scope="module")
 def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
@@ -304,6 +306,15 @@ def test_stability_chart_outputs_checked_first(tmp_path: Path) -> None:
                         "--workers", "1", "--csv", csv]), "--force")
     assert csv.read_text() == "keep\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.csv"]
+
+
+def test_run_tob_rrd_refused_before_the_run(tmp_path: Path) -> None:
+    rrd = tmp_path / "view.rrd"
+    rrd.write_bytes(b"old view")
+    one_error_line(cli(["run", "tob", "--protocol", QUICK_PROTOCOL, "--out",
+                        tmp_path / "rec", "--rrd", rrd, "--quiet"]), "--force")
+    assert rrd.read_bytes() == b"old view"
+    assert not (tmp_path / "rec").exists()  # refused before anything was opened
 
 
 # -- rig info --------------------------------------------------------------------------------

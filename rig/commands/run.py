@@ -311,10 +311,10 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
                 write_results_csv(tmp, summary.results)
             with atomic_output(results_json) as tmp:
                 write_results_json(tmp, summary.results, {
-                "session": session_id, "status": summary.status, "reason": summary.reason,
-                "protocol": cfg.path, "recording": str(recording),
-                "wob_checks": [_plain(w) for w in summary.wob_checks],
-                "duration_sim_s": summary.duration_sim_s, "wall_s": summary.wall_s,
+                    "session": session_id, "status": summary.status, "reason": summary.reason,
+                    "protocol": cfg.path, "recording": str(recording),
+                    "wob_checks": [_plain(w) for w in summary.wob_checks],
+                    "duration_sim_s": summary.duration_sim_s, "wall_s": summary.wall_s,
                 })
             with atomic_output(plot) as tmp:
                 plot_tob_curves(tmp, summary.results,
