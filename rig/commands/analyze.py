@@ -76,7 +76,7 @@ def _run(args: argparse.Namespace, config: Any, out: tuple[Path, Path] | None) -
 
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}"
                   "/{task.total}"), TimeRemainingColumn(), console=Console(stderr=True),
-                  transient=True) as bar:
+                  transient=True, disable=not sys.stderr.isatty()) as bar:
         tasks: dict[str, int] = {}
 
         def progress(phase: str, done: int, total: int) -> None:
