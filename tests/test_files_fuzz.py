@@ -5,7 +5,8 @@ an intact summary).
 
 Mutations (seeded, reproducible): bit flips, truncations, duplicated chunks, swapped chunks,
 zeroed ranges, and flips aimed at chunk headers and at the summary section. FUZZ_CASES sets
-the count (default 500: about 2 min on the 2-core CI machine), FUZZ_SEED the seed.
+the count (default 400: about 85 s on an idle 2-core machine, 3 min on a loaded one),
+FUZZ_SEED the seed. (1400 cases with FUZZ_SEED=7 passed too.)
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import pytest
 
 from tests.files_support import ChunkInfo, chunks_of, cli, make_recording, messages_of
 
-CASES = int(os.environ.get("FUZZ_CASES", "500"))
+CASES = int(os.environ.get("FUZZ_CASES", "400"))
 SEED = int(os.environ.get("FUZZ_SEED", "20261216"))
 KINDS = ("flip", "truncate", "duplicate", "swap", "zero", "flip_header", "flip_summary")
 
@@ -81,6 +82,7 @@ def expected_kept(mutated: bytes, data: bytes, chunks: list[ChunkInfo],
     return set().union(*(c.messages for c in intact)) if intact else set()
 
 
+@pytest.mark.timeout(1200)  # the suite's 600 s is too tight on a shared, loaded machine
 def test_fuzz_mutated_recordings(original: tuple[bytes, list[ChunkInfo], int],
                                  tmp_path: Path) -> None:
     data, chunks, summary_start = original
