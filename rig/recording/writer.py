@@ -22,16 +22,10 @@ import atexit
 import collections
 import dataclasses
 import datetime as _dt
-import getpass
 import json
 import logging
 import math
-import operator
 import os
-import platform
-import socket
-import struct
-import subprocess
 import threading
 import time
 import weakref
@@ -42,7 +36,9 @@ from typing import Any
 import can
 
 from rig.errors import RecordingError
-from rig.recording.reader import (
+from rig.output import open_locked
+from rig.recording.chunks import _ChunkAppender
+from rig.recording.format import (
     DEVICE_TOPIC_PREFIX,
     EVENTS_TOPIC,
     FRAME_FLAGS,
@@ -58,571 +54,22 @@ from rig.recording.reader import (
     RAW_TOPIC,
     STEPS_TOPIC,
 )
-
-log = logging.getLogger(__name__)
-
-# -- units from key suffixes (DESIGN.md: keys carry units) --------------------------------
-_UNIT_SUFFIXES = (
-    ("_rpm_per_s", "rpm/s"),
-    ("_rad_s2", "rad/s^2"),
-    ("_rad_s", "rad/s"),
-    ("_m_per_h", "m/h"),
-    ("_m_per_s", "m/s"),
-    ("_Nm", "N m"),
-    ("_kN", "kN"),
-    ("_rpm", "rpm"),
-    ("_rad", "rad"),
-    ("_deg", "deg"),
-    ("_mm", "mm"),
-    ("_mV", "mV"),
-    ("_pC", "pC"),
-    ("_Hz", "Hz"),
-    ("_N", "N"),
-    ("_m", "m"),
-    ("_s", "s"),
-    ("_V", "V"),
+from rig.recording.metadata import (  # noqa: F401 - re-exported
+    _MEDIA_TYPES,
+    _metadata_value,
+    git_commit,
+    session_metadata,
+    software_metadata,
+)
+from rig.recording.schema import (  # noqa: F401 - re-exported (tests, older imports)
+    EVENT_SCHEMA,
+    STEP_SCHEMA,
+    SampleEncoder,
+    _plain,
+    unit_of,
 )
 
-
-def unit_of(name: str) -> str | None:
-    """The unit a key carries in its suffix (``fz_N`` -> ``N``), or None."""
-    for suffix, unit in _UNIT_SUFFIXES:
-        if name.endswith(suffix):
-            return unit
-    return None
-
-
-def _property(name: str, json_type: Any, description: str | None = None) -> dict[str, Any]:
-    prop: dict[str, Any] = {"type": json_type}
-    unit = unit_of(name)
-    if unit:
-        prop["unit"] = unit
-        prop["description"] = f"{description + ', ' if description else ''}in {unit}"
-    elif description:
-        prop["description"] = description
-    return prop
-
-
-_FLOAT_TYPE = ["number", "null"]  # null: a non-finite value (JSON has no NaN)
-
-
-def _json_type_of_annotation(annotation: Any) -> str:
-    text = (
-        annotation
-        if isinstance(annotation, str)
-        else getattr(annotation, "__name__", str(annotation))
-    )
-    text = text.replace(" ", "")
-    base = text.replace("|None", "").replace("Optional[", "").rstrip("]")
-    return {"float": "float", "int": "int", "bool": "bool", "str": "str"}.get(base, "any")
-
-
-def _json_type_of_value(value: Any) -> str:
-    if isinstance(value, bool):
-        return "bool"
-    if isinstance(value, int):
-        return "int"
-    if isinstance(value, float):
-        return "float"
-    if isinstance(value, str):
-        return "str"
-    return "any"
-
-
-_SCHEMA_TYPES: dict[str, Any] = {
-    "float": _FLOAT_TYPE,
-    "int": "integer",
-    "bool": "boolean",
-    "str": "string",
-}
-
-
-def _plain(value: Any) -> Any:
-    """A value made JSON-safe (non-finite floats become None, enums their value)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, (bool, int, str)) or value is None:
-        return value.value if hasattr(value, "value") and not isinstance(value, bool) else value
-    if hasattr(value, "value"):
-        return _plain(value.value)
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if hasattr(value, "tolist"):
-        return _plain(value.tolist())
-    return str(value)
-
-
-_BOOL_JSON = ("false", "true")
-FLOAT_FORMAT = "%.12g"
-_TIME_FIELDS = ("t_s", "rx_time_s")
-
-
-class SampleEncoder:
-    """Encodes samples of one class to JSON bytes, with the matching JSON Schema.
-
-    Dataclass samples get a precompiled ``%``-format over their fields: times (``t_s``,
-    ``*_time_s``) with ``%.9f`` (ns), other floats with ``%.12g`` (12 significant digits:
-    a relative rounding below 1e-12, far finer than any sensor, and no float noise digits to
-    spoil compression), ints with ``%d``, bools mapped to ``true``/``false``. One sum over
-    the float fields checks they are all finite; anything the fast path cannot express
-    exactly (NaN, None, enums, strings) falls back to ``json.dumps`` for that sample.
-    Mapping samples always take ``json.dumps``.
-    """
-
-    def __init__(self, device: str, first: Any) -> None:
-        self.device = device
-        if dataclasses.is_dataclass(first) and not isinstance(first, type):
-            fields = dataclasses.fields(first)
-            self.names = [f.name for f in fields]
-            kinds = [_json_type_of_annotation(f.type) for f in fields]
-            kinds = [
-                k if k != "any" else _json_type_of_value(getattr(first, n))
-                for k, n in zip(kinds, self.names)
-            ]
-            getter = operator.attrgetter(*self.names)
-            self._getter: Callable[[Any], Any] | None = (
-                getter if len(self.names) > 1 else (lambda obj, g=getter: (g(obj),))
-            )
-        elif isinstance(first, Mapping):
-            self.names = [str(k) for k in first]
-            kinds = [_json_type_of_value(v) for v in first.values()]
-            self._getter = None
-        else:
-            raise RecordingError(
-                f"device {device!r}: cannot record a sample of type {type(first).__name__} "
-                "(expected a dataclass or a mapping)"
-            )
-        self.kinds = kinds
-        self._bool_fields = [i for i, k in enumerate(kinds) if k == "bool"]
-        float_fields = [i for i, k in enumerate(kinds) if k == "float"]
-        self._floats: Callable[[Any], Any] | None = None
-        if float_fields:
-            picker = operator.itemgetter(*float_fields)
-            self._floats = picker if len(float_fields) > 1 else (lambda v, p=picker: (p(v),))
-        self._time_index = next(
-            (self.names.index(n) for n in ("rx_time_s", "t_s") if n in self.names), None
-        )
-        specs = []
-        for name, kind in zip(self.names, kinds):
-            if kind == "float":
-                specs.append(
-                    "%.9f" if name in _TIME_FIELDS or name.endswith("_time_s") else FLOAT_FORMAT
-                )
-            else:
-                specs.append({"int": "%d", "bool": "%s"}.get(kind, "%s"))
-        self._fast = self._getter is not None and all(k in ("float", "int", "bool") for k in kinds)
-        self._format = (
-            "{" + ",".join(f"{json.dumps(n)}:{spec}" for n, spec in zip(self.names, specs)) + "}"
-        )
-        self._batch: tuple[Callable[[Any], Any], Callable[[Any], Any] | None, Any,
-                           int | None, Callable[[Any], Any] | None] | None = None
-        if self._fast and len(self._bool_fields) <= 1:
-            self._batch = self._batch_plan(specs)
-        cls_name = type(first).__name__
-        self.schema: dict[str, Any] = {
-            "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": f"{device} sample ({cls_name})",
-            "description": (
-                f"decoded samples of device {device}; SI units, each key carries its unit"
-            ),
-            "type": "object",
-            "properties": {
-                n: _property(n, _SCHEMA_TYPES.get(k, {}) if k != "any" else None)
-                for n, k in zip(self.names, kinds)
-            },
-            "required": list(self.names),
-        }
-        for prop in self.schema["properties"].values():
-            if prop["type"] is None or prop["type"] == {}:
-                del prop["type"]
-        self.schema_name = f"aberdeen.{cls_name}"
-
-    def _batch_plan(self, specs: list[str]) -> tuple[Any, ...]:
-        """What :meth:`encode_many` needs: a getter of the non-bool fields, a getter of the
-        (at most one) bool field, the format (a pair false/true with the bool as a literal),
-        the time's index and a picker of the floats, both in the non-bool row."""
-        names, kinds = self.names, self.kinds
-        keep = [i for i, k in enumerate(kinds) if k != "bool"]
-        if not keep:
-            return None  # type: ignore[return-value]
-        row_getter = operator.attrgetter(*(names[i] for i in keep))
-        if len(keep) == 1:
-            def row_getter(obj, g=row_getter):
-                return ((g(obj),))  # type: ignore[misc]
-
-        def fmt(literal: str | None) -> str:
-            parts = [
-                f"{json.dumps(n)}:{literal if i in self._bool_fields else spec}"
-                for i, (n, spec) in enumerate(zip(names, specs))
-            ]
-            return "{" + ",".join(parts) + "}"
-
-        bool_getter = None
-        formats: Any = fmt(None)
-        if self._bool_fields:
-            bool_getter = operator.attrgetter(names[self._bool_fields[0]])
-            formats = (fmt(_BOOL_JSON[0]), fmt(_BOOL_JSON[1]))
-        floats = [j for j, i in enumerate(keep) if kinds[i] == "float"]
-        picker = None
-        if floats:
-            picker = operator.itemgetter(*floats)
-            if len(floats) == 1:
-                def picker(v, p=picker):
-                    return ((p(v),))  # type: ignore[misc]
-        time_index = None
-        if self._time_index is not None:
-            time_index = keep.index(self._time_index)
-        return row_getter, bool_getter, formats, time_index, picker
-
-    def encode_many(self, samples: list[Any]) -> tuple[list[bytes], list[Any]]:
-        """``(JSON bytes, times)`` of many samples of this class: the same bytes and times as
-        :meth:`encode` one by one (which it falls back to when a value is not finite)."""
-        plan = self._batch
-        if plan is not None:
-            row_getter, bool_getter, formats, time_index, picker = plan
-            rows = list(map(row_getter, samples))
-            try:
-                finite = picker is None or math.isfinite(sum(map(sum, map(picker, rows))))
-            except (TypeError, ValueError):
-                finite = False
-            if finite:
-                try:
-                    if bool_getter is None:
-                        datas = [(formats % row).encode() for row in rows]
-                    else:
-                        datas = [
-                            (formats[bool(b)] % row).encode()
-                            for b, row in zip(map(bool_getter, samples), rows)
-                        ]
-                except (TypeError, ValueError):
-                    pass
-                else:
-                    if time_index is None:
-                        return datas, [None] * len(datas)
-                    return datas, [row[time_index] for row in rows]
-        encoded = [self.encode(sample) for sample in samples]
-        return [e[0] for e in encoded], [e[1] for e in encoded]
-
-    def to_dict(self, sample: Any) -> dict[str, Any]:
-        """The sample as a JSON-safe dict."""
-        if self._getter is None:
-            return {str(k): _plain(v) for k, v in sample.items()}
-        return {n: _plain(v) for n, v in zip(self.names, self._getter(sample))}
-
-    def encode(self, sample: Any) -> tuple[bytes, float | None]:
-        """``(JSON bytes, time of the sample in s or None)``: rx_time_s, else t_s."""
-        if self._fast:
-            values = self._getter(sample)  # type: ignore[misc]
-            t = values[self._time_index] if self._time_index is not None else None
-            try:
-                finite = self._floats is None or math.isfinite(sum(self._floats(values)))
-                if finite:
-                    if self._bool_fields:
-                        values = list(values)
-                        for i in self._bool_fields:
-                            values[i] = _BOOL_JSON[bool(values[i])]
-                        values = tuple(values)
-                    return (self._format % values).encode(), t
-            except (TypeError, ValueError):
-                pass
-            return json.dumps(self.to_dict(sample), separators=(",", ":")).encode(), _time_or_none(
-                t
-            )
-        plain = self.to_dict(sample)
-        t = plain.get("rx_time_s", plain.get("t_s"))
-        return json.dumps(plain, separators=(",", ":")).encode(), _time_or_none(t)
-
-
-def _time_or_none(t: Any) -> float | None:
-    return float(t) if isinstance(t, (int, float)) and math.isfinite(t) else None
-
-
-def _fast_message_index_class() -> type:
-    """``mcap.records.MessageIndex`` whose ``write`` packs all entries with one ``struct`` call
-    (the stock one makes two calls per message); same bytes."""
-    import itertools
-
-    from mcap.opcode import Opcode
-    from mcap.records import MessageIndex
-
-    class FastMessageIndex(MessageIndex):  # type: ignore[misc]
-        def write(self, stream: Any) -> None:
-            stream.start_record(Opcode.MESSAGE_INDEX)
-            stream.write2(self.channel_id)
-            stream.write4(len(self.records) * 16)
-            stream.write(
-                struct.pack(
-                    f"<{2 * len(self.records)}Q", *itertools.chain.from_iterable(self.records)
-                )
-            )
-            stream.finish_record()
-
-    return FastMessageIndex
-
-
-class _ChunkAppender:
-    """Appends Message records to the open chunk of an ``mcap`` ``Writer``, fast.
-
-    ``Writer.add_message`` builds a ``Message`` object and writes it field by field (about
-    4 us a message); this does the same bookkeeping (statistics, chunk times, message index)
-    with one precompiled ``struct`` per record, byte for byte the same output (a test checks
-    it). It uses the Writer's private chunk builder; if a future ``mcap`` changes those, it
-    switches itself off and ``add`` goes through ``Writer.add_message``.
-    """
-
-    _HEADER = struct.Struct("<BQHIQQ")
-
-    def __init__(self, writer: Any) -> None:
-        self._writer = writer
-        try:
-            self._builder = writer._Writer__chunk_builder
-            self._stats = writer._Writer__statistics
-            self._chunk_size = int(writer._Writer__chunk_size)
-            self._finalize = writer._Writer__maybe_finalize_chunk
-            self._records = self._builder.record_writer
-            _ = self._records._buffer
-            self._index_type = _fast_message_index_class()
-            from mcap.writer import IndexType
-
-            self._index_messages = bool(writer._Writer__index_types & IndexType.MESSAGE)
-            _ = (
-                self._builder.message_indices,
-                self._builder.num_messages,
-                self._stats.channel_message_counts,
-                self._stats.message_count,
-            )
-            self.fast = self._builder is not None
-        except (AttributeError, ImportError, TypeError):
-            self.fast = False
-
-    def add(
-        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
-    ) -> None:
-        if not self.fast:
-            self._writer.add_message(channel_id, log_time, data, publish_time, sequence)
-            return
-        stats = self._stats
-        if stats.message_count == 0:
-            stats.message_start_time = log_time
-        elif log_time < stats.message_start_time:
-            stats.message_start_time = log_time
-        if log_time > stats.message_end_time:
-            stats.message_end_time = log_time
-        stats.channel_message_counts[channel_id] += 1
-        stats.message_count += 1
-        builder = self._builder
-        if builder.num_messages == 0:
-            builder.message_start_time = log_time
-        elif log_time < builder.message_start_time:
-            builder.message_start_time = log_time
-        if log_time > builder.message_end_time:
-            builder.message_end_time = log_time
-        buffer = self._records._buffer  # replaced by a new BytesIO whenever a chunk is closed
-        offset = buffer.tell()
-        if self._index_messages:
-            index = builder.message_indices.get(channel_id)
-            if not index:
-                index = builder.message_indices[channel_id] = self._index_type(
-                    channel_id=channel_id, records=[]
-                )
-            index.records.append((log_time, offset))
-        builder.num_messages += 1
-        buffer.write(
-            self._HEADER.pack(5, 22 + len(data), channel_id, sequence, log_time, publish_time)
-        )
-        buffer.write(data)
-        if offset + 31 + len(data) > self._chunk_size:
-            self._finalize()
-
-    def add_many(self, channel_id: int, log_times: list[int], datas: list[bytes]) -> None:
-        """:meth:`add` of each ``(log_times[i], datas[i])`` (publish time = log time,
-        sequence 0), byte for byte; the bookkeeping is done once per run of records that
-        ends a chunk (or the batch)."""
-        if not self.fast:
-            for log_time, data in zip(log_times, datas):
-                self._writer.add_message(channel_id, log_time, data, log_time, 0)
-            return
-        pack = self._HEADER.pack
-        limit = self._chunk_size
-        n = len(datas)
-        i = 0
-        while i < n:
-            builder = self._builder
-            buffer = self._records._buffer
-            offset = buffer.tell()
-            index = None
-            if self._index_messages:
-                index = builder.message_indices.get(channel_id)
-                if not index:
-                    index = builder.message_indices[channel_id] = self._index_type(
-                        channel_id=channel_id, records=[]
-                    )
-                index = index.records
-            start = i
-            parts = []
-            full = False
-            while i < n:
-                data = datas[i]
-                log_time = log_times[i]
-                size = len(data)
-                parts.append(pack(5, 22 + size, channel_id, 0, log_time, log_time))
-                parts.append(data)
-                if index is not None:
-                    index.append((log_time, offset))
-                offset += 31 + size
-                i += 1
-                if offset > limit:
-                    full = True
-                    break
-            run = log_times[start:i] if start or i < n else log_times
-            low, high = min(run), max(run)
-            count = i - start
-            stats = self._stats
-            if stats.message_count == 0 or low < stats.message_start_time:
-                stats.message_start_time = low
-            if high > stats.message_end_time:
-                stats.message_end_time = high
-            stats.channel_message_counts[channel_id] += count
-            stats.message_count += count
-            if builder.num_messages == 0 or low < builder.message_start_time:
-                builder.message_start_time = low
-            if high > builder.message_end_time:
-                builder.message_end_time = high
-            builder.num_messages += count
-            buffer.write(b"".join(parts))
-            if full:
-                self._finalize()
-
-
-EVENT_SCHEMA: dict[str, Any] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "run event",
-    "description": (
-        "a run event; kind is one of run_started, stack_changed, wob_checked, step_started, "
-        "step_settled, step_done, interlock_tripped, paused, resumed, operator_note, "
-        "checkpoint, run_ended (others allowed); further keys depend on the kind"
-    ),
-    "type": "object",
-    "properties": {
-        "kind": {"type": "string"},
-        "t_s": _property("t_s", "number", "sample time of the event"),
-    },
-    "required": ["kind", "t_s"],
-}
-
-_STEP_FIELDS: dict[str, Any] = {
-    "session": "string",
-    "stack_index": "integer",
-    "n_disks": "integer",
-    "wob_nominal_N": _FLOAT_TYPE,
-    "wob_mean_N": _FLOAT_TYPE,
-    "wob_std_N": _FLOAT_TYPE,
-    "speed_cmd_rpm": _FLOAT_TYPE,
-    "top_speed_mean_rpm": _FLOAT_TYPE,
-    "bottom_speed_mean_rpm": _FLOAT_TYPE,
-    "tob_mean_Nm": _FLOAT_TYPE,
-    "tob_std_Nm": _FLOAT_TYPE,
-    "revolutions": _FLOAT_TYPE,
-    "rop_m_per_h": _FLOAT_TYPE,
-    "settled": "boolean",
-    "settle_time_s": _FLOAT_TYPE,
-    "window_start_s": _FLOAT_TYPE,
-    "window_end_s": _FLOAT_TYPE,
-    "tripped": "boolean",
-    "stick_slip": "boolean",
-}
-STEP_SCHEMA: dict[str, Any] = {
-    "$schema": "https://json-schema.org/draft/2020-12/schema",
-    "title": "TOB step result",
-    "description": "one finished step of the TOB experiment (docs/ARCHITECTURE.md)",
-    "type": "object",
-    "properties": {name: _property(name, t) for name, t in _STEP_FIELDS.items()},
-}
-
-
-# -- metadata helpers ----------------------------------------------------------------------
-def git_commit(path: str | os.PathLike[str] | None = None) -> str:
-    """The git commit of the source tree (``-dirty`` if modified), or ``unknown``."""
-    where = Path(path) if path else Path(__file__).resolve().parent
-    try:
-        commit = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=where, capture_output=True, text=True, timeout=5
-        )
-        if commit.returncode != 0:
-            return "unknown"
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=where,
-            capture_output=True,
-            text=True,
-            timeout=5,
-        )
-        return commit.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-
-
-def software_metadata() -> dict[str, str]:
-    """The ``software`` metadata record: versions of this package and its key libraries."""
-    from importlib.metadata import PackageNotFoundError, version
-
-    from rig import __version__
-
-    out = {
-        "package": "aberdeen-rig",
-        "version": __version__,
-        "git_commit": git_commit(),
-        "python": platform.python_version(),
-    }
-    for dist in ("python-can", "cantools", "mcap", "rerun-sdk", "numpy"):
-        try:
-            out[dist] = version(dist)
-        except PackageNotFoundError:
-            pass
-    return out
-
-
-def session_metadata(
-    bus: str = "",
-    operator_name: str | None = None,
-    bit: str = "",
-    rock: str = "",
-    notes: str = "",
-    **extra: Any,
-) -> dict[str, str]:
-    """The ``session`` metadata record: who, where, when, on which bus, bit and rock."""
-    try:
-        user = operator_name or getpass.getuser()
-    except (KeyError, OSError):
-        user = operator_name or "unknown"
-    out = {
-        "host": socket.gethostname(),
-        "operator": user,
-        "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "bus": bus,
-        "bit": bit,
-        "rock": rock,
-        "notes": notes,
-    }
-    out.update({k: _metadata_value(v) for k, v in extra.items()})
-    return out
-
-
-def _metadata_value(value: Any) -> str:
-    if isinstance(value, str):
-        return value
-    return json.dumps(_plain(value))
-
-
-_MEDIA_TYPES = {
-    ".yaml": "application/yaml",
-    ".yml": "application/yaml",
-    ".dbc": "text/plain",
-    ".json": "application/json",
-    ".txt": "text/plain",
-}
+log = logging.getLogger(__name__)
 
 _open_recorders: "weakref.WeakSet[Recorder]" = weakref.WeakSet()
 
@@ -665,6 +112,8 @@ class Recorder(can.Listener):
         attachments: files to attach, by name: a path, or bytes.
         flush_interval_s: close the chunk and flush the file at least this often (wall time).
         chunk_size: bytes of uncompressed messages per chunk at most.
+        force: replace an existing file (never one another recorder is writing: the file
+            holds an exclusive lock while it is written, see :func:`rig.output.open_locked`).
     """
 
     def __init__(
@@ -677,9 +126,8 @@ class Recorder(can.Listener):
         | None = None,
         flush_interval_s: float = 1.0,
         chunk_size: int = 2 * 1024 * 1024,
+        force: bool = False,
     ) -> None:
-        from mcap.writer import CompressionType, IndexType, Writer
-
         self.path = Path(path)
         self.flush_interval_s = float(flush_interval_s)
         self.stats = RecorderStats()
@@ -694,13 +142,27 @@ class Recorder(can.Listener):
         self._close_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = False
+        files = self._attachment_items(attachments)  # read before the output is created
+        self._file = open_locked(self.path, force=force)
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file = open(self.path, "wb")
-        except OSError as err:
-            raise RecordingError(
-                f"{self.path}: cannot create the recording ({err.strerror})"
-            ) from err
+            self._start(metadata, files, chunk_size)
+        except BaseException as err:
+            self._file.close()
+            self.path.unlink(missing_ok=True)  # ours, and not even started
+            if isinstance(err, OSError) and not isinstance(err, RecordingError):
+                raise RecordingError(
+                    f"{self.path}: cannot write the recording ({err.strerror or err})"
+                ) from err
+            raise
+        self._thread = threading.Thread(
+            target=self._run, name=f"recorder {self.path.name}", daemon=True
+        )
+        self._thread.start()
+        _open_recorders.add(self)
+
+    def _start(self, metadata: Any, files: list[tuple[str, bytes]], chunk_size: int) -> None:
+        from mcap.writer import CompressionType, IndexType, Writer
+
         # All the MCAP indexes, message indexes included (16 bytes a message, uncompressed,
         # about a third of the file): readers then seek to one channel's messages (the raw
         # frames for replay and analysis) without walking the decoded samples.
@@ -718,7 +180,7 @@ class Recorder(can.Listener):
         meta.setdefault("software", software_metadata())
         for name, values in meta.items():
             self._writer.add_metadata(name, {str(k): _metadata_value(v) for k, v in values.items()})
-        for name, data in self._attachment_items(attachments):
+        for name, data in files:
             now = time.time_ns()
             media = _MEDIA_TYPES.get(Path(name).suffix.lower(), "application/octet-stream")
             self._writer.add_attachment(now, now, name, media, data)
@@ -734,11 +196,6 @@ class Recorder(can.Listener):
         self._events_channel = self._json_channel(EVENTS_TOPIC, "aberdeen.RunEvent", EVENT_SCHEMA)
         self._steps_channel = self._json_channel(STEPS_TOPIC, "aberdeen.StepResult", STEP_SCHEMA)
         self._writer.flush()
-        self._thread = threading.Thread(
-            target=self._run, name=f"recorder {self.path.name}", daemon=True
-        )
-        self._thread.start()
-        _open_recorders.add(self)
 
     @staticmethod
     def _attachment_items(attachments: Any) -> list[tuple[str, bytes]]:
@@ -836,11 +293,19 @@ class Recorder(can.Listener):
         """The error that stopped the writer thread, if any."""
         return self._failure
 
+    def failure_message(self) -> str:
+        """One line: which file failed, why, and that ``rig recover`` rebuilds it."""
+        err = self._failure
+        cause = (err.strerror or str(err)) if isinstance(err, OSError) else str(err)
+        return (
+            f"{self.path}: writing the recording failed ({cause or type(err).__name__}); "
+            f"it stopped after {self.stats.frames} frames; rebuild what was written with: "
+            f"rig recover {self.path} -o FIXED.mcap"
+        )
+
     def _check_alive(self) -> None:
         if self._failure is not None:
-            raise RecordingError(
-                f"{self.path}: the recorder stopped: {self._failure}"
-            ) from self._failure
+            raise RecordingError(self.failure_message()) from self._failure
         if self._closed:
             raise RecordingError(f"{self.path}: the recording is already closed")
 
@@ -855,9 +320,7 @@ class Recorder(can.Listener):
         self._thread.join()
         _open_recorders.discard(self)
         if self._failure is not None:
-            raise RecordingError(
-                f"{self.path}: the recorder failed: {self._failure}"
-            ) from self._failure
+            raise RecordingError(self.failure_message()) from self._failure
 
     stop = close  # can.Listener API
 
@@ -896,7 +359,10 @@ class Recorder(can.Listener):
                     return
         except BaseException as err:
             self._failure = err
-            log.error("recorder %s: writer thread stopped: %s", self.path, err)
+            self._frames = collections.deque(maxlen=1)  # producers' appends now go nowhere
+            # info, not error: the failure is raised to the owner (flush, event, close) and a
+            # command reports it in one line
+            log.info("recorder %s: writer thread stopped: %s", self.path, err)
             try:
                 self._file.close()
             except OSError:
