@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import enum
 import math
 from collections import deque
 from collections.abc import Mapping
@@ -39,17 +40,21 @@ def json_safe(value: Any) -> Any:
     """A JSON-safe copy of ``value``: non-finite floats become ``None``, numpy scalars and
     arrays Python values, enums their value, mappings dicts with string keys, sequences lists;
     anything else its ``str``."""
-    if value is None or isinstance(value, (bool, str)):
+    if type(value) is float:  # the common case first (the recorder encodes every sample)
+        return value if math.isfinite(value) else None
+    if value is None or type(value) in (bool, str, int):
+        return value
+    if isinstance(value, enum.Enum):
+        return json_safe(value.value)
+    if isinstance(value, (bool, str)):
         return value
     if isinstance(value, (float, np.floating)):
         f = float(value)
         return f if math.isfinite(f) else None
-    if isinstance(value, (int, np.integer)) and not hasattr(value, "name"):
+    if isinstance(value, (int, np.integer)):
         return int(value)
     if isinstance(value, np.bool_):
         return bool(value)
-    if hasattr(value, "value") and hasattr(value, "name"):  # enum members
-        return json_safe(value.value)
     if isinstance(value, Mapping):
         return {str(k): json_safe(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

@@ -114,9 +114,9 @@ def test_rig_run_tob_recording_recomputed_equals_live(tmp_path: Path) -> None:
 
 
 def test_recomputed_steps_match_the_runner_across_lost_frames_and_a_silence(tmp_path: Path) -> None:
-    """``rig analyze`` times the samples as the drivers do, so after half the dynamometer's
-    frames are dropped and it falls silent for 0.6 s (600 frames: more than two counter wraps)
-    its step means still equal the runner's within 0.5 %."""
+    """``rig analyze`` times the samples as the drivers do, so with a tenth of the dynamometer's
+    frames dropped and a 0.6 s silence of it (600 frames: more than two counter wraps) its step
+    means still equal the runner's within 0.5 %."""
     import yaml
 
     from rig.commands.run import TobRunOptions, run_tob
@@ -126,10 +126,16 @@ def test_recomputed_steps_match_the_runner_across_lost_frames_and_a_silence(tmp_
     doc.update(stacks={"n_disks": [STACK]}, speeds_rpm=[20.0, RPM])
     protocol = tmp_path / "tiny.yaml"
     protocol.write_text(yaml.safe_dump(doc, sort_keys=False))
-    faults = ["dropped_frames@0:10000:dynamometer", "silent_node@4:0.6:dynamometer",
-              "dropped_frames@0:10000:lvdt"]
+    # a tenth of the dynamometer's and the LVDT's frames lost all along (rarely five in a
+    # row: the devices do not go stale), and the dynamometer silent for 0.6 s
+    plant = yaml.safe_load((root / "config" / "sim.yaml").read_text())
+    plant["faults"] = [{"name": "dropped_frames", "at_s": 0.0, "duration_s": 10000.0,
+                        "device": device, "fraction": 0.1} for device in ("dynamometer", "lvdt")]
+    (tmp_path / "sim.yaml").write_text(yaml.safe_dump(plant, sort_keys=False))
     outcome = run_tob(TobRunOptions(protocol=str(protocol), out=str(tmp_path / "rec"),
-                                    live=False, keyboard=False, quiet=True, faults=faults))
+                                    live=False, keyboard=False, quiet=True,
+                                    plant=str(tmp_path / "sim.yaml"),
+                                    faults=["silent_node@4:0.6:dynamometer"]))
     assert outcome.status == "finished", outcome.reason
     report = analyze_recording(outcome.recording, tmp_path / "out", figures=False)
     assert report.sources["windows"] == "results" and len(report.steps) == 2

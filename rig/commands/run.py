@@ -451,12 +451,11 @@ def _operator(kind: str | None, session: Any, cfg: Any, keyboard: Any) -> Any:
 
 
 def _plain(obj: Any) -> Any:
-    import math
     from dataclasses import asdict
 
-    d = asdict(obj)
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-            for k, v in d.items()}
+    from rig.values import json_safe
+
+    return json_safe(asdict(obj))
 
 
 def _open_session(bus_spec: str, rig_config: Any, options: TobRunOptions) -> Any:

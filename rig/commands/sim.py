@@ -281,7 +281,7 @@ class ControlChannel:
 
 def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
-    previous: dict[int, Any] = {}
+    previous: dict[signal.Signals, Any] = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
             previous[sig] = signal.signal(sig, lambda *_: stop.set())
@@ -304,8 +304,8 @@ def run(args: argparse.Namespace) -> int:
             reply=sys.stdout,
         )
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        for stopped, handler in previous.items():
+            signal.signal(stopped, handler)
     if args.json:
         print(json.dumps(summary))
         return 0

@@ -10,6 +10,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from rig.errors import RecordingError
+from rig.values import json_safe
 
 # -- units from key suffixes (DESIGN.md: keys carry units) --------------------------------
 _UNIT_SUFFIXES = (
@@ -87,21 +88,7 @@ _SCHEMA_TYPES: dict[str, Any] = {
 }
 
 
-def _plain(value: Any) -> Any:
-    """A value made JSON-safe (non-finite floats become None, enums their value)."""
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, (bool, int, str)) or value is None:
-        return value.value if hasattr(value, "value") and not isinstance(value, bool) else value
-    if hasattr(value, "value"):
-        return _plain(value.value)
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if hasattr(value, "tolist"):
-        return _plain(value.tolist())
-    return str(value)
+_plain = json_safe  # the one NaN/None rule (rig.values)
 
 
 _BOOL_JSON = ("false", "true")
@@ -199,7 +186,7 @@ class SampleEncoder:
             return None  # type: ignore[return-value]
         row_getter = operator.attrgetter(*(names[i] for i in keep))
         if len(keep) == 1:
-            def row_getter(obj, g=row_getter):
+            def row_getter(obj, g=row_getter):  # type: ignore[misc]
                 return ((g(obj),))  # type: ignore[misc]
 
         def fmt(literal: str | None) -> str:
@@ -219,7 +206,7 @@ class SampleEncoder:
         if floats:
             picker = operator.itemgetter(*floats)
             if len(floats) == 1:
-                def picker(v, p=picker):
+                def picker(v, p=picker):  # type: ignore[misc]
                     return ((p(v),))  # type: ignore[misc]
         time_index = None
         if self._time_index is not None:

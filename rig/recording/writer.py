@@ -431,7 +431,7 @@ class Recorder(can.Listener):
                 if first is None:
                     first = m.timestamp
                 last = m.timestamp
-            if first is None:
+            if first is None or last is None:
                 continue
             self._last_time_s = last
             written = offset // FRAME_SIZE

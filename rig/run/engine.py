@@ -22,7 +22,6 @@ How a run ended is its status, and the exit code of ``rig run``: see :data:`EXIT
 from __future__ import annotations
 
 import logging
-import math
 import signal
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -194,7 +193,10 @@ class RunEngine:
     # ------------------------------------------------------------------ suspenders
     def _attach(self) -> None:
         for s in self.suspenders:
-            self._unsubscribe += s.attach(self.drivers, lambda trip, s=s: self._fire(s, trip))
+            def fire(trip: Any, s: Any = s) -> None:
+                self._fire(s, trip)
+
+            self._unsubscribe += s.attach(self.drivers, fire)
 
     def _detach(self) -> None:
         for unsubscribe in self._unsubscribe:
@@ -532,14 +534,7 @@ class RunEngine:
 
 
 def finite(v: Any) -> Any:
-    """JSON-safe numbers: NaN and inf become None."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    try:
-        import numpy as np
+    """JSON-safe values: NaN and inf become None (the one rule, :func:`rig.values.json_safe`)."""
+    from rig.values import json_safe
 
-        if isinstance(v, np.floating):
-            return finite(float(v))
-    except ImportError:  # pragma: no cover
-        pass
-    return v
+    return json_safe(v)

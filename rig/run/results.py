@@ -15,6 +15,8 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from rig.values import json_safe
+
 
 @dataclass
 class StepResult:
@@ -66,10 +68,8 @@ RESULT_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(StepResult))
 
 
 def _json_number(v: Any) -> Any:
-    """NaN and infinities are not JSON: they become null."""
-    if isinstance(v, float) and not math.isfinite(v):
-        return None
-    return v
+    """NaN and infinities are not JSON: they become null (:func:`rig.values.json_safe`)."""
+    return json_safe(v)
 
 
 def _atomic_write(path: Path, text: str) -> None:

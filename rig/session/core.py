@@ -263,8 +263,12 @@ class Session:
                     steps.append((f"listener {listener!r}", stop))
         if self._sim_thread is not None:
             thread = self._sim_thread
-            steps.append(("simulated rig thread", lambda: (self._sim_stop.set(),
-                                                          thread.join(timeout=5.0))))
+
+            def stop_thread() -> None:
+                self._sim_stop.set()
+                thread.join(timeout=5.0)
+
+            steps.append(("simulated rig thread", stop_thread))
         if self.sim is not None:
             steps.append(("simulated rig", self.sim.close))
         for bus in self._buses:
