@@ -478,31 +478,16 @@ def _open_recorder(
     path: Path, rig_config: Any, cfg: Any, protocol_bytes: bytes, session_id: str,
     bus_spec: str, options: TobRunOptions, resumed_from: str | None, session: Any,
 ) -> Any:
-    from rig.recording.writer import Recorder, session_metadata
+    from rig.recording.writer import record_session
 
-    metadata = {
-        "rig": {"name": rig_config.rig, "config": str(rig_config.path), "bus": bus_spec},
-        "protocol": {"plan": "tob", "path": cfg.path, "description": cfg.description,
-                     "protocol": dict(cfg.raw)},
-        "session": session_metadata(
-            bus=bus_spec, session_id=session_id, resumed_from=resumed_from or "",
-            faults=options.faults, seed=options.seed,
-            mode="accelerated" if getattr(session, "mode", "") == "accelerated" else "realtime",
-        ),
-    }
-    attachments = {
-        Path(rig_config.path).name: Path(rig_config.path),
-        Path(rig_config.dbc_path).name: Path(rig_config.dbc_path),
-        "protocol.yaml": protocol_bytes,
-    }
-    recorder = Recorder(path, metadata=metadata, attachments=attachments)
-    try:
-        session.add_listener(recorder)
-        recorder.subscribe_drivers(dict(session.drivers.drivers))
-    except BaseException:
-        recorder.close()
-        raise
-    return recorder
+    return record_session(
+        session, path,
+        protocol={"plan": "tob", "path": cfg.path, "description": cfg.description,
+                  "protocol": dict(cfg.raw)},
+        session_fields={"session_id": session_id, "resumed_from": resumed_from or "",
+                        "faults": options.faults, "seed": options.seed},
+        attachments={"protocol.yaml": protocol_bytes},
+    )
 
 
 def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,

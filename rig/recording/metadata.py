@@ -36,6 +36,54 @@ def git_commit(path: str | os.PathLike[str] | None = None) -> str:
         return "unknown"
 
 
+#: JSON Schema of the ``rig`` metadata record, the one shape every recording writes (through
+#: :func:`rig_metadata`; MCAP metadata values are strings, lists as JSON text)
+RIG_METADATA_SCHEMA: dict[str, Any] = {
+    "$schema": "https://json-schema.org/draft/2020-12/schema",
+    "title": "aberdeen rig metadata",
+    "type": "object",
+    "properties": {
+        "rig": {"type": "string", "description": "rig.yaml `rig`: the rig's name"},
+        "config": {"type": "string", "description": "path of the rig.yaml used"},
+        "dbc": {"type": "string", "description": "path of the DBC used"},
+        "bus": {"type": "string", "description": "bus spec (sim, socketcan:can0, ...)"},
+        "mode": {"type": "string", "enum": ["accelerated", "realtime"]},
+        "devices": {"type": "string", "description": "JSON list of the rig.yaml devices"},
+        "plant": {"type": "string",
+                  "description": "simulated rig: path of the sim.yaml used ('' on a real rig)"},
+        "blade_spacing_deg": {"type": "string",
+                              "description": "simulated rig: JSON list of the bit's blade "
+                              "spacing, deg ('' on a real rig)"},
+    },
+    "required": ["rig", "config", "dbc", "bus", "mode", "devices", "plant",
+                 "blade_spacing_deg"],
+    "additionalProperties": False,
+}
+
+
+def rig_metadata(config: Any, bus: str, mode: str,
+                 plant: Any = None) -> dict[str, str]:
+    """The ``rig`` metadata record (:data:`RIG_METADATA_SCHEMA`) of a session on ``config``
+    (a ``RigConfig``), with the simulated plant's mapping when there is one."""
+    spacing: Any = ""
+    plant_file = ""
+    if isinstance(plant, dict):
+        plant_file = str(plant.get("_file", ""))
+        bit = plant.get("bit")
+        if isinstance(bit, dict) and bit.get("blade_spacing_deg") is not None:
+            spacing = json.dumps([float(a) for a in bit["blade_spacing_deg"]])
+    return {
+        "rig": str(config.rig),
+        "config": str(config.path),
+        "dbc": str(config.dbc_path),
+        "bus": str(bus),
+        "mode": "accelerated" if mode == "accelerated" else "realtime",
+        "devices": json.dumps(list(config.devices)),
+        "plant": plant_file,
+        "blade_spacing_deg": spacing,
+    }
+
+
 def software_metadata() -> dict[str, str]:
     """The ``software`` metadata record: versions of this package and its key libraries."""
     from importlib.metadata import PackageNotFoundError, version

@@ -58,6 +58,7 @@ from rig.recording.metadata import (  # noqa: F401 - re-exported
     _MEDIA_TYPES,
     _metadata_value,
     git_commit,
+    rig_metadata,
     session_metadata,
     software_metadata,
 )
@@ -526,39 +527,53 @@ def record_session(
     bit: str = "",
     rock: str = "",
     notes: str = "",
-    attachments: Iterable[str | os.PathLike[str]] = (),
+    attachments: Iterable[str | os.PathLike[str]] | Mapping[str, Any] = (),
+    session_fields: Mapping[str, Any] | None = None,
+    plant: Mapping[str, Any] | None = None,
     **recorder_kwargs: Any,
 ) -> Recorder:
-    """A :class:`Recorder` wired to a :class:`rig.session.core.Session`.
+    """A :class:`Recorder` wired to a :class:`rig.session.core.Session`: the one way every
+    command opens a recording of a session (``rig record``, ``rig run tob``, the constant-speed
+    study), so every recording has the same metadata shape.
 
-    Writes the ``rig``, ``session``, ``software`` (and ``protocol`` if given) metadata,
-    attaches the rig config, its DBC and ``attachments`` (e.g. the protocol file), adds the
-    recorder as a listener of every frame (received and sent) and subscribes it to every
-    driver's samples. The session stops (closes) the recorder when it closes.
+    Writes the ``rig`` record (:func:`rig.recording.metadata.rig_metadata`, schema
+    ``RIG_METADATA_SCHEMA``), ``session`` (who, where, bit, rock, notes, plus
+    ``session_fields``), ``software`` and, if given, ``protocol``; attaches the rig config, its
+    DBC, the simulated plant as ``sim.yaml`` (``plant``, or the session's own) and
+    ``attachments`` (paths, or a mapping name -> path or bytes); adds the recorder as a listener
+    of every frame (received and sent) and subscribes it to every driver's samples. The session
+    stops (closes) the recorder when it closes.
     """
+    import yaml
+
     config = session.config
+    mode = getattr(session, "mode", "")
+    if plant is None:
+        plant = getattr(session, "plant_config", None)
     metadata: dict[str, Mapping[str, Any]] = {
-        "rig": {
-            "rig": config.rig,
-            "config": str(config.path),
-            "dbc": str(config.dbc_path),
-            "bus": session.spec,
-            "mode": getattr(session, "mode", ""),
-            "devices": list(config.devices),
-        },
+        "rig": rig_metadata(config, session.spec, mode, plant),
         "session": session_metadata(
-            bus=session.spec, operator_name=operator_name, bit=bit, rock=rock, notes=notes
+            bus=session.spec, operator_name=operator_name, bit=bit, rock=rock, notes=notes,
+            **{"mode": "accelerated" if mode == "accelerated" else "realtime",
+               **dict(session_fields or {})},
         ),
         "software": software_metadata(),
     }
     if protocol is not None:
         metadata["protocol"] = protocol
-    files: dict[str, str | os.PathLike[str]] = {
+    files: dict[str, Any] = {
         Path(config.path).name: config.path,
         Path(config.dbc_path).name: config.dbc_path,
     }
-    for extra in attachments:
-        files.setdefault(Path(extra).name, extra)
+    if plant is not None:
+        files["sim.yaml"] = yaml.safe_dump(
+            {k: v for k, v in plant.items() if not str(k).startswith("_")},
+            sort_keys=False).encode()
+    if isinstance(attachments, Mapping):
+        files.update(attachments)
+    else:
+        for extra in attachments:
+            files.setdefault(Path(extra).name, extra)
     recorder = Recorder(path, metadata=metadata, attachments=files, **recorder_kwargs)
     try:
         session.add_listener(recorder)

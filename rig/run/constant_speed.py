@@ -10,12 +10,9 @@ Each step: set the speed, wait ``settle_s``, ``step_settled`` event, wait ``wind
 from __future__ import annotations
 
 import copy
-import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
-
-from rig.config.paths import CONFIG_DIR as REPO_CONFIG
 
 
 def record_constant_speed_steps(path: str | Path, blade_spacing_deg: Sequence[float],
@@ -24,10 +21,9 @@ def record_constant_speed_steps(path: str | Path, blade_spacing_deg: Sequence[fl
                                 label: str = "") -> float:
     """Drive the simulated rig (accelerated) through ``stacks`` x ``speeds_rpm`` and record
     the session to ``path``. Returns the wall time (s). The motor ends at zero."""
-    import yaml
 
     from rig.config.sim import load_plant_config, validate_plant_config
-    from rig.recording.writer import Recorder
+    from rig.recording.writer import record_session
     from rig.session.core import Session
 
     plant = copy.deepcopy(load_plant_config())
@@ -37,14 +33,8 @@ def record_constant_speed_steps(path: str | Path, blade_spacing_deg: Sequence[fl
     session = Session("sim", plant_config=plant, seed=seed)
     recorder = None
     try:
-        recorder = Recorder(
-            path,
-            metadata={"rig": {"study": "constant-speed steps", "bit": label,
-                              "blade_spacing_deg": json.dumps(plant["bit"]["blade_spacing_deg"])}},
-            attachments={"rig.yaml": REPO_CONFIG / "rig.yaml",
-                         "aberdeen.dbc": REPO_CONFIG / "aberdeen.dbc",
-                         "sim.yaml": yaml.safe_dump(plant, sort_keys=False).encode()})
-        session.add_listener(recorder)
+        recorder = record_session(session, path, notes="constant-speed steps", bit=label,
+                                  plant=plant)
         motor = session.motor
         motor.set_acceleration_rpm_per_s(60.0)
         try:

@@ -128,6 +128,8 @@ class Session:
         self.db = db if db is not None else self.config.load_dbc()
         self.control = control
         self.sim: Any = None
+        #: the simulated plant's validated sim.yaml mapping (None on a real bus)
+        self.plant_config: dict[str, Any] | None = None
         self.sim_error: BaseException | None = None
         self.notifier: can.Notifier | None = None
         self.channel: str | None = None
@@ -185,6 +187,11 @@ class Session:
             host_bus = can.Bus(interface="virtual", channel=self.channel, ignore_config=True,
                                preserve_timestamps=False)
         self._buses.append(host_bus)
+        if plant_config is None and factory is _default_rig_factory:
+            from rig.config.sim import load_plant_config
+
+            plant_config = load_plant_config()
+        self.plant_config = plant_config
         self.sim = factory(sim_bus, self.db, self.config.raw, plant_config, seed, faults)
         return host_bus
 
