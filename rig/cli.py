@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "analyze": ("analyze", "TOB curves, fits, spectra and the regenerative-effect check"),
     "stability": ("stability", "rightmost characteristic roots and stability charts of the model"),
     "simulate": ("simulate", "time histories of the drill-string model"),
+    "sweep": ("sweep", "nonlinear regime maps over an (omega0, v) grid, local or on Dask"),
     "config": ("config", "the configuration folder in use, and a copy of it to edit (config init)"),
 }
 

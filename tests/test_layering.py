@@ -37,6 +37,8 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
                      "rig.cli", "rerun"),
     "rig.view": ("rig.run", "rig.plans", "rig.session", "rig.commands", "rig.cli"),
     "rig.run": ("rig.commands", "rig.cli", "rig.view", "rerun"),
+    "rig.sweep": ("rig.session", "rig.run", "rig.plans", "rig.recording", "rig.view",
+                  "rig.analysis", "rig.commands", "rig.cli", "drivers", "rerun"),
 }
 
 
