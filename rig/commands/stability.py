@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        help="with --blades-deg: also draw the uniform blades' boundaries")
     chart.add_argument("--workers", type=int, default=None,
                        help="processes (default: one per core; 1: in this process)")
+    chart.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                       help="tcp://HOST:PORT: a Dask scheduler's workers; local:N: a Dask "
+                       "LocalCluster of N workers (instead of --workers; as rig sweep)")
     chart.add_argument("--out", metavar="PNG", default=None, help="write the chart figure")
     chart.add_argument("--csv", metavar="CSV", default=None,
                        help="write omega0,v,abscissa,stable per grid point")
@@ -171,7 +174,9 @@ def _run_chart(args: argparse.Namespace) -> int:
     if args.overlay_uniform and args.blades_deg is None:
         raise ConfigError("--overlay-uniform", "blades", "--blades-deg as well", "no --blades-deg")
     physical, model = _load(args)
-    if args.json:
+    if args.scheduler is not None:
+        chart = _chart_on_scheduler(args, model, omega0, v)
+    elif args.json:
         chart = stability_chart(model, omega0, v, workers=args.workers)
     else:
         from rich.console import Console
@@ -303,3 +308,12 @@ def plot_chart(
         raise ConfigError(path, "--out", "a writable PNG path", err.strerror or str(err)) from err
     finally:
         plt.close(fig)
+
+
+def _chart_on_scheduler(args: argparse.Namespace, model: Any, omega0: Any, v: Any) -> Any:
+    """``--scheduler``: the chart's blocks of rows on the executor of ``rig sweep``."""
+    from rig.sweep.execute import open_pool
+    from sim.model.stability import stability_chart
+
+    with open_pool(args.workers, args.scheduler) as pool:
+        return stability_chart(model, omega0, v, executor=pool.executor, workers=pool.workers)

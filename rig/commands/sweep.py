@@ -26,6 +26,9 @@ from typing import Any
 from rig.sweep.errors import SweepUsageError
 
 DEFAULT_DURATION = 2000.0
+# Steps well beyond what resolves a blade passage (~0.2 at the seed's points) give nonsense,
+# and from dt ~ 1 on the kernel does not return: the sweep refuses them.
+MAX_DT = 0.05
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -98,8 +101,9 @@ def _settings(args: argparse.Namespace) -> Any:
                 parse_axis(args.v, "--v", minimum=0.0))
     duration = _number("--duration", args.duration, DEFAULT_DURATION, "a time > 0",
                        lambda x: x > 0)
-    dt = _number("--dt", args.dt, DEFAULT_DT, "a step > 0, at most duration / 100",
-                 lambda x: 0 < x <= duration / 100)
+    dt = _number("--dt", args.dt, DEFAULT_DT,
+                 f"a step in (0, {MAX_DT:g}], at most duration / 100",
+                 lambda x: 0 < x <= min(MAX_DT, duration / 100))
     if duration / dt > 5e9:
         raise SweepUsageError("--dt", f"a step giving at most 5e9 steps over {duration:g}",
                               args.dt)
@@ -138,12 +142,13 @@ def _run_sweep(args: argparse.Namespace) -> int:
                                    "an integer >= 1", lambda x: x >= 1 and x == int(x)))
     if args.out is None:
         raise SweepUsageError("--out", "a store folder", "nothing (the flag is required)")
-    store = SweepStore.create(args.out, settings.as_dict(), resume=args.resume,
-                              force=args.force,
-                              extra={"rig_version": __version__,
-                                     "model_file": str(physical.source_file)})
+    SweepStore.check(args.out, settings.as_dict(), resume=args.resume, force=args.force)
     _warm_kernel(settings, quiet=args.json)
     with open_pool(workers, args.scheduler) as pool:
+        store = SweepStore.create(args.out, settings.as_dict(), resume=args.resume,
+                                  force=args.force,
+                                  extra={"rig_version": __version__,
+                                         "model_file": str(physical.source_file)})
         summary = _with_progress(lambda progress: run_sweep(
             settings, store, pool, block_points=block_points, progress=progress))
     report = summary.as_dict()

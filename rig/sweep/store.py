@@ -81,6 +81,13 @@ class SweepStore:
         return cls(folder, meta)
 
     @classmethod
+    def check(cls, path: str | Path, settings: Mapping[str, Any], *, resume: bool = False,
+              force: bool = False) -> None:
+        """Raise what :meth:`create` would raise, touching nothing (call it before a long
+        start-up, e.g. connecting to a scheduler)."""
+        cls._plan(Path(path), _normalised(settings), resume, force)
+
+    @classmethod
     def create(cls, path: str | Path, settings: Mapping[str, Any], *, resume: bool = False,
                force: bool = False, extra: Mapping[str, Any] | None = None) -> SweepStore:
         """A store for a sweep with ``settings``.
@@ -92,20 +99,14 @@ class SweepStore:
         """
         folder = Path(path)
         wanted = _normalised(settings)
-        if resume and (folder / META).is_file():
+        plan = cls._plan(folder, wanted, resume, force)
+        if plan == "resume":
             store = cls.open(folder)
-            if _normalised(store.settings) != wanted:
-                diff = sorted(k for k in set(wanted) | set(store.settings)
-                              if _normalised({k: wanted.get(k)}) != _normalised(
-                                  {k: store.settings.get(k)}))
-                raise StoreError(f"{folder}: --resume: the store was made with other settings "
-                                 f"({', '.join(diff)}); use another --out, or --force without "
-                                 "--resume to start again")
             store.remove_temporaries()
             return store
-        if folder.exists() or folder.is_symlink():
-            cls._clear(folder, force)
         try:
+            if plan == "clear":
+                cls._clear(folder)
             folder.mkdir(parents=True, exist_ok=True)
             meta = {"format": FORMAT, "settings": wanted, **(dict(extra) if extra else {})}
             _atomic_write_bytes(folder / META, (json.dumps(meta, indent=1) + "\n").encode())
@@ -113,25 +114,43 @@ class SweepStore:
             raise StoreError(f"{folder}: cannot write the store ({err.strerror or err})") from err
         return cls(folder, meta)
 
-    @staticmethod
-    def _clear(folder: Path, force: bool) -> None:
+    @classmethod
+    def _plan(cls, folder: Path, wanted: Any, resume: bool, force: bool) -> str:
+        """"resume", "new" or "clear" (an existing store or file that ``force`` replaces)."""
+        if resume and (folder / META).is_file():
+            stored = _normalised(cls.open(folder).settings)
+            if stored != wanted:
+                diff = sorted(k for k in set(wanted) | set(stored)
+                              if wanted.get(k) != stored.get(k))
+                raise StoreError(f"{folder}: --resume: the store was made with other settings "
+                                 f"({', '.join(diff)}); use another --out, or --force without "
+                                 "--resume to start again")
+            return "resume"
+        if not (folder.exists() or folder.is_symlink()):
+            return "new"
         if folder.is_dir() and not folder.is_symlink():
-            entries = list(folder.iterdir())
-            if not entries:
-                return
+            if not any(folder.iterdir()):
+                return "new"
             if not (folder / META).is_file():
                 raise StoreError(f"{folder}: exists and is not a sweep store (no {META}); "
                                  "not replaced, even with --force")
             if not force:
                 raise StoreError(f"{folder}: the store exists (--resume continues it, "
                                  "--force replaces it)")
-            ours = [e for e in entries if e.name == META or e.name.startswith(TMP_PREFIX)
-                    or (e.name.startswith(PART_PREFIX) and e.name.endswith(PART_SUFFIX))]
-            for entry in ours:
-                entry.unlink()
-            return
+            return "clear"
         if not force:
             raise StoreError(f"{folder}: exists (--force replaces it)")
+        return "clear"
+
+    @staticmethod
+    def _clear(folder: Path) -> None:
+        """Remove a sweep store's own files (or a plain file) at ``folder``."""
+        if folder.is_dir() and not folder.is_symlink():
+            for entry in folder.iterdir():
+                if entry.name == META or entry.name.startswith(TMP_PREFIX) or (
+                        entry.name.startswith(PART_PREFIX) and entry.name.endswith(PART_SUFFIX)):
+                    entry.unlink()
+            return
         folder.unlink()
 
     # ----------------------------------------------------------------------- parts
