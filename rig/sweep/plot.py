@@ -82,7 +82,7 @@ def plot_store(store: SweepStore, path: str | Path) -> None:
     except ValueError:
         curves = []
 
-    fig = plt.figure(figsize=(15.0, 7.2), dpi=110)
+    fig = plt.figure(figsize=(15.0, 7.8), dpi=110)
     gs = fig.add_gridspec(2, 4, width_ratios=(1.35, 1.35, 1.0, 1.0))
     ax = fig.add_subplot(gs[:, :2])
     codes = _field(table, grid, "regime_code")
@@ -126,7 +126,8 @@ def plot_store(store: SweepStore, path: str | Path) -> None:
                   else "blades " + ",".join(f"{b:g}" for b in blades) + " deg")
     ax.set_title(f"Regimes after the transient: {blade_text}, T = {settings['duration']:g}, "
                  f"dt = {settings['dt']:g}, {table.num_rows}/{grid.size} points", fontsize=10)
-    ax.legend(handles=handles, loc="upper right", fontsize=8, framealpha=0.92)
+    ax.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=3,
+              fontsize=8, frameon=False)
 
     for k, (name, label, cm) in enumerate(SEVERITY):
         sax = fig.add_subplot(gs[k // 2, 2 + k % 2])
