@@ -355,3 +355,14 @@ def test_an_unreachable_scheduler_is_one_line(tmp_path: Path,
     finally:
         execute.CONNECT_TIMEOUT_S = old
     assert "cannot reach the Dask scheduler" in err
+
+
+def test_a_slow_decay_near_the_boundary_is_decay_and_a_slow_growth_is_not(
+        model: ModelParams) -> None:
+    """Either side of the D-subdivision curve near v = 0.77 (abscissa -4.2e-4 at omega0 = 11,
+    +3.1e-4 at 12): a decay and a growth far too slow for the default decay rate."""
+    below, above = _point(model, 11.0, 0.767, 600.0), _point(model, 12.0, 0.767, 600.0)
+    assert below["linear_stable"] and below["regime"] == "decays"
+    assert not above["linear_stable"] and above["regime"] == "torsional limit cycle"
+    assert below["growth_rate"] == pytest.approx(below["linear_abscissa"], rel=0.1)
+    assert above["growth_rate"] == pytest.approx(above["linear_abscissa"], rel=0.1)

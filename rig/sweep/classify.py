@@ -12,10 +12,12 @@ Everything is measured over the kept window ``tau >= transient * duration`` of a
   of the linear chart, which is a check of both.
 
 Regimes (first match): stick-slip with bit-bounce (both fractions above their threshold),
-stick-slip, bit-bounce, decays (growth rate below ``-decay_rate``, or an amplitude that is
-numerically zero), else torsional limit cycle: a sustained (or still growing) oscillation with
-the bit always turning and always cutting. Near the linear boundary the growth rate is small
-and a short run may call a slowly decaying point a limit cycle: longer runs sharpen that.
+stick-slip, bit-bounce, decays, else torsional limit cycle: a sustained (or still growing,
+``growth_rate > 0``) oscillation with the bit always turning and always cutting. Decays: a
+growth rate below ``-decay_rate``; or below ``-slow_decay_rate`` with the amplitude of the last
+segment under ``small_amplitude`` (a slow decay near the linear boundary, still of the order
+of the initial kick); or an amplitude that is numerically zero. A large oscillation that
+shrinks slowly stays a limit cycle until a longer run shows it dying out.
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ class Thresholds:
     stick_fraction: float = 1e-3
     bounce_fraction: float = 1e-3
     decay_rate: float = 1e-3
+    slow_decay_rate: float = 1e-5
+    small_amplitude: float = 0.05
     zero_amplitude: float = 1e-9
     segments: int = 5
 
@@ -114,7 +118,8 @@ def classify(result: Any, transient: float = 0.5,
         code = STICK_SLIP
     elif bounces:
         code = BIT_BOUNCE
-    elif rate < -th.decay_rate or last <= th.zero_amplitude:
+    elif (rate < -th.decay_rate or last <= th.zero_amplitude
+          or (rate < -th.slow_decay_rate and last < th.small_amplitude)):
         code = DECAYS
     else:
         code = LIMIT_CYCLE
