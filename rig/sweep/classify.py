@@ -45,8 +45,8 @@ class Thresholds:
     stick_fraction: float = 1e-3
     bounce_fraction: float = 1e-3
     decay_rate: float = 1e-3
-    slow_decay_rate: float = 1e-5
-    small_amplitude: float = 0.05
+    slow_decay_rate: float = 1e-4
+    small_amplitude: float = 0.02
     zero_amplitude: float = 1e-9
     segments: int = 5
 
