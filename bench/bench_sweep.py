@@ -1,10 +1,10 @@
 """``rig sweep`` throughput: local process pool (1 and 2 workers), Dask LocalCluster, and a
 real Dask scheduler with two ``dask worker`` processes on 127.0.0.1, on the same grid.
 
-    .venv/bin/python bench/bench_sweep.py [--omega0 2:10:6] [--v 0.4:1.4:5] [--duration 2000]
-                                          [--json]
+    .venv/bin/python bench/bench_sweep.py [--omega0 2:11:10] [--v 0.4:1.4:6] [--duration 2000]
+                                          [--repeat 2] [--json]
 
-Each run is ``rig sweep ... --json`` in this process (start-up of the pool or the cluster
+Each run is ``rig sweep ... --json`` in this process, the best of ``--repeat`` (start-up of the pool or the cluster
 included in its wall time; the kernel is compiled before). Reported per run: wall time,
 points/s, the compute time per point measured inside the tasks, and the overhead per point:
 (wall x workers - compute) / points, as a fraction of the compute time per point (it contains
@@ -75,9 +75,10 @@ def _dask_cluster(folder: Path) -> Any:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--omega0", default="2:10:6")
-    parser.add_argument("--v", default="0.4:1.4:5")
+    parser.add_argument("--omega0", default="2:11:10")
+    parser.add_argument("--v", default="0.4:1.4:6")
     parser.add_argument("--duration", default="2000")
+    parser.add_argument("--repeat", type=int, default=2, help="runs per executor, best kept")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     grid = ["--omega0", args.omega0, "--v", args.v, "--duration", args.duration]
@@ -89,13 +90,18 @@ def main() -> int:
         runs = [("process pool, 1 worker", ["--workers", "1"]),
                 ("process pool, 2 workers", ["--workers", "2"]),
                 ("dask local:2", ["--scheduler", "local:2"])]
+        def best(name: str, flags: list[str]) -> dict[str, Any]:
+            tries = [_sweep([*grid, *flags, "--out", str(base / f"{name}-{k}")])
+                     for k in range(max(1, args.repeat))]
+            return {"run": name, **min(tries, key=lambda r: r["wall_s"]),
+                    "walls_s": [r["wall_s"] for r in tries]}
+
         for name, flags in runs:
-            rows.append({"run": name, **_sweep([*grid, *flags, "--out", str(base / name)])})
+            rows.append(best(name, flags))
         dask_dir = base / "dask"
         dask_dir.mkdir()
         with _dask_cluster(dask_dir) as address:
-            rows.append({"run": "dask scheduler + 2 workers",
-                         **_sweep([*grid, "--scheduler", address, "--out", str(base / "tcp")])})
+            rows.append(best("dask scheduler + 2 workers", ["--scheduler", address]))
     one = rows[0]["points_per_s"]
     for row in rows:
         per_point = row["compute_s_per_point"]
