@@ -35,7 +35,7 @@ from rig.sweep.errors import BlockError, SchedulerError, SweepUsageError
 from rig.sweep.store import SweepStore
 from rig.sweep.task import BlockResult, SweepSettings, run_block
 
-STEP_COST_S = 1.0e-6  # measured: about 1 us per kernel step on one core of the dev machine
+STEP_COST_S = 1.0e-6  # per kernel step: 0.5 us measured on a free core, about 1 us under load
 MAX_BLOCK_S = 60.0
 TASKS_PER_WORKER = 4
 CONNECT_TIMEOUT_S = 10.0
