@@ -420,3 +420,11 @@ def test_cli_bad_model_file_names_file_and_key(tmp_path: Path,
     assert rc == 2
     err = capsys.readouterr().err
     assert str(bad) in err and "torsional_stiffness_Nm_per_rad" in err and "> 0" in err
+
+
+def test_a_step_too_coarse_to_resolve_anything_is_one_line(capsys):
+    from rig.cli import main
+
+    assert main(["simulate", "--omega0", "1", "--v", "0.5", "--duration", "10", "--dt", "1"]) == 2
+    err = capsys.readouterr().err
+    assert "--dt" in err and "expected a step in (0, 0.1]" in err and len(err.splitlines()) == 1

@@ -89,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
 
     from rig.config.model import load_model
     from sim.model.params import parse_blade_angles_deg, to_physical
-    from sim.model.simulate import DEFAULT_DT, kernel_ready, simulate
+    from sim.model.simulate import DEFAULT_DT, MAX_DT, kernel_ready, simulate
 
     if args.out is not None:  # refused before the (long) simulation, written only at its end
         from rig.commands.flags import suffix
@@ -98,6 +98,8 @@ def run(args: argparse.Namespace) -> int:
         suffix("--out", args.out, (".csv",), "a CSV file name")
         check_output(args.out, force=args.force, inputs=[p for p in (args.model,) if p])
     step = DEFAULT_DT if dt is None else dt
+    if step > MAX_DT:
+        raise SimulateUsageError("--dt", f"a step in (0, {MAX_DT:g}]", args.dt)
     if duration / step > 5e9:
         raise SimulateUsageError("--dt", f"a step giving at most 5e9 steps over {duration}",
                                  args.dt)

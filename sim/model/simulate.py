@@ -114,6 +114,9 @@ import numpy as np
 from sim.model.params import ModelParams
 
 DEFAULT_DT = 0.005
+#: the largest step accepted: a tenth of the torsional time unit (coarser steps resolve
+#: neither the switches nor the torsional period 2 pi; a sweep refuses above 0.05)
+MAX_DT = 0.1
 DEFAULT_PROFILE_POINTS = 512  # of the physical-unit BitRockInteraction
 DEFAULT_MAX_SAMPLES = 200_000
 
@@ -194,8 +197,8 @@ class DrillStringSimulator:
         perturb: float | Sequence[float] = 0.0,
         profile_points: int | None = None,
     ) -> None:
-        if not (dt > 0 and math.isfinite(dt)):
-            raise ValueError(f"dt: expected a step > 0, found {dt!r}")
+        if not (0 < dt <= MAX_DT):
+            raise ValueError(f"dt: expected a step in (0, {MAX_DT:g}], found {dt!r}")
         if not (omega0 > 0 and math.isfinite(omega0)):
             raise ValueError(f"omega0: expected a speed > 0, found {omega0!r}")
         if not (v >= 0 and math.isfinite(v)):
