@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import signal
 import subprocess
 import sys
@@ -230,13 +229,22 @@ def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
 
 def test_a_million_repeats_is_refused_with_flat_memory(tmp_path: Path) -> None:
     protocol = _write_protocol(tmp_path, repeats=1_000_000)
-    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    cli = _cli("run", "tob", "--protocol", str(protocol), "--out", str(tmp_path / "rec"))
-    rss_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    # the child reports its own peak (RUSAGE_CHILDREN of this process would be the largest of
+    # every child the suite ever ran, e.g. one compiling the numba kernels)
+    report = tmp_path / "maxrss"
+    code = ("import atexit, resource, sys\n"
+            f"atexit.register(lambda: open({str(report)!r}, 'w').write("
+            "str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)))\n"
+            "from rig.cli import main\n"
+            "sys.exit(main(sys.argv[1:]))\n")
+    cli = subprocess.run([sys.executable, "-c", code, "run", "tob", "--protocol", str(protocol),
+                          "--out", str(tmp_path / "rec")], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120, check=False)
     assert cli.returncode == 2, cli.stderr
     assert f"{protocol}: repeats: expected at most" in cli.stderr
     assert "found 1000000" in cli.stderr and "Traceback" not in cli.stderr
-    assert max(rss_kb, before) < 500 * 1024  # kB
+    rss_kb = int(report.read_text())
+    assert 0 < rss_kb < 500 * 1024  # kB
     assert not (tmp_path / "rec").exists()
 
 
