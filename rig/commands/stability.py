@@ -19,7 +19,8 @@ from pathlib import Path
 from typing import Any
 
 # The three labelled points of the seed's Fig. 3: (omega0, v).
-SEED_POINTS: tuple[tuple[float, float], ...] = ((7.336, 0.6417), (9.170, 1.401), (2.934, 1.099))
+from sim.model.dsub import SEED_POINTS
+
 DEFAULT_OMEGA0_RANGE = "0.5:12:200"
 DEFAULT_V_RANGE = "0:2:200"
 
@@ -305,13 +306,9 @@ def plot_chart(
     if uniform_model is not None:
         label = "D-subdivision, " + _blades_text(model)
     handles.append(Line2D([], [], color="#1f3b73", lw=1.1, label=label))
-    for k, (pw, pv) in enumerate(seed_points, 1):
-        if window[0][0] <= pw <= window[0][1] and window[1][0] <= pv <= window[1][1]:
-            ax.plot(pw, pv, marker="o", ms=6, mfc="white", mec="black", mew=1.3, zorder=5)
-            ax.annotate(str(k), (pw, pv), xytext=(6, 5), textcoords="offset points",
-                        fontsize=11, fontweight="bold")
-    handles.append(Line2D([], [], ls="", marker="o", mfc="white", mec="black",
-                          label="seed Fig. 3 points 1-3"))
+    from rig.sweep.plot import overlay_seed_points
+
+    overlay_seed_points(ax, window, handles, seed_points, ms=6.0)
     ax.set_xlim(*window[0])
     ax.set_ylim(*window[1])
     ax.set_xlabel(r"$\omega_0$  (dimensionless rotary speed)")

@@ -1,24 +1,7 @@
 """Reading session recordings (MCAP files written by :mod:`rig.recording.writer`).
 
-A recording is one MCAP file with these channels (see ``docs/ARCHITECTURE.md``):
-
-``/can/raw``
-    every CAN frame, in arrival order, packed in batches: one MCAP message holds up to
-    :data:`FRAMES_PER_BATCH` frames as consecutive little-endian records of
-    :data:`FRAME_STRUCT` (22 bytes: ``timestamp`` float64 s, ``arbitration_id`` uint32,
-    ``flags`` uint8, ``dlc`` uint8, ``data`` 8 bytes zero-padded). ``flags`` bits: see
-    :data:`FRAME_FLAGS`. The message's ``log_time`` is its first frame's time and its
-    ``publish_time`` its last frame's time (ns). The channel's schema (encoding
-    :data:`RAW_SCHEMA_ENCODING`) is a JSON document that spells this layout out.
-``/devices/<device>``
-    decoded samples, one JSON object per sample, with a JSON Schema whose properties carry
-    ``unit``; ``log_time`` is the host receive time of the sample (``rx_time_s``).
-``/events``, ``/results/steps``
-    run events and per-step results, JSON.
-
-Times given to and returned by this module are on the recording's own clock: the clock of
-``can.Message.timestamp`` (simulated time for ``--bus sim``, epoch seconds on a real bus).
-Every failure to read is a :class:`rig.errors.RecordingError` naming the file.
+The channels and the 22-byte frame layout of ``/can/raw`` are described once, in
+:mod:`rig.recording.format` (and ``docs/ARCHITECTURE.md``).
 """
 
 from __future__ import annotations

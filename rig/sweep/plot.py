@@ -20,8 +20,8 @@ from rig.sweep.classify import DECAYS, REGIMES
 from rig.sweep.errors import StoreError
 from rig.sweep.grid import Grid
 from rig.sweep.store import SweepStore
+from sim.model.dsub import SEED_POINTS
 
-SEED_POINTS: tuple[tuple[float, float], ...] = ((7.336, 0.6417), (9.170, 1.401), (2.934, 1.099))
 REGIME_COLOURS = ("#eef4fb", "#9ecae1", "#fdae6b", "#a1d99b", "#de2d26")
 SEVERITY = (
     ("stick_fraction", "stick fraction", "Oranges"),
@@ -29,6 +29,21 @@ SEVERITY = (
     ("max_speed_ratio", r"max bit speed / $\omega_0$", "viridis"),
     ("amplitude", r"amplitude of $\varphi'/\omega_0$", "magma"),
 )
+
+
+def overlay_seed_points(ax: Any, window: Any, handles: list[Any],
+                        points: tuple[tuple[float, float], ...] = SEED_POINTS,
+                        ms: float = 7.0) -> None:
+    """The seed's Fig. 3 points, numbered, inside ``window`` (and their legend entry)."""
+    from matplotlib.lines import Line2D
+
+    for k, (pw, pv) in enumerate(points, 1):
+        if window[0][0] <= pw <= window[0][1] and window[1][0] <= pv <= window[1][1]:
+            ax.plot(pw, pv, marker="o", ms=ms, mfc="white", mec="black", mew=1.4, zorder=5)
+            ax.annotate(str(k), (pw, pv), xytext=(6, 5), textcoords="offset points",
+                        fontsize=11, fontweight="bold")
+    handles.append(Line2D([], [], ls="", marker="o", mfc="white", mec="black",
+                          label="seed Fig. 3 points 1-3"))
 
 
 def _model(settings: dict[str, Any]) -> Any:
@@ -110,13 +125,7 @@ def plot_store(store: SweepStore, path: str | Path) -> None:
         ax.plot(ww[slow], vv[slow], ls="", marker="+", color="#444444", ms=6)
         handles.append(Line2D([], [], ls="", marker="+", color="#444444",
                               label="decays, linearly unstable (slow growth)"))
-    for k, (pw, pv) in enumerate(SEED_POINTS, 1):
-        if window[0][0] <= pw <= window[0][1] and window[1][0] <= pv <= window[1][1]:
-            ax.plot(pw, pv, marker="o", ms=7, mfc="white", mec="black", mew=1.4, zorder=5)
-            ax.annotate(str(k), (pw, pv), xytext=(6, 5), textcoords="offset points",
-                        fontsize=11, fontweight="bold")
-    handles.append(Line2D([], [], ls="", marker="o", mfc="white", mec="black",
-                          label="seed Fig. 3 points 1-3"))
+    overlay_seed_points(ax, window, handles)
     ax.set_xlim(*window[0])
     ax.set_ylim(*window[1])
     ax.set_xlabel(r"$\omega_0$  (dimensionless rotary speed)")

@@ -53,6 +53,11 @@ class BoundaryCurve:
         return int(self.omega.size)
 
 
+
+#: the three labelled points of the seed's Fig. 3, (omega0, v)
+SEED_POINTS: tuple[tuple[float, float], ...] = ((7.336, 0.6417), (9.170, 1.401), (2.934, 1.099))
+
+
 def _inverse_blade_sum(model: LinearModel, u: np.ndarray) -> np.ndarray:
     s = np.zeros(u.shape, dtype=complex)
     for angle, count in delay_groups(model):
