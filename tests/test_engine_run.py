@@ -229,12 +229,16 @@ def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
 
 def test_a_million_repeats_is_refused_with_flat_memory(tmp_path: Path) -> None:
     protocol = _write_protocol(tmp_path, repeats=1_000_000)
-    # the child reports its own peak (RUSAGE_CHILDREN of this process would be the largest of
-    # every child the suite ever ran, e.g. one compiling the numba kernels)
+    # the child reports its own peak, VmHWM of its own address space (getrusage's ru_maxrss
+    # would carry this big pytest process's size over fork/exec, RUSAGE_CHILDREN the largest
+    # child the suite ever ran)
     report = tmp_path / "maxrss"
-    code = ("import atexit, resource, sys\n"
-            f"atexit.register(lambda: open({str(report)!r}, 'w').write("
-            "str(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)))\n"
+    code = ("import atexit, sys\n"
+            "def peak():\n"
+            "    for line in open('/proc/self/status'):\n"
+            "        if line.startswith('VmHWM:'):\n"
+            "            return line.split()[1]\n"
+            f"atexit.register(lambda: open({str(report)!r}, 'w').write(peak()))\n"
             "from rig.cli import main\n"
             "sys.exit(main(sys.argv[1:]))\n")
     cli = subprocess.run([sys.executable, "-c", code, "run", "tob", "--protocol", str(protocol),
