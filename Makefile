@@ -41,7 +41,7 @@ VCAN_PYTEST := PYTEST_DISABLE_PLUGIN_AUTOLOAD=1 $(PY) -m pytest -p pytest_timeou
 	-p tests.socketcan_support -p no:cacheprovider -m socketcan -q tests/test_socketcan_*.py
 test-vcan: $(STAMP)
 	$(VCAN_NUMBA) $(PY) tools/vcan/warm_numba.py
-	$(VCAN_NUMBA) $(PY) tools/vcan_guest.py -- sh -c '$(VCAN_PYTEST)'
+	$(VCAN_NUMBA) $(PY) tools/vcan_guest.py --timeout 1200 -- sh -c '$(VCAN_PYTEST)'
 
 bench: $(STAMP)
 	$(PY) -m pip install -q -e '.[bench]'
