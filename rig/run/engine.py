@@ -295,7 +295,9 @@ class RunEngine:
         the resume timeout); returns when the clear time began."""
         p = self.policy
         start = self.now()
-        deadline = start + p.resume_timeout_s + p.hold_off_s
+        # the conditions must clear within the resume timeout; a hold-off under way at that
+        # moment is waited out (a condition holding again then ends the wait: abort)
+        deadline = start + p.resume_timeout_s
         clear_since: float | None = None
         while True:
             now = self.now()
@@ -313,7 +315,7 @@ class RunEngine:
                 clear_since = now
             elif now - clear_since >= p.hold_off_s - 1e-9:
                 return clear_since
-            if now >= deadline:
+            if now >= deadline and clear_since is None:
                 what = ", ".join(holding) if holding else f"the motor at {rpm} rpm"
                 raise AbortRun(f"{trip.message}; still not clear ({what}) after "
                                f"{now - start:.3g} s", trip)
