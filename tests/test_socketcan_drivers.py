@@ -29,7 +29,9 @@ class TestDriversOnVcan(DriverSuite):
     realtime = True
     rate_tolerance = 0.05
     observe_s = 0.5 if IN_GUEST else 1.0  # rig seconds: 3.3 s of wall time each in the guest
-    max_time_spread_s = 0.05  # host receive time minus device time: scheduling jitter
+    # host receive time minus device time: scheduling jitter (a QEMU guest under TCG on a
+    # loaded 2-core host has been seen at 50.7 ms)
+    max_time_spread_s = 0.15 if IN_GUEST else 0.05
     lost_fraction = 0.01
 
     @pytest.fixture
