@@ -58,8 +58,6 @@ def test_a_labs_own_config_folder(installed):
     again = subprocess.run([str(rig), "config", "init", "lab"], cwd=work, env=env,
                            capture_output=True, text=True)
     assert again.returncode == 2 and "--force" in again.stderr and "Traceback" not in again.stderr
-    rig_yaml = work / "lab" / "rig.yaml"
-    rig_yaml.write_text(rig_yaml.read_text() + "\n")  # the lab's copy is the one read
     shown = json.loads(_run([str(rig), "--config-dir", "lab", "config", "--json"], cwd=work,
                             env=env).stdout)
     assert shown["config_dir"] == str((work / "lab").resolve()) and shown["source"] == "$RIG_CONFIG"
