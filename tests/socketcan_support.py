@@ -15,6 +15,7 @@ QEMU guest of ``tools/vcan_guest.py`` (``make test-vcan``). This module gives:
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -164,13 +165,22 @@ CAN_RTR_FLAG = 0x40000000
 CAN_EFF_MASK = 0x1FFFFFFF
 
 
+DROPCOUNT = re.compile(r"DROPCOUNT: dropped (\d+) CAN frames? on '[^']*' socket")
+
+
+def candump_drops(path: Path) -> int:
+    """Frames ``candump -d`` reported lost in its socket queue (its ``DROPCOUNT:`` lines)."""
+    return sum(int(m.group(1)) for m in DROPCOUNT.finditer(path.read_text()))
+
+
 def parse_candump_log(path: Path) -> list[can.Message]:
     """Frames of a ``candump -L`` file (``(ts) iface ID#DATA``, ``ID#R``, 8-digit ids extended,
-    ``2xxxxxxx`` error frames). Written here rather than taken from python-can, whose reader
-    only knows bus-error error frames."""
+    ``2xxxxxxx`` error frames; ``DROPCOUNT:`` lines of ``-d`` skipped, see
+    :func:`candump_drops`). Written here rather than taken from python-can, whose reader only
+    knows bus-error error frames."""
     frames: list[can.Message] = []
     for number, line in enumerate(path.read_text().splitlines(), 1):
-        if not line.strip():
+        if not line.strip() or DROPCOUNT.match(line):
             continue
         try:
             stamp, channel, frame = line.split()
@@ -205,11 +215,13 @@ class Candump:
         self.filters = filters
         self._proc: subprocess.Popen[bytes] | None = None
         self.frames: list[can.Message] = []
+        #: frames candump itself lost (its socket queue overflowed; ``-d``), known after stop
+        self.dropped = 0
 
     def __enter__(self) -> Candump:
         candump = require_tool("candump")
         stdbuf = shutil.which("stdbuf")
-        argv = [candump, "-L", "-r", str(RECEIVE_BUFFER_BYTES), self.filters]
+        argv = [candump, "-L", "-d", "-r", str(RECEIVE_BUFFER_BYTES), self.filters]
         if stdbuf is not None:
             argv = [stdbuf, "-oL", *argv]
         # in the guest the project's tmp_path is on 9p, where a write per line is too slow for
@@ -257,6 +269,7 @@ class Candump:
             if self._capture != self.path:
                 shutil.copyfile(self._capture, self.path)
                 self._capture.unlink()
+            self.dropped = candump_drops(self.path)
             self.frames = [msg for msg in parse_candump_log(self.path)
                            if msg.arbitration_id != self.MARKER_ID or msg.is_error_frame]
         return self.frames

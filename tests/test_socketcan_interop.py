@@ -105,18 +105,23 @@ def test_candump_capture_decoded_with_the_dbc_matches_the_drivers(vcan_sim: Any,
     for name in devices:
         got = samples[name]
         assert len(got) > 10, f"{name}: too few samples"
-        unmatched = 0
+        unmatched: list[tuple[int, float]] = []
         for sample in got:
-            candidates = expected.get(name, {}).get(sample.counter, [])
-            near = [values for t, values in candidates
-                    if abs(to_rig(t) - sample.rx_time_s) < 1e-3]
-            if not near:
-                unmatched += 1
+            # the frame with the sample's counter nearest in time (both receive times are the
+            # kernel's; a counter repeats only after 256 frames, >= 0.25 s at the fastest rate)
+            candidates = sorted(expected.get(name, {}).get(sample.counter, []),
+                                key=lambda c: abs(to_rig(c[0]) - sample.rx_time_s))
+            off = abs(to_rig(candidates[0][0]) - sample.rx_time_s) if candidates else math.inf
+            if off > 0.05:
+                unmatched.append((sample.counter, off))
                 continue
-            for field, value in near[0].items():
+            for field, value in candidates[0][1].items():
                 assert getattr(sample, field) == pytest.approx(value, rel=1e-9, abs=1e-12), \
                     f"{name}.{field} counter {sample.counter}"
-        assert unmatched == 0, f"{name}: {unmatched} of {len(got)} samples not in the capture"
+        # a sample may miss from the capture only where candump said it lost frames
+        assert len(unmatched) <= dump.dropped, (
+            f"{name}: {len(unmatched)} of {len(got)} samples not in the capture (candump lost "
+            f"{dump.dropped} frames); (counter, nearest time offset s): {unmatched[:5]}")
     # the motor really turned: the values compared were not all zeros
     assert max(s.speed_rad_s for s in samples["top_encoder"]) * RPM_PER_RAD_S > 5.0
 
