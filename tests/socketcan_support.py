@@ -568,9 +568,10 @@ class SimulatedRigProcess:
 
 
 #: Staleness on the slowed guest clock: the guest's receiving Python can lag the bus by up to
-#: a second of wall time (0.1 s of rig time at scale 0.1) when the host is busy.
+#: two seconds of wall time when the CI host is busy (0.3 s of rig time at scale 0.15; at 0.1 s
+#: a CI run saw the motor stale in the error-frame test).
 SLOWED_STALE_PERIODS = 10
-SLOWED_STALE_MIN_S = 0.1
+SLOWED_STALE_MIN_S = 0.3
 
 
 def slowed_rig_config(raw: dict[str, Any]) -> dict[str, Any]:
