@@ -159,3 +159,57 @@ def test_pause_at_a_checkpoint_holds_the_motor_at_zero(tmp_path: Path) -> None:
               if paused["t_s"] <= t <= resumed["t_s"]]
     assert speeds and max(abs(s) for s in speeds) < 0.5
     assert_motor_ended_at_zero(out.recording)
+
+
+def _dyn_frames(db: Any, t_s: float, counter: int, mz_Nm: float) -> list[Any]:
+    """The dynamometer's frame pair for one sample (DBC-encoded, cantools), at ``t_s``."""
+    import can
+
+    cal = load_rig_config().raw["calibration"]["dynamometer"]
+    fxy = db.get_message_by_name("DYN_FXY").encode(
+        {"Dyn_FxCharge": 0.0, "Dyn_FyCharge": 0.0, "Dyn_FxySat": 0, "Dyn_Fxy_Status": 0,
+         "Dyn_Fxy_Counter": counter})
+    fzmz = db.get_message_by_name("DYN_FZMZ").encode(
+        {"Dyn_FzCharge": 1000.0 * cal["fz_pC_per_N"], "Dyn_MzCharge": mz_Nm * cal["mz_pC_per_Nm"],
+         "Dyn_FzMzSat": 0, "Dyn_FzMz_Status": 0, "Dyn_FzMz_Counter": counter})
+    return [can.Message(timestamp=t_s, arbitration_id=0x100, data=fxy, is_extended_id=False),
+            can.Message(timestamp=t_s, arbitration_id=0x101, data=fzmz, is_extended_id=False)]
+
+
+def test_a_limit_holds_on_its_latest_sample_or_while_the_device_is_stale() -> None:
+    """A device whose samples come slower than the engine looks (or in bursts, as in a busy
+    guest) is not "unknown" between two samples: the TOB run over vcan0 in the QEMU guest
+    never cleared its pause because each look without a new sample counted as holding."""
+    from drivers import DriverSet
+    from rig.run.suspenders import ForceTorqueSuspender
+
+    config = load_rig_config()
+    db = config.load_dbc()
+    drivers = DriverSet.from_config(None, db, config.raw)
+    dyn = drivers["dynamometer"]
+    fired: list[Any] = []
+    suspender = ForceTorqueSuspender(LIMITS)
+    suspender.attach({"dynamometer": dyn}, fired.append)
+    assert suspender.holds(0.0)  # nothing heard yet: unknown
+    t = 10.0
+    for counter, mz in enumerate([20.0, 21.0]):
+        for msg in _dyn_frames(db, t + counter * 1e-3, counter, mz):
+            drivers.on_message_received(msg)
+    assert not fired
+    # looks in quick succession without a new sample in between: clear each time
+    assert [suspender.holds(t + 0.001 + k * 1e-3) for k in range(5)] == [False] * 5
+    # silent past the driver's own staleness bound: holds again
+    assert suspender.holds(t + 0.001 + 2 * dyn.stale_timeout_s)
+    # a sample over the limit holds until a sample under it comes
+    t2 = t + 1.0
+    for msg in _dyn_frames(db, t2, 2, 160.0):
+        drivers.on_message_received(msg)
+    assert fired and fired[-1].signal == "tob_Nm"
+    assert suspender.holds(t2 + 1e-4) and suspender.holds(t2 + 2e-4)
+    for counter, mz in ((3, 30.0), (4, 170.0), (5, 30.0)):
+        for msg in _dyn_frames(db, t2 + (counter - 2) * 1e-3, counter, mz):
+            drivers.on_message_received(msg)
+        if counter == 3:
+            assert not suspender.holds(t2 + 1.1e-3)  # the latest sample is under the limit
+    assert suspender.holds(t2 + 3.1e-3)  # one was over it since the last look
+    assert not suspender.holds(t2 + 3.2e-3)

@@ -72,9 +72,9 @@ def tob_sim(quiet_vcan0: None) -> Any:  # noqa: F811
 
 
 @pytest.mark.xfail(IN_GUEST, strict=False,
-                   reason="open defect (issue 12 note): in the QEMU guest the run engine's TOB run "
-                   "over vcan0 aborts with every device stale after the first pause; passes "
-                   "in-process and on the virtual bus; to be fixed on a lab PC / faster guest")
+                   reason="the TCG guest on a busy host stalls its receiving Python for seconds "
+                   "(every device stale at once), longer than the run's resume timeout; the "
+                   "engine's flicker on slow devices that also aborted it is fixed (issue 12)")
 def test_short_tob_protocol_over_vcan0_in_real_time(tob_sim: Any, tmp_path: Path,
                                                      monkeypatch: pytest.MonkeyPatch,
                                                      request: pytest.FixtureRequest) -> None:

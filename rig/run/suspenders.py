@@ -63,30 +63,32 @@ class Suspender:
 
 
 class _SampleLimit(Suspender):
-    """A limit on one device's samples: fires on the first sample over it; holds while
-    samples over it keep coming (or no sample came since the last look)."""
+    """A limit on one device's samples: fires on the first sample over it; holds while the
+    latest sample is over it, if any sample since the last look was, or while the device is
+    stale (unknown counts as holding; staleness is the driver's own rule, so a device whose
+    frames come in bursts, or slower than the engine ticks, does not flicker "unknown")."""
 
     device = ""
 
     def __init__(self, action: str | None = None) -> None:
         super().__init__(action)
         self._over = False  # a sample over the limit since the last holds()
-        self._seen = False  # any sample since the last holds()
-        self._attached = False  # no such device on this rig: never holds
+        self._last_over = False  # the latest sample was over the limit
+        self._driver: Any = None  # no such device on this rig: never holds
 
     def check(self, sample: Any) -> Trip | None:
         raise NotImplementedError
 
     def attach(self, drivers: Mapping[str, Any], fire: Fire) -> list[Unsubscribe]:
         driver = drivers.get(self.device)
-        self._attached = driver is not None
+        self._driver = driver
         if driver is None:
             return []
         check = self.check
 
         def on_sample(sample: Any) -> None:
-            self._seen = True
             trip = check(sample)
+            self._last_over = trip is not None
             if trip is not None:
                 self._over = True
                 fire(self._as(trip))
@@ -94,9 +96,15 @@ class _SampleLimit(Suspender):
         return [driver.subscribe(on_sample)]
 
     def holds(self, now_s: float) -> bool:
-        held = self._attached and (self._over or not self._seen)
-        self._over = self._seen = False
-        return held
+        if self._driver is None:
+            return False
+        over, self._over = self._over, False
+        if over or self._last_over:
+            return True
+        try:
+            return bool(self._driver.is_stale(now_s))
+        except Exception:
+            return True
 
 
 class ForceTorqueSuspender(_SampleLimit):
