@@ -326,6 +326,10 @@ def test_the_plot_is_written_and_not_blank(pool_store: tuple[Path, dict[str, Any
      "blade"),
     (["--omega0", "1:2:3", "--v", "0:1:3", "--out", "S", "--block-points", "0.5"],
      "--block-points: expected an integer >= 1"),
+    (["--omega0", "1:2:3", "--v", "0:1:3", "--out", "S", "--second-perturb", "-1"],
+     "--second-perturb: expected a number > -1, other than --perturb, found '-1'"),
+    (["--omega0", "1:2:3", "--v", "0:1:3", "--out", "S", "--second-perturb", "0.01"],
+     "--second-perturb: expected a number > -1, other than --perturb"),
     (["plot", "no/such/store", "--out", "m.png"], "not a sweep store"),
     (["plot", "no/such/store"], "--out: expected a PNG path"),
 ])
@@ -367,3 +371,57 @@ def test_a_slow_decay_near_the_boundary_is_decay_and_a_slow_growth_is_not(
     assert not above["linear_stable"] and above["regime"] == "torsional limit cycle"
     assert below["growth_rate"] == pytest.approx(below["linear_abscissa"], rel=0.1)
     assert above["growth_rate"] == pytest.approx(above["linear_abscissa"], rel=0.1)
+
+
+# ------------------------------------------------------------------- a second start
+NEAR_BOUNDARY = (7.0, 1.0)  # linearly stable (abscissa -9.8e-4), close to the boundary
+
+
+def test_a_slow_transient_from_a_large_kick_is_not_a_second_attractor(model: ModelParams
+                                                                      ) -> None:
+    """From the bit nearly at rest the run is still a large, slowly shrinking oscillation at
+    T = 1000 (classified a limit cycle): unsettled, so not counted as coexisting, although its
+    regime differs from the small kick's decay."""
+    w, v = NEAR_BOUNDARY
+    settings = SweepSettings(Grid(Axis(w, w, 1), Axis(v, v, 1)), model, 1000.0, 0.005,
+                             second_perturb=-0.9)
+    row = run_point(settings, 0)
+    assert row["linear_stable"] and row["regime"] == "decays" and row["settled"]
+    assert row["second_regime"] != "decays" and not row["second_settled"]
+    assert not row["coexisting"]
+    assert set(settings.columns) == set(row)
+
+
+def test_a_sweep_with_a_second_start_stores_and_plots_both(tmp_path: Path,
+                                                          capsys: pytest.CaptureFixture[str]
+                                                          ) -> None:
+    import matplotlib.image
+
+    store = tmp_path / "two"
+    report = _sweep_json(capsys, *GRID, "--second-perturb", "-0.9", "--workers", "1",
+                         "--out", str(store))
+    table = _table(store)
+    assert table.num_rows == 9
+    coexisting = np.asarray(table.column("coexisting").to_pylist())
+    settled = np.asarray(table.column("settled").to_pylist())
+    second_settled = np.asarray(table.column("second_settled").to_pylist())
+    same = (np.asarray(table.column("regime_code").to_pylist())
+            == np.asarray(table.column("second_regime_code").to_pylist()))
+    # coexisting exactly where both runs settled on different regimes
+    assert np.array_equal(coexisting, settled & second_settled & ~same)
+    assert report["coexisting"] == int(coexisting.sum())
+    assert report["unsettled"] == int((~settled).sum())
+    # the first start's columns are those of a sweep without the second start
+    plain = tmp_path / "one"
+    _sweep_json(capsys, *GRID, "--workers", "1", "--out", str(plain))
+    one = _table(plain)
+    assert "coexisting" not in one.column_names
+    for name in one.column_names:
+        assert one.column(name).to_pylist() == table.column(name).to_pylist(), name
+    # a store made without it is not resumed with it (other settings)
+    err = _error(capsys, "sweep", *GRID, "--second-perturb", "-0.9", "--out", str(plain),
+                 "--resume")
+    assert "other settings (second_perturb)" in err
+    out = tmp_path / "map.png"
+    assert rig_main(["sweep", "plot", str(store), "--out", str(out)]) == 0
+    assert matplotlib.image.imread(out).shape[1] > 800

@@ -1,7 +1,7 @@
 """``rig sweep``: nonlinear regime maps of the drill-string model over an (omega0, v) grid.
 
     rig sweep --omega0 LO:HI:N --v LO:HI:N [--model PATH] [--blades-deg A,B,...]
-              [--duration T] [--dt H] [--perturb P] [--transient F]
+              [--duration T] [--dt H] [--perturb P] [--second-perturb P2] [--transient F]
               [--workers K | --scheduler tcp://HOST:PORT | --scheduler local:N]
               [--block-points B] --out STORE [--resume] [--force] [--json]
     rig sweep plot STORE --out map.png
@@ -53,6 +53,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dt", metavar="H", default=None, help="time step (default 0.005)")
     parser.add_argument("--perturb", metavar="P", default=None,
                         help="initial bit-speed kick phi'(0) = omega0 (1 + P) (default 0.01)")
+    parser.add_argument("--second-perturb", metavar="P2", default=None,
+                        help="simulate every point a second time, from phi'(0) = omega0 (1 + "
+                        "P2) (e.g. -0.9: the bit nearly at rest), and mark where the two "
+                        "settled runs end in different regimes (coexisting attractors; "
+                        "doubles the cost)")
     parser.add_argument("--transient", metavar="F", default=None,
                         help="fraction of each run discarded as transient (default 0.5)")
     parser.add_argument("--workers", metavar="K", default=None,
@@ -108,6 +113,10 @@ def _settings(args: argparse.Namespace) -> Any:
         raise SweepUsageError("--dt", f"a step giving at most 5e9 steps over {duration:g}",
                               args.dt)
     perturb = _number("--perturb", args.perturb, 0.01, "a number > -1", lambda x: x > -1)
+    second = (None if args.second_perturb is None else
+              _number("--second-perturb", args.second_perturb, 0.0,
+                      "a number > -1, other than --perturb",
+                      lambda x: x > -1 and x != perturb))
     transient = _number("--transient", args.transient, 0.5, "a fraction in [0, 0.9]",
                         lambda x: 0 <= x <= 0.9)
     physical = load_physical(args.model)
@@ -115,7 +124,7 @@ def _settings(args: argparse.Namespace) -> Any:
         physical = physical.with_blades(
             [math.degrees(a) for a in parse_blade_angles_deg(args.blades_deg)])
     return SweepSettings(grid=grid, model=physical.dimensionless(), duration=duration, dt=dt,
-                         perturb=perturb, transient=transient), physical
+                         perturb=perturb, transient=transient, second_perturb=second), physical
 
 
 def run(args: argparse.Namespace) -> int:
@@ -164,6 +173,10 @@ def _run_sweep(args: argparse.Namespace) -> int:
           f"({summary.workers} workers, {summary.points_per_s:.2f} points/s)")
     for name, count in sorted(summary.regimes.items(), key=lambda kv: -kv[1]):
         print(f"  {name:<28} {count}")
+    if summary.coexisting is not None:
+        print(f"  second start (perturb {settings.second_perturb:g}): {summary.coexisting} "
+              f"points with coexisting attractors; {summary.unsettled} points still growing "
+              "at the end of the first run (run longer to judge them)")
     print(f"wrote {store.path}")
     return 0
 

@@ -18,6 +18,14 @@ growth rate below ``-decay_rate``; or below ``-slow_decay_rate`` with the amplit
 segment under ``small_amplitude`` (a slow decay near the linear boundary, still of the order
 of the initial kick); or an amplitude that is numerically zero. A large oscillation that
 shrinks slowly stays a limit cycle until a longer run shows it dying out.
+
+Settled (:func:`settled`): the run reached its attractor: it decays, the bit sticks or bounces
+(the nonlinearity that bounds the oscillation is engaged: such a run's amplitude fluctuates,
+chaotically at low omega0, but its regime stays), or its amplitude no longer changes
+(``|growth rate| < SETTLED_GROWTH``). Only settled runs are compared when a point is
+simulated from two starts (coexisting attractors, ``rig sweep --second-perturb``): near the
+linear boundary an oscillation may still be growing at the end of the run, and a run from a
+larger kick already saturated there is the same attractor reached sooner, not another one.
 """
 
 from __future__ import annotations
@@ -36,6 +44,10 @@ REGIMES: tuple[str, ...] = (
     "stick-slip with bit-bounce",
 )
 DECAYS, LIMIT_CYCLE, STICK_SLIP, BIT_BOUNCE, STICK_SLIP_BOUNCE = range(len(REGIMES))
+#: |growth rate| (per unit dimensionless time) below which a sustained oscillation is settled:
+#: measured (T = 1000-2000): saturated limit cycles |rate| < 1e-6, ones still growing 3e-4 to
+#: 4e-3 (there the rate equals the linear chart's abscissa: the linear growth phase)
+SETTLED_GROWTH = 2e-4
 
 
 @dataclass(frozen=True)
@@ -128,3 +140,9 @@ def classify(result: Any, transient: float = 0.5,
         max_speed_ratio=float(ratio.max()), amplitude=amplitude,
         growth_rate=rate,
     )
+
+
+def settled(verdict: Verdict) -> bool:
+    """Did the run reach its attractor (decays, or a sustained oscillation of steady size)?"""
+    return (verdict.regime_code != LIMIT_CYCLE
+            or abs(verdict.growth_rate) < SETTLED_GROWTH)

@@ -184,6 +184,9 @@ class SweepSummary:
     wall_s: float
     compute_s: float
     regimes: dict[str, int] = field(default_factory=dict)
+    #: with a second start: points whose two settled runs differ, and points not settled
+    coexisting: int | None = None
+    unsettled: int | None = None
 
     @property
     def points_per_s(self) -> float:
@@ -200,6 +203,8 @@ class SweepSummary:
             "compute_s_per_point": round(self.compute_s / self.computed, 6)
             if self.computed else None,
             "utilisation": round(busy, 4), "regimes": dict(self.regimes),
+            **({} if self.coexisting is None else
+               {"coexisting": self.coexisting, "unsettled": self.unsettled}),
         }
 
 
@@ -255,8 +260,15 @@ def run_sweep(
         names, counts = np.unique(np.asarray(table.column("regime").to_pylist(), dtype=str),
                                   return_counts=True)
         regimes = {str(n): int(c) for n, c in zip(names, counts)}
+    coexisting = unsettled = None
+    if table is not None and "coexisting" in table.column_names:
+        coexisting = int(np.count_nonzero(table.column("coexisting").to_numpy(
+            zero_copy_only=False)))
+        unsettled = int(np.count_nonzero(~table.column("settled").to_numpy(
+            zero_copy_only=False)))
     return SweepSummary(
         points=total, skipped=int(done.size), computed=int(pending.size), blocks=len(blocks),
         block_points=size, workers=pool.workers, executor=pool.kind,
         wall_s=time.perf_counter() - start, compute_s=compute_s, regimes=regimes,
+        coexisting=coexisting, unsettled=unsettled,
     )

@@ -71,6 +71,26 @@ def _field(table: Any, grid: Grid, name: str) -> np.ndarray:
     return out
 
 
+def _mark_second_start(ax: Any, table: Any, grid: Grid, handles: list[Any],
+                       settings: dict[str, Any]) -> None:
+    """Points whose two starts settle on different attractors; points still growing."""
+    from matplotlib.lines import Line2D
+
+    vv, ww = np.meshgrid(grid.v.values, grid.omega0.values, indexing="ij")
+    both = _field(table, grid, "coexisting") > 0.5
+    growing = _field(table, grid, "settled") < 0.5
+    p2 = float(settings.get("second_perturb", 0.0))
+    n = int(both.sum())
+    ax.plot(ww[both], vv[both], ls="", marker="D", mfc="none", mec="#6a00a8", mew=1.6, ms=8)
+    handles.append(Line2D([], [], ls="", marker="D", mfc="none", mec="#6a00a8", mew=1.6,
+                          label=f"two attractors: from phi'(0) = omega0 (1 {'-' if p2 < 0 else '+'}"
+                          f" {abs(p2):g}) the run settles elsewhere ({n} point{'s' * (n != 1)})"))
+    if growing.any():
+        ax.plot(ww[growing], vv[growing], ls="", marker=".", color="#444444", ms=4)
+        handles.append(Line2D([], [], ls="", marker=".", color="#444444",
+                              label="still growing at the end (run longer)"))
+
+
 def plot_store(store: SweepStore, path: str | Path) -> None:
     """Write the figure of ``store`` (PNG, Agg backend) to ``path``."""
     import matplotlib
@@ -125,6 +145,8 @@ def plot_store(store: SweepStore, path: str | Path) -> None:
         ax.plot(ww[slow], vv[slow], ls="", marker="+", color="#444444", ms=6)
         handles.append(Line2D([], [], ls="", marker="+", color="#444444",
                               label="decays, linearly unstable (slow growth)"))
+    if "coexisting" in table.column_names:
+        _mark_second_start(ax, table, grid, handles, settings)
     overlay_seed_points(ax, window, handles)
     ax.set_xlim(*window[0])
     ax.set_ylim(*window[1])

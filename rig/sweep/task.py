@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.sweep.classify import Thresholds, classify
+from rig.sweep.classify import Thresholds, classify, settled
 from rig.sweep.grid import Grid
 
 MAX_SAMPLES_PER_POINT = 1_000_000  # every step up to this many steps, else every k-th
@@ -37,6 +37,14 @@ COLUMNS: dict[str, str] = {
     "linear_abscissa": "float64",
     "linear_stable": "bool",
 }
+#: with a second start (``SweepSettings.second_perturb``): its verdict beside the first one's
+SECOND_COLUMNS: dict[str, str] = {
+    "settled": "bool",
+    "second_regime": "str",
+    "second_regime_code": "int8",
+    "second_settled": "bool",
+    "coexisting": "bool",
+}
 
 
 @dataclass(frozen=True)
@@ -50,6 +58,13 @@ class SweepSettings:
     perturb: float = 0.01
     transient: float = 0.5
     thresholds: Thresholds = field(default_factory=Thresholds)
+    #: a second start of every point, phi'(0) = omega0 (1 + second_perturb); None: one start
+    second_perturb: float | None = None
+
+    @property
+    def columns(self) -> dict[str, str]:
+        """The store's columns (column -> numpy dtype, in store order)."""
+        return COLUMNS if self.second_perturb is None else {**COLUMNS, **SECOND_COLUMNS}
 
     @property
     def steps_per_point(self) -> int:
@@ -58,7 +73,7 @@ class SweepSettings:
     def as_dict(self) -> dict[str, Any]:
         model = asdict(self.model)
         model["blade_angles_deg"] = [math.degrees(a) for a in model.pop("blade_angles_rad")]
-        return {
+        out = {
             "grid": self.grid.as_dict(),
             "model": model,
             "duration": self.duration,
@@ -67,6 +82,9 @@ class SweepSettings:
             "transient": self.transient,
             "thresholds": self.thresholds.as_dict(),
         }
+        if self.second_perturb is not None:  # absent otherwise: older stores still resume
+            out["second_perturb"] = self.second_perturb
+        return out
 
 
 @dataclass
@@ -89,12 +107,23 @@ def run_point(settings: SweepSettings, index: int) -> dict[str, Any]:
     i, j, omega0, v = settings.grid.point(index)
     steps = settings.steps_per_point
     every = max(1, math.ceil(steps / MAX_SAMPLES_PER_POINT))
-    result = simulate(settings.model, omega0, v, settings.duration, dt=settings.dt,
-                      perturb=settings.perturb, sample_dt=every * settings.dt)
-    verdict = classify(result, settings.transient, settings.thresholds)
+
+    def verdict_from(perturb: float) -> Any:
+        result = simulate(settings.model, omega0, v, settings.duration, dt=settings.dt,
+                          perturb=perturb, sample_dt=every * settings.dt)
+        return classify(result, settings.transient, settings.thresholds)
+
+    verdict = verdict_from(settings.perturb)
     abscissa = float(spectral_abscissa(settings.model, omega0, v))
-    return {"index": index, "i_v": i, "j_omega0": j, "omega0": omega0, "v": v,
-            **verdict.as_dict(), "linear_abscissa": abscissa, "linear_stable": abscissa < 0.0}
+    row = {"index": index, "i_v": i, "j_omega0": j, "omega0": omega0, "v": v,
+           **verdict.as_dict(), "linear_abscissa": abscissa, "linear_stable": abscissa < 0.0}
+    if settings.second_perturb is not None:
+        second = verdict_from(settings.second_perturb)
+        both = settled(verdict) and settled(second)
+        row.update(settled=settled(verdict), second_regime=second.regime,
+                   second_regime_code=second.regime_code, second_settled=settled(second),
+                   coexisting=both and second.regime_code != verdict.regime_code)
+    return row
 
 
 def run_block(settings: SweepSettings, indices: list[int]) -> BlockResult:
@@ -103,5 +132,5 @@ def run_block(settings: SweepSettings, indices: list[int]) -> BlockResult:
     rows = [run_point(settings, int(k)) for k in indices]
     columns = {name: np.array([row[name] for row in rows],
                               dtype=object if kind == "str" else kind)
-               for name, kind in COLUMNS.items()}
+               for name, kind in settings.columns.items()}
     return BlockResult(columns, time.perf_counter() - start)
