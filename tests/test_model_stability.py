@@ -11,7 +11,7 @@ import pytest
 
 from rig.cli import main
 from rig.config.model import load_model
-from sim.model.dsub import boundary_curves, uniform_lobe
+from sim.model.dsub import boundary_curves, torsional_limit, uniform_lobe
 from sim.model.stability import (
     LinearModel,
     characteristic_function,
@@ -224,6 +224,46 @@ def test_uniform_lobes_closed_form(table1):
             assert d < 5e-3
     with pytest.raises(ValueError):
         uniform_lobe(table1.with_blades(NON_UNIFORM_DEG), 0, omega)
+
+
+STRONGLY_UNEVEN_DEG = [50.0, 95.0, 60.0, 85.0, 70.0]
+
+
+@pytest.mark.parametrize("omega0", [1.0, 2.934, 7.336, 12.0])
+def test_torsional_limit_is_where_the_torsional_pair_crosses(table1, omega0):
+    for p in (table1.with_blades(5), table1.with_blades(STRONGLY_UNEVEN_DEG)):
+        w, v_c = torsional_limit(p, omega0)
+        assert 0.5 < w < 1.5 and v_c > 0
+        if p.is_uniform:  # the seed's characteristic equation, written out independently
+            f = seed_characteristic(p, omega0, v_c, 1j * w)
+            assert abs(f) < 1e-10 * (1 + abs(p.psi))
+        # collocation: the pair near i w is stable just below v_c and unstable just above
+        def pair(v, w=w, p=p):
+            roots = rightmost_roots(p, omega0, v, n_roots=16)
+            return min(roots, key=lambda r: abs(r.value - 1j * w))
+        below, at, above = pair(v_c * (1 - 1e-3)), pair(v_c), pair(v_c * (1 + 1e-3))
+        assert abs(at.value - 1j * w) < 1e-7
+        assert below.re < 0 < above.re
+
+
+def test_uneven_spacing_barely_moves_the_torsional_limit(table1):
+    """The model's prediction (docs/regenerative-study.md): a strongly uneven bit moves the
+    torsional limit by about 0.1 %, while it moves the rightmost root of an axial-lobe point
+    by tens of per cent."""
+    uniform, uneven = table1.with_blades(5), table1.with_blades(STRONGLY_UNEVEN_DEG)
+    for omega0 in (2.934, 7.336, 12.0):
+        shift = torsional_limit(uneven, omega0)[1] / torsional_limit(uniform, omega0)[1] - 1
+        assert 0 < shift < 2e-3
+    a_u = spectral_abscissa(uniform, 2.934, 1.099)
+    a_s = spectral_abscissa(uneven, 2.934, 1.099)
+    assert a_s > 0 and abs(a_s / a_u - 1) > 0.1
+
+
+def test_torsional_limit_bad_input(table1):
+    with pytest.raises(ValueError, match="omega0"):
+        torsional_limit(table1, 0.0)
+    with pytest.raises(ValueError, match="no boundary point"):
+        torsional_limit(table1, 7.0, band=(3.0, 3.5))
 
 
 # ---------------------------------------------------------------------------------- charts

@@ -150,12 +150,13 @@ def model_chart(bit: Bit, settings: StudySettings) -> Any:
 
 
 def model_time_runs(bit: Bit, settings: StudySettings, seed: int = 0) -> list[dict[str, Any]]:
-    """Noise-driven simulations at the seed's points: index of the 5 f_rot line in the depth
-    of cut (the cutting WOB and TOB are proportional to it) and in the bit speed."""
+    """Noise-driven simulations at the seed's points (``sim.model.forcing``: the static WOB
+    kept, a random hook load around it): index of the 5 f_rot line in the depth of cut (the
+    cutting WOB and TOB are proportional to it) and in the bit speed."""
     from rig.analysis.spectra import regenerative_check, welch_spectrum
     from rig.config.analysis import RegenerativeSettings, SpectralSettings
     from rig.config.model import load_model
-    from sim.model.simulate import DrillStringSimulator
+    from sim.model.forcing import noise_driven_run
     from sim.model.stability import rightmost_roots
 
     model = load_model().with_blades(bit.blades_deg).dimensionless()
@@ -164,32 +165,56 @@ def model_time_runs(bit: Bit, settings: StudySettings, seed: int = 0) -> list[di
     regen = RegenerativeSettings()
     out = []
     for omega0, v in SEED_POINTS:
-        rng = np.random.default_rng(seed)
-        sim = DrillStringSimulator(model, omega0, v, perturb=0.01)
-        load = model.steady_load(v)
-        dt = settings.model_sample_dt
-        n = round(settings.model_duration / dt)
-        depth = np.empty(n)
-        speed = np.empty(n)
-        stuck = 0
-        for k in range(n):
-            state = sim.advance(dt, hook_load=load * (1.0 + settings.model_noise
-                                                      * rng.standard_normal()))
-            speed[k] = state[3]
-            depth[k] = sim.depth_of_cut
-            stuck += state[3] == 0.0
-        keep = round(settings.model_discard / dt)
+        run = noise_driven_run(model, omega0, v, settings.model_duration,
+                               discard=settings.model_discard, sample_dt=settings.model_sample_dt,
+                               noise=settings.model_noise, seed=seed)
         f_rot = omega0 / (2 * math.pi)
-        d_spec = welch_spectrum(depth[keep:], 1 / dt, f_rot, spectral)
-        w_spec = welch_spectrum(speed[keep:], 1 / dt, f_rot, spectral)
+        fs = 1 / run.sample_dt
+        d_spec = welch_spectrum(run.depth, fs, f_rot, spectral)
+        w_spec = welch_spectrum(run.speed, fs, f_rot, spectral)
         check = regenerative_check(d_spec, w_spec, f_rot, 5, regen)
         root = rightmost_roots(model, omega0, v, n_roots=2)[0]
         out.append({"omega0": omega0, "v": v, "abscissa": root.re, "root_im": root.im,
                     "index_depth_dB": check.fz.index_dB, "index_speed_dB": check.mz.index_dB,
-                    "index_dB": check.index_dB, "stick_fraction": stuck / n,
-                    "depth_std": float(np.std(depth[keep:])),
+                    "index_dB": check.index_dB, "stick_fraction": run.stick_fraction,
+                    "off_bottom_fraction": run.off_bottom_fraction,
+                    "load_ratio": float(run.load.mean() / run.static_load),
+                    "depth_ratio": float(run.depth.mean() / model.steady_depth_of_cut(v)),
+                    "depth_std": float(np.std(run.depth)),
                     "spectrum": d_spec, "f_rot": f_rot})
     return out
+
+
+#: omega0 values at which the torsional limit is compared between the bits
+LIMIT_OMEGA0 = (0.5, 1.0, 2.0, 2.934, 5.0, 7.336, 9.17, 12.0, 20.0)
+
+
+def torsional_limits(bits: Sequence[Bit]) -> list[dict[str, Any]]:
+    """The torsional mode's stability limit v_c(omega0) of each bit (``dsub.torsional_limit``)
+    and what sets it: the share of v_c carried by the spacing-independent term psi Re(B/A) of
+    v(w) = B/S + psi B/A, and how much the blade sum S differs from the uniform bit's there."""
+    from rig.config.model import load_model
+    from sim.model.dsub import blade_sum, torsional_limit
+
+    base = load_model()
+    models = {b.key: base.with_blades(b.blades_deg).dimensionless() for b in bits}
+    uniform = models[bits[0].key]
+    rows = []
+    for omega0 in LIMIT_OMEGA0:
+        w_u, v_u = torsional_limit(uniform, omega0)
+        lam = 1j * w_u
+        a = lam * lam + 2 * uniform.zeta * uniform.beta * lam + uniform.beta ** 2
+        b = lam * lam + 2 * uniform.kappa * lam + 1
+        s_u = blade_sum(uniform, w_u / omega0)
+        row: dict[str, Any] = {"omega0": omega0, "omega": w_u, "v": {},
+                               "share": float((uniform.psi * b / a).real / v_u),
+                               "w_tau": w_u * max(uniform.blade_angles_rad) / omega0,
+                               "s_diff": {}}
+        for bit in bits:
+            row["v"][bit.key] = torsional_limit(models[bit.key], omega0)[1]
+            row["s_diff"][bit.key] = abs(blade_sum(models[bit.key], w_u / omega0) / s_u - 1)
+        rows.append(row)
+    return rows
 
 
 # ------------------------------------------------------------------------------ figures
@@ -297,7 +322,7 @@ def _f(value: Any, spec: str = ".1f") -> str:
 def findings(settings: StudySettings, bits: Sequence[Bit], rig_results: Sequence[BitResult],
              decay: dict[str, list[tuple[float, float | None]]],
              charts: dict[str, tuple[Any, Any]], runs: dict[str, list[dict[str, Any]]],
-             threshold: float) -> list[str]:
+             limits: list[dict[str, Any]], threshold: float) -> list[str]:
     """The measured headline numbers, as sentences."""
     out = ["## Findings (measured by this run)", ""]
     for r in rig_results:
@@ -335,16 +360,95 @@ def findings(settings: StudySettings, bits: Sequence[Bit], rig_results: Sequence
                    "points differ from the uniform bit.")
     for bit in bits:
         idx = [r["index_dB"] for r in runs[bit.key] if r["index_dB"] is not None]
-        out.append(f"- Model time runs, {bit.label}: largest 5 f_rot index over the three "
-                   f"points {_f(max(idx) if idx else None)} dB.")
+        off = max(r["off_bottom_fraction"] for r in runs[bit.key])
+        out.append(f"- Model time runs (static WOB kept, {settings.model_noise:g} relative "
+                   f"noise), {bit.label}: largest 5 f_rot index over the three points "
+                   f"{_f(max(idx) if idx else None)} dB; off bottom at most {off:.3f} of the "
+                   "time.")
+    for bit in bits[1:]:
+        shifts = [100 * (r["v"][bit.key] / r["v"][bits[0].key] - 1) for r in limits]
+        out.append(f"- Torsional stability limit v_c(omega0), {bit.label} against uniform: "
+                   f"{min(shifts):+.3f} % to {max(shifts):+.3f} % over omega0 "
+                   f"{LIMIT_OMEGA0[0]:g}..{LIMIT_OMEGA0[-1]:g}.")
     return out + [""]
+
+
+def conclusions(bits: Sequence[Bit], rig_results: Sequence[BitResult],
+                charts: dict[str, tuple[Any, Any]], runs: dict[str, list[dict[str, Any]]],
+                limits: list[dict[str, Any]]) -> list[str]:
+    """What the measured numbers say, with the numbers; explanations marked as heuristic."""
+    uni, others = bits[0], bits[1:]
+    flagged = {r.bit.key: sum(1 for s in r.steps if s["regenerative_flagged"])
+               for r in rig_results}
+    n_steps = len(rig_results[0].steps)
+    shift = {b.key: [100 * (r["v"][b.key] / r["v"][uni.key] - 1) for r in limits]
+             for b in others}
+    strong = others[-1]
+    share = [r["share"] for r in limits]
+    s_diff = [100 * r["s_diff"][strong.key] for r in limits]
+    small_lag = [r for r in limits if r["w_tau"] <= 0.2]
+    run_idx = [r["index_dB"] for b in bits for r in runs[b.key] if r["index_dB"] is not None]
+    off = max(r["off_bottom_fraction"] for b in bits for r in runs[b.key])
+    load = [r["load_ratio"] for b in bits for r in runs[b.key]]
+    uniform_stable = charts[uni.key][1].stable
+    differ = {b.key: int(np.sum(charts[b.key][1].stable != uniform_stable)) for b in others}
+    size = uniform_stable.size
+    p3 = {b.key: runs[b.key][2] for b in bits}
+    out = [
+        "## Conclusions",
+        "",
+        f"1. **Simulated rig** (its TOB law is an assumption, see Notes): the uniform bit's "
+        f"5 f_rot line is flagged in {flagged[uni.key]} of {n_steps} steps, "
+        + ", ".join(f"the {b.label} bit's in {flagged[b.key]} of {n_steps}" for b in others)
+        + ". On this plant uneven spacing removes the line, as the seed reports for the rig's "
+        "bit. Why (heuristic, not derived): see Reading the numbers.",
+        f"2. **The model's torsional stability limit does not move with the spacing.** Over "
+        f"omega0 {LIMIT_OMEGA0[0]:g}..{LIMIT_OMEGA0[-1]:g} the limit v_c changes by "
+        + "; ".join(f"{min(shift[b.key]):+.3f} % to {max(shift[b.key]):+.3f} % for the "
+                    f"{b.label} bit" for b in others)
+        + ". So in this model uneven spacing does not remove the torsional instability (the "
+        "one behind stick-slip) that the seed's Section 4 hopes it would; the strongly uneven "
+        "bit's change is of the order of 0.1 %, not below it at every omega0.",
+        f"3. **Why the limit barely moves (measured; the explanation is partly heuristic).** "
+        f"On the imaginary axis v(w) = B/S + psi B/A and only the blade sum S depends on the "
+        f"spacing. At the limit the spacing-independent term psi Re(B/A) carries "
+        f"{min(share):.3f} to {max(share):.3f} of v_c, and S of the {strong.label} bit differs "
+        f"from the uniform one by {min(s_diff):.2f} % to {max(s_diff):.2f} % (largest at low "
+        "omega0), while v_c moves by about 0.1 % throughout. The first-order argument (S = "
+        "2 pi l / omega0 + O((l tau)^2), the same for every spacing) accounts for the "
+        "high-speed end only, where the longest delay's phase lag w tau_max is small (<= 0.2 "
+        f"for omega0 >= "
+        f"{min(r['omega0'] for r in small_lag) if small_lag else float('nan'):g}); at low "
+        "omega0 the lags are O(1) and S does depend on the spacing, and that the limit still "
+        "stays put we attribute (heuristically, from the share above) to the dominance of the "
+        "axial-coupling term psi B/A.",
+        f"4. **What the spacing does change: the other lobes.** {differ[strong.key]} of {size} "
+        f"chart points change stability for the {strong.label} bit ({differ[others[0].key]} for "
+        f"the {others[0].label} bit); at ({SEED_POINTS[2][0]:g}, {SEED_POINTS[2][1]:g}) the "
+        f"rightmost root (Im {p3[uni.key]['root_im']:.3f}) has real part "
+        + ", ".join(f"{p3[b.key]['abscissa']:+.4f} ({b.label})" for b in bits)
+        + ": it moves, but stays unstable. In the noise-driven runs there the uniform bit "
+        f"sticks {p3[uni.key]['stick_fraction']:.3f} and is off bottom "
+        f"{p3[uni.key]['off_bottom_fraction']:.3f} of the time, the {strong.label} bit "
+        f"{p3[strong.key]['stick_fraction']:.3f} and {p3[strong.key]['off_bottom_fraction']:.3f}"
+        " (one run each, seed 0: not a regime map).",
+        f"5. **Noise-driven model runs** (static WOB kept: mean load / w0 "
+        f"{min(load):.4f} to {max(load):.4f}, off bottom at most {off:.3f} of the time): the "
+        f"5 f_rot index is at most {max(run_idx):.1f} dB for every bit at the three points, "
+        "below the 10 dB threshold: random forcing leaves no line in the model for any bit. "
+        "The reading that the regenerative term vanishes at k n f_rot (so forcing there is "
+        "not amplified) is heuristic for the unstable points, where the runs are nonlinear.",
+        "",
+    ]
+    return out
 
 
 def write_doc(doc: Path, figures: Path, settings: StudySettings, bits: Sequence[Bit],
               rig_results: Sequence[BitResult],
               decay: dict[str, list[tuple[float, float | None]]],
               charts: dict[str, tuple[Any, Any]],
-              runs: dict[str, list[dict[str, Any]]], threshold: float, wall_s: float) -> None:
+              runs: dict[str, list[dict[str, Any]]], limits: list[dict[str, Any]],
+              threshold: float, wall_s: float) -> None:
     rel = Path("figures")
     lines = [
         "# Regenerative effect: uniform against uneven blade spacing",
@@ -372,7 +476,8 @@ def write_doc(doc: Path, figures: Path, settings: StudySettings, bits: Sequence[
         "(`config/analysis.yaml`, `regenerative`). f_rot is the measured bottom speed / 2 pi.",
         "",
     ]
-    lines += findings(settings, bits, rig_results, decay, charts, runs, threshold)
+    lines += findings(settings, bits, rig_results, decay, charts, runs, limits, threshold)
+    lines += conclusions(bits, rig_results, charts, runs, limits)
     lines += [
         "## 1. Simulated rig (sim.rig, rigid shaft, as in the TOB experiment)",
         "",
@@ -457,22 +562,49 @@ def write_doc(doc: Path, figures: Path, settings: StudySettings, bits: Sequence[
         "",
         "### Time simulations with a random hook load",
         "",
-        ("`DrillStringSimulator` at the seed's three chart points, hook load w0 (1 + "
-         f"{settings.model_noise:g} N(0,1))"),
-        (f"redrawn every {settings.model_sample_dt:g} (dimensionless time), "
-         f"{settings.model_duration:g} long, the first {settings.model_discard:g} dropped;"),
-        "index of the 5 f_rot line in the depth of cut (cutting WOB and TOB are proportional to",
-        "it) and in the bit speed phi'.",
+        ("`sim.model.forcing.noise_driven_run` at the seed's three chart points: the static "
+         "WOB w0 of steady"),
+        (f"drilling kept, a hook load {settings.model_noise:g} w0 N(0,1) redrawn every "
+         f"{settings.model_sample_dt:g} (dimensionless time), so the load on the bit is"),
+        (f"w0 (1 + {settings.model_noise:g} N); {settings.model_duration:g} long, the first "
+         f"{settings.model_discard:g} dropped. Index of the 5 f_rot line in the depth of cut"),
+        "(cutting WOB and TOB are proportional to it) and in the bit speed phi'; the mean load",
+        "and depth of cut relative to the static w0 and the steady 2 pi v.",
         "",
-        "| point (omega0, v) | " + " | ".join(f"{b.label}: depth / speed (dB)" for b in bits)
-        + " | stick fraction (" + ", ".join(b.key for b in bits) + ") |",
-        "|---|" + "---|" * len(bits) + "---|",
+        "| point (omega0, v) | bit | abscissa | index depth / speed (dB) | stick | off bottom "
+        "| mean load / w0 | mean depth / 2 pi v |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for i, (w, v) in enumerate(SEED_POINTS):
-        cells = [f"{_f(runs[b.key][i]['index_depth_dB'])} / {_f(runs[b.key][i]['index_speed_dB'])}"
-                 for b in bits]
-        sticks = ", ".join(f"{runs[b.key][i]['stick_fraction']:.3f}" for b in bits)
-        lines.append(f"| ({w:g}, {v:g}) | " + " | ".join(cells) + f" | {sticks} |")
+        for b in bits:
+            r = runs[b.key][i]
+            lines.append(f"| ({w:g}, {v:g}) | {b.label} | {r['abscissa']:+.4f} | "
+                         f"{_f(r['index_depth_dB'])} / {_f(r['index_speed_dB'])} | "
+                         f"{r['stick_fraction']:.3f} | {r['off_bottom_fraction']:.3f} | "
+                         f"{r['load_ratio']:.4f} | {r['depth_ratio']:.3f} |")
+    lines += [
+        "",
+        "### The torsional stability limit against blade spacing",
+        "",
+        "v_c(omega0): the smallest v at which the torsional mode (crossing frequency w near 1)",
+        "becomes unstable, from the D-subdivision (`sim.model.dsub.torsional_limit`, Im v(w) = 0",
+        "by bisection; checked against the collocation roots in `tests/test_model_stability.py`).",
+        "v(w) = B/S + psi B/A on the imaginary axis: only the blade sum S depends on the spacing.",
+        "Columns: the uniform bit's w and v_c, the other bits' v_c change, the share of v_c",
+        "carried by the spacing-independent term psi Re(B/A), |S / S_uniform - 1| at the uniform",
+        "crossing, and w tau_max (the phase lag of the longest blade delay).",
+        "",
+        "| omega0 | w | v_c uniform | " + " | ".join(f"{b.label}: v_c change" for b in bits[1:])
+        + " | psi Re(B/A) / v_c | " + " | ".join(f"{b.label}: S change" for b in bits[1:])
+        + " | w tau_max |",
+        "|---|---|---|" + "---|" * (2 * (len(bits) - 1)) + "---|---|",
+    ]
+    for r in limits:
+        vu = r["v"][bits[0].key]
+        lines.append(f"| {r['omega0']:g} | {r['omega']:.4f} | {vu:.5f} | " + " | ".join(
+            f"{100 * (r['v'][b.key] / vu - 1):+.4f} %" for b in bits[1:])
+            + f" | {r['share']:.3f} | " + " | ".join(
+            f"{100 * r['s_diff'][b.key]:.2f} %" for b in bits[1:]) + f" | {r['w_tau']:.3f} |")
     lines += ["", f"![model spectra]({rel / 'regen-model-spectra.png'})", ""]
     lines += [
         "## Reproduce",
@@ -490,7 +622,8 @@ def write_doc(doc: Path, figures: Path, settings: StudySettings, bits: Sequence[
 NOTES = """
 ## Reading the numbers
 
-- Why a uniform bit keeps its line in the simulated rig: with equal spacing every blade cuts,
+- Why a uniform bit keeps its line in the simulated rig (a heuristic reading, not derived
+  from the nonlinear plant): with equal spacing every blade cuts,
   one pitch later, exactly the surface its predecessor left, so a 5-fold waviness of the
   bottom hole maps onto itself and is renewed at every blade passage (the delay term
   1 - exp(-2 pi l / (n omega0)) of MODEL.md vanishes at l = i k n omega0). Any excitation
@@ -501,8 +634,11 @@ NOTES = """
   f_rot / 4, so it locates the line only to within that bin width.
 - Stability charts: the grid-point counts above say how much of the chart changes sign
   between the bits; the abscissa table shows how far the seed's three points move. The
-  noise-driven model runs measure the line in the linear regime, where the regenerative term
-  is zero at exactly k n f_rot: random forcing then leaves no peak there for any bit.
+  noise-driven model runs keep the static WOB (the hook load is noise around its static value
+  0; an earlier version passed w0 (1 + noise) as the hook load, which took the whole WOB off
+  the bit and lifted it off at the start). At the stable point they measure the line in the
+  linear regime, where the regenerative term is zero at exactly k n f_rot (heuristic: random
+  forcing is then not amplified there); at the unstable points the runs are nonlinear.
 
 ## Notes and limits
 
@@ -572,7 +708,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         plot_chart(chart, physical.dimensionless(), str(figures / f"regen-chart-{bit.key}.png"),
                    physical=physical, uniform_model=uniform_model)
     figure_model_spectra(runs, bits, 0, figures / "regen-model-spectra.png")
-    write_doc(Path(args.doc), figures, settings, bits, rig_results, decay, charts, runs,
+    limits = torsional_limits(bits)
+    write_doc(Path(args.doc), figures, settings, bits, rig_results, decay, charts, runs, limits,
               threshold, time.perf_counter() - start)
     print(f"wrote {args.doc} and figures in {figures} "
           f"({time.perf_counter() - start:.0f} s)", file=sys.stderr)

@@ -32,7 +32,8 @@ import numpy as np
 
 from sim.model.stability import LinearModel, delay_groups
 
-__all__ = ["BoundaryCurve", "boundary_curves", "boundary_points_for_u", "uniform_lobe"]
+__all__ = ["BoundaryCurve", "blade_sum", "boundary_curves", "boundary_points_for_u",
+           "torsional_limit", "uniform_lobe"]
 
 
 @dataclass(frozen=True)
@@ -58,12 +59,20 @@ class BoundaryCurve:
 SEED_POINTS: tuple[tuple[float, float], ...] = ((7.336, 0.6417), (9.170, 1.401), (2.934, 1.099))
 
 
-def _inverse_blade_sum(model: LinearModel, u: np.ndarray) -> np.ndarray:
+def blade_sum(model_params: Any, u: Any) -> Any:
+    """S = sum_i (1 - exp(-i alpha_i u)) at l = i w, u = w / omega0 (broadcasts over u)."""
+    model = LinearModel.from_params(model_params)
+    u = np.asarray(u, dtype=float)
     s = np.zeros(u.shape, dtype=complex)
     for angle, count in delay_groups(model):
         s = s + count * (1.0 - np.exp(-1j * angle * u))
+    return s
+
+
+def _inverse_blade_sum(model: LinearModel, u: np.ndarray) -> np.ndarray:
+    s = blade_sum(model, u)
     with np.errstate(divide="ignore", invalid="ignore"):
-        return 1.0 / s
+        return np.asarray(1.0 / s)
 
 
 def _v_on_axis(model: LinearModel, omega: np.ndarray, inv_s: np.ndarray) -> np.ndarray:
@@ -334,3 +343,45 @@ def uniform_lobe(
     cot = 1.0 / np.tan(half)
     v = (b.real / 2.0 + b.imag * cot / 2.0) / n + model.psi * (b / a).real
     return omega0, v
+
+
+def torsional_limit(
+    model_params: Any, omega0: float, band: tuple[float, float] = (0.5, 1.5), samples: int = 2001
+) -> tuple[float, float]:
+    """The torsional mode's stability limit at ``omega0``: (crossing frequency w, v).
+
+    The D-subdivision boundary point at this omega0 whose crossing frequency lies in ``band``
+    (around the torsional natural frequency, 1 in these units) with the smallest v >= 0:
+    Im v(w) = 0 located by bisection between sign changes on ``samples`` points of the band
+    (sign changes across poles of 1/S, where |Im v| does not become small, are skipped).
+    Raises ``ValueError`` when the band holds no boundary point.
+    """
+    model = LinearModel.from_params(model_params)
+    if not (omega0 > 0 and math.isfinite(omega0)):
+        raise ValueError(f"omega0: expected a speed > 0, found {omega0!r}")
+
+    def v_of(w: np.ndarray) -> np.ndarray:
+        return _v_on_axis(model, w, _inverse_blade_sum(model, w / omega0))
+
+    w = np.linspace(band[0], band[1], samples)
+    im = v_of(w).imag
+    cross = np.nonzero(np.isfinite(im[:-1]) & np.isfinite(im[1:])
+                       & (np.sign(im[:-1]) != np.sign(im[1:])))[0]
+    lo, hi = w[cross], w[cross + 1]
+    f_lo = im[cross]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        f_mid = v_of(mid).imag
+        left = np.sign(f_mid) == np.sign(f_lo)
+        lo = np.where(left, mid, lo)
+        f_lo = np.where(left, f_mid, f_lo)
+        hi = np.where(left, hi, mid)
+    root = 0.5 * (lo + hi)
+    value = v_of(root)
+    scale = np.abs(value.real) + 1.0
+    good = (np.abs(value.imag) <= 1e-8 * scale) & (value.real >= 0)
+    if not good.any():
+        raise ValueError(f"torsional_limit: no boundary point with w in {band} at "
+                         f"omega0 = {omega0:g}")
+    best = int(np.argmin(np.where(good, value.real, np.inf)))
+    return float(root[best]), float(value.real[best])
