@@ -3,7 +3,7 @@
 # Loaded and validated by rig.config.model.load_model(). Each entry: value + note (its source).
 # The lumped mass and inertia are BHA + one third of the drill-pipe (Table 1's M = 3.4e4 kg and
 # I = 115.3 kg m^2 are these, rounded); they are computed unrounded from the parts below, which
-# is what reproduces Table 1's psi = 13.90 and beta = 1.58.
+# is what gives psi = 13.894 and beta = 1.5816 (Table 1 prints 13.90 and 1.58).
 model: nandakumar2013
 source: "Wiercigroch et al. 2017 (seed), Table 1; values adopted from Nandakumar & Wiercigroch 2013"
 parameters:

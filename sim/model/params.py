@@ -5,7 +5,8 @@ The physical parameters (Table 1 of the seed, Nandakumar & Wiercigroch 2013) liv
 such a file into :class:`PhysicalParams` (:meth:`PhysicalParams.from_mapping`). :meth:`PhysicalParams.dimensionless` gives the :class:`ModelParams`
 that the simulation (``sim.model.simulate``) and the stability analysis use.
 
-Scaling (reconstructed in ``MODEL.md``; it reproduces Table 1's psi = 13.90 and beta = 1.58)::
+Scaling (reconstructed in ``MODEL.md``). With Table 1's values it gives psi = 13.894 and
+beta = 1.5816; Table 1 prints 13.90 and 1.58 (its psi is 0.04 % above the value computed here)::
 
     omega_t = sqrt(Kt/I),  tau = omega_t t,  x = U/L,  L = 2 Kt/(a^2 eps),  phi = Phi
     beta = sqrt(Ka I/(M Kt)),  psi = xi a eps I/(M Kt)
