@@ -81,7 +81,8 @@ the bit without cutting: its blades then face the surface their predecessors lef
 Bit-rock interaction in physical units
 --------------------------------------
 :class:`BitRockInteraction` gives the same profile and cutting/friction law in SI units for a
-rig-scale plant (``sim.rig``)::
+rig-scale plant (``sim.rig``; the law's terms are ``sim.model._kernel_bitrock``, which the
+rig's kernel compiles in)::
 
     bri = BitRockInteraction(radius_m, blade_angles_rad, eps_Pa, xi, sigma_Pa, wear_flat_m,
                              mu, gamma=1.0, profile_points=512)
@@ -111,6 +112,7 @@ from typing import Any
 
 import numpy as np
 
+from sim.model import _kernel_bitrock as bitrock
 from sim.model.params import ModelParams
 
 DEFAULT_DT = 0.005
@@ -653,10 +655,10 @@ class BitRockInteraction:
         contact = positive.size > 0
         a, eps = self.radius_m, self.eps_Pa
         wf = self.wear_flat_force_N if (contact and ud_m_s >= 0.0) else 0.0
-        t_fr = self.mu * self.gamma * a * wf / 2.0
-        t_static = a * a * eps * d / 2.0 + t_fr
+        t_fr = bitrock.wear_flat_torque(wf, a, self.mu, self.gamma)
+        t_static = bitrock.cutting_torque(d, a, eps) + t_fr
         if phid_rad_s > 0.0:
-            wob = self.xi * a * eps * d + wf
+            wob = bitrock.cutting_force(d, a, eps, self.xi) + wf
             tob = t_static
         elif phid_rad_s < 0.0:
             wob = wf

@@ -14,6 +14,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from sim.model import _kernel_bitrock as bitrock
+
 GRAVITY_M_PER_S2 = 9.80665
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
 
@@ -215,17 +217,17 @@ class PlantParams:
         )
 
     def steady_tob_Nm(self, wob_N: float, speed_rad_s: float) -> float:
-        """Closed-form steady torque on bit of the documented characteristic (see sim.yaml)."""
+        """Steady torque on bit of the bit-rock law (``sim.model._kernel_bitrock``) under a
+        dead weight ``wob_N``: the wear flats carry up to sigma a l, the cutters the rest."""
         a = self.bit_radius_m
         contact = min(wob_N, self.wear_flat_capacity_N)
         cutting = max(wob_N - self.wear_flat_capacity_N, 0.0)
-        w = abs(speed_rad_s)
-        rate = self.stribeck_dmu * math.exp(-((w / self.stribeck_speed) ** self.stribeck_exponent))
-        rate += self.viscous_coefficient * w
         return (
-            a * cutting / (2.0 * self.xi)
-            + self.mu * self.gamma * a * contact / 2.0
-            + self.gamma * a * cutting / 2.0 * rate
+            bitrock.cutting_torque(self.steady_depth_of_cut_m(wob_N), a, self.eps_Pa)
+            + bitrock.wear_flat_torque(contact, a, self.mu, self.gamma)
+            + bitrock.cutting_face_torque(cutting, speed_rad_s, a, self.gamma,
+                                          self.stribeck_dmu, self.stribeck_speed,
+                                          self.stribeck_exponent, self.viscous_coefficient)
         )
 
     def steady_depth_of_cut_m(self, wob_N: float) -> float:

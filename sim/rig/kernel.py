@@ -17,12 +17,14 @@ orbit), integrated with semi-implicit Euler and set-valued (Karnopp-type) stick:
   ``update_profile`` lets each blade cut the grid points it passed, keeping the deepest cut;
   ``blade_depths`` gives each blade's depth below the surface its predecessor left), held in
   the tuple ``geo = (theta, kidx, old_v, old_s, prof_v, prof_s, depths)`` (layout documented
-  there); ``d = sum max(d_j, 0)``; cutting force and torque ``Wc = xi eps a d``,
-  ``Tc = a^2 eps d / 2`` with ``d = sum d_i`` (only while rotating forward); wear-flat contact
-  force set-valued in ``[0, sigma a l]`` while rotating (unbounded when not: no penetration
-  without rotation); the torque characteristic of ``config/sim.yaml`` on top; a zero-mean
-  fluctuation of the cutting torque (rock heterogeneity); axial contact damping about the mean
-  rate of penetration;
+  there); ``d = sum max(d_j, 0)``; the bit-rock law of ``sim.model._kernel_bitrock`` (one
+  implementation, compiled in here): cutting force and torque ``Wc = xi eps a d``,
+  ``Tc = a^2 eps d / 2`` (only while rotating forward), wear-flat friction
+  ``mu gamma a Wf / 2`` with the contact force Wf set-valued in ``[0, sigma a l]`` while
+  rotating (unbounded when not: no penetration without rotation), and the law's named
+  cutting-face friction term (velocity-weakening plus viscous, an assumption documented
+  there); a zero-mean fluctuation of the cutting torque (rock heterogeneity); axial contact
+  damping about the mean rate of penetration;
 - sensors at every tick: lateral whirl orbit, charge-amplifier drift and saturation, white
   noise (one standard normal per tick and channel, drawn by the node), stuck/noise-burst
   faults, quantisation and clamping to the DBC ranges when packing.
@@ -42,6 +44,7 @@ import numpy as np
 from numba import njit
 
 from sim.model import _kernel as model_kernel
+from sim.model import _kernel_bitrock as bitrock
 
 
 def _drop_stale_cache() -> None:
@@ -128,14 +131,18 @@ def _ramp(value: float, target: float, rate: float, h: float) -> float:
     return target
 
 
+# the bit-rock law: sim.model's one implementation, compiled into this kernel
+_cutting_force = njit(cache=True)(bitrock.cutting_force)
+_cutting_torque = njit(cache=True)(bitrock.cutting_torque)
+_wear_flat_torque = njit(cache=True)(bitrock.wear_flat_torque)
+_face_friction = njit(cache=True)(bitrock.cutting_face_friction)
+
+
 @njit(cache=True)
-def _rate_term(w: float, P: np.ndarray) -> float:
-    """Stribeck velocity weakening plus viscous rise of the cutting interface (per unit Wc)."""
-    aw = abs(w)
-    x = aw / P[P_WS]
-    if P[P_DELTA] != 1.0:
-        x = x ** P[P_DELTA]
-    return float(P[P_DMU] * math.exp(-x) + P[P_CVISC] * aw)
+def _face_torque(w_cut: float, w: float, P: np.ndarray) -> float:
+    """The law's cutting-face friction term (velocity-weakening plus viscous, per ``w_cut``)."""
+    return float(P[P_GAMMA] * P[P_A] * w_cut / 2.0
+                 * _face_friction(w, P[P_DMU], P[P_WS], P[P_DELTA], P[P_CVISC]))
 
 
 @njit(cache=True)
@@ -257,7 +264,7 @@ def _bit_step(
     strength = 1.0 + P[P_HET_A] * S[S_HET]  # rock heterogeneity: the cutting torque fluctuates
     strength = max(strength, 0.2)
     # ---- axial: dead weight against cutting, wear-flat contact (set-valued) and damping
-    wc = P[P_XI] * P[P_EPS] * a * d if rotating else 0.0
+    wc = _cutting_force(d, a, P[P_EPS], P[P_XI]) if rotating else 0.0
     wdead = S[S_WDEAD]
     mass = S[S_MASS]
     damp = P[P_CDAMP] * (S[S_V] - S[S_VLP])
@@ -281,15 +288,15 @@ def _bit_step(
     S[S_WCONT] = wcont
     S[S_FZ] = wc + wcont + damp
     # ---- torque on bit (Karnopp stick around w = 0)
-    cut_t = strength * a * a * P[P_EPS] * d / 2.0
-    fric_t = P[P_MU] * P[P_GAMMA] * a * wcont / 2.0
+    cut_t = _cutting_torque(d, a, strength * P[P_EPS])
+    fric_t = _wear_flat_torque(wcont, a, P[P_MU], P[P_GAMMA])
     if abs(w) < P[P_WSTICK]:
-        wc_pot = P[P_XI] * P[P_EPS] * a * d
+        wc_pot = _cutting_force(d, a, P[P_EPS], P[P_XI])
         wc_pot = min(wc_pot, wdead)
         t_static = (
             cut_t
-            + P[P_MU] * P[P_GAMMA] * a * (wdead - wc_pot) / 2.0
-            + P[P_GAMMA] * a * wc_pot / 2.0 * _rate_term(0.0, P)
+            + _wear_flat_torque(wdead - wc_pot, a, P[P_MU], P[P_GAMMA])
+            + _face_torque(wc_pot, 0.0, P)
         )
         if abs(drive) <= t_static:
             S[S_TOB] = drive
@@ -297,7 +304,7 @@ def _bit_step(
         tob = t_static if drive > 0.0 else -t_static
         S[S_TOB] = tob
         return float(w + h * (drive - tob) / J)
-    mag = cut_t + fric_t + P[P_GAMMA] * a * wc / 2.0 * _rate_term(w, P) + spike
+    mag = cut_t + fric_t + _face_torque(wc, w, P) + spike
     tob = mag if w > 0.0 else -mag
     S[S_TOB] = tob
     w_new = w + h * (drive - tob) / J
