@@ -162,7 +162,10 @@ def test_value_errors_carry_the_line_of_their_key(tmp_path: Path) -> None:
 
 
 def test_missing_key_points_at_its_parent(tmp_path: Path) -> None:
-    text = DEFAULT_SIM_CONFIG.read_text().replace("  inertia_kg_m2: 0.05\n", "")
+    original = DEFAULT_SIM_CONFIG.read_text()
+    # the motor's inertia line, with whatever comment it carries
+    text = re.sub(r"(?m)^  inertia_kg_m2: 0\.05\b.*\n", "", original, count=1)
+    assert text != original
     path = tmp_path / "sim.yaml"
     path.write_text(text)
     motor = next(i for i, t in enumerate(text.splitlines(), 1) if t.startswith("motor:"))
