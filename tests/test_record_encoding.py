@@ -91,7 +91,9 @@ def test_non_finite_and_odd_values_fall_back_to_valid_json() -> None:
         text = data.decode()
         assert "nan" not in text.lower() and "inf" not in text.lower() and "np." not in text
         decoded = json.loads(data)
-        assert decoded["fz_N"] == fz
+        assert decoded.get("fz_N") == fz
+        if fz is None:  # no value: left out (no null), the other fields kept
+            assert "fz_N" not in decoded and decoded["mz_Nm"] == 2.0
 
 
 def test_schema_carries_units_and_types() -> None:
@@ -99,14 +101,8 @@ def test_schema_carries_units_and_types() -> None:
     props = encoder.schema["properties"]
     assert props["fz_N"]["unit"] == "N" and props["mz_Nm"]["unit"] == "N m"
     assert props["counter"]["type"] == "integer" and props["saturated"]["type"] == "boolean"
-    assert encoder.schema["required"] == [
-        "t_s",
-        "rx_time_s",
-        "counter",
-        "fz_N",
-        "mz_Nm",
-        "saturated",
-    ]
+    assert props["fz_N"]["type"] == "number"  # one type string (Foxglove), no null
+    assert encoder.schema["required"] == ["counter", "saturated"]  # floats may be left out
     assert [unit_of(n) for n in ("speed_rad_s", "position_m", "x_V", "signal_mV", "counter")] == [
         "rad/s",
         "m",

@@ -149,7 +149,10 @@ def test_a_wrong_message_fails_validation(recorded: RecordedSession) -> None:
     message["fz_N"] = "heavy"
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(message, schema)
-    del message["fz_N"]
+    message["fz_N"] = None  # no value is left out, never null
+    with pytest.raises(jsonschema.ValidationError):
+        jsonschema.validate(message, schema)
+    del message["fz_N"], message["counter"]
     with pytest.raises(jsonschema.ValidationError):
         jsonschema.validate(message, schema)
 
@@ -176,7 +179,7 @@ def test_events_and_steps_in_order(recorded: RecordedSession) -> None:
     for got, sent in zip(steps, recorded.steps):
         for key, value in sent.items():
             if isinstance(value, float) and math.isnan(value):
-                assert got[key] is None
+                assert key not in got  # no value: left out, not null
             else:
                 assert got[key] == value
 

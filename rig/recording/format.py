@@ -7,14 +7,24 @@ A recording is one MCAP file with these channels (see ``docs/ARCHITECTURE.md``):
     :data:`FRAMES_PER_BATCH` frames as consecutive little-endian records of
     :data:`FRAME_STRUCT` (22 bytes: ``timestamp`` float64 s, ``arbitration_id`` uint32,
     ``flags`` uint8, ``dlc`` uint8, ``data`` 8 bytes zero-padded). ``flags`` bits: see
-    :data:`FRAME_FLAGS`. The message's ``log_time`` is its first frame's time and its
-    ``publish_time`` its last frame's time (ns). The channel's schema (encoding
-    :data:`RAW_SCHEMA_ENCODING`) is a JSON document that spells this layout out.
+    :data:`FRAME_FLAGS`. The message's ``log_time`` is its last frame's time (when the batch
+    was complete) and its ``publish_time`` its first frame's time, both on the recording clock
+    (schema ``aberdeen.CanFrameBatch.v2``; ``v1`` files, still read, had them the other way
+    round). The channel's schema (encoding :data:`RAW_SCHEMA_ENCODING`) is a JSON document
+    that spells this layout out.
 ``/devices/<device>``
     decoded samples, one JSON object per sample, with a JSON Schema whose properties carry
-    ``unit``; ``log_time`` is the host receive time of the sample (``rx_time_s``).
+    ``unit``; ``log_time`` is the host receive time of the sample (``rx_time_s``) on the
+    recording clock; ``t_s`` is the device's sample time.
 ``/events``, ``/results/steps``
     run events and per-step results, JSON.
+
+One clock per file (:data:`CLOCK_METADATA`): every ``log_time`` (and attachment time) is on
+the recording clock, wall-clock UTC in ns. The frame ``timestamp`` and the ``t_s`` /
+``rx_time_s`` fields are on the bus clock: wall-clock epoch seconds on a real bus, simulated
+seconds in an accelerated simulated session. Then ``log_time = bus time + log_time_offset``,
+the offset being the wall-clock time at which the session's simulated clock read zero, so
+every tool shows the date the session ran; files without the record have offset 0.
 """
 
 from __future__ import annotations
@@ -49,15 +59,20 @@ FRAME_FLAGS = {
     "is_rx": 0x40,
 }
 RAW_MESSAGE_ENCODING = "x-aberdeen-can-frames"
-RAW_SCHEMA_NAME = "aberdeen.CanFrameBatch.v1"
+RAW_SCHEMA_NAME = "aberdeen.CanFrameBatch.v2"
+#: raw batch schemas the readers know: v1 (log_time = first frame, publish_time = last frame)
+#: and v2 (the other way round: publish_time never after log_time)
+RAW_SCHEMA_NAMES = ("aberdeen.CanFrameBatch.v1", RAW_SCHEMA_NAME)
 RAW_SCHEMA_ENCODING = "x-aberdeen-struct"
 RAW_SCHEMA: dict[str, Any] = {
     "title": RAW_SCHEMA_NAME,
     "description": (
         "A batch of raw CAN frames in arrival order: the message payload is a concatenation "
-        "of fixed-size little-endian records, no header. log_time = first frame's timestamp, "
-        "publish_time = last frame's timestamp (ns). data is zero-padded to 8 bytes; the "
-        "frame's bytes are data[:dlc] (none for a remote frame)."
+        "of fixed-size little-endian records, no header. log_time = the last frame's time, "
+        "publish_time = the first frame's time, on the recording clock (ns; metadata 'clock': "
+        "log_time = timestamp + log_time_offset_s). timestamp is on the bus clock (s). data "
+        "is zero-padded to 8 bytes; the frame's bytes are data[:dlc] (none for a remote "
+        "frame)."
     ),
     "byte_order": "little",
     "struct": FRAME_STRUCT.format,
@@ -74,7 +89,36 @@ JSON_ENCODING = "json"
 JSON_SCHEMA_ENCODING = "jsonschema"
 
 #: metadata records this project writes
-METADATA_NAMES = ("rig", "protocol", "software", "session", "recorder")
+METADATA_NAMES = ("rig", "protocol", "software", "session", "recorder", "clock")
+#: the metadata record that says how the file's clocks relate (module docstring)
+CLOCK_METADATA = "clock"
+
+
+def clock_metadata(log_time_offset_s: float, simulated: bool, started_ns: int) -> dict[str, str]:
+    """The :data:`CLOCK_METADATA` record: the recording clock, the bus clock, their offset
+    and the recording's start on the recording clock (when its attachments are stamped)."""
+    import datetime as dt
+
+    started = dt.datetime.fromtimestamp(started_ns / 1e9, dt.timezone.utc)
+    return {
+        "recording_clock": "wall-clock UTC, ns since 1970 (every log_time and attachment time)",
+        "bus_clock": "simulated" if simulated else "wall-clock",
+        "log_time_offset_s": f"{log_time_offset_s:.9f}",
+        "started_ns": str(started_ns),
+        "started_utc": started.isoformat(timespec="microseconds"),
+        "fields": "frame timestamp, t_s (device sample time) and rx_time_s (host receive "
+                  "time) are bus-clock seconds; log_time = rx_time_s (samples), the last "
+                  "frame's timestamp (raw batches) or t_s (events) + log_time_offset_s",
+    }
+
+
+def log_time_ns(t_s: float, offset_ns: int = 0) -> int:
+    """A bus-clock time in s as a recording-clock ``log_time`` (uint64 ns: a negative or
+    non-finite time becomes 0)."""
+    try:
+        return max(0, int(round(t_s * 1e9)) + offset_ns)
+    except (OverflowError, ValueError):
+        return 0
 
 
 def frame_dtype() -> "np.dtype":

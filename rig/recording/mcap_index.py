@@ -306,17 +306,22 @@ class IndexedMcap:
 
         ``start_ns``/``end_ns`` skip chunks entirely outside ``[start_ns, end_ns]`` and
         messages ending before ``start_ns``; finer filtering is the caller's. (A raw batch
-        reaches from its ``log_time`` to its ``publish_time``.)
+        reaches from the lesser of its ``log_time`` and ``publish_time`` to the greater, so
+        one chunk past ``end_ns`` is read too: it may hold a batch logged at its last frame
+        that began before ``end_ns``.)
         """
         by_id = {self._channel(t).id: t for t in topics}
         ids = frozenset(by_id)
+        past_end = False
         for chunk_index in self._chunks:
             if chunk_index.message_index_offsets and ids.isdisjoint(
                 chunk_index.message_index_offsets
             ):
                 continue
             if end_ns is not None and chunk_index.message_start_time > end_ns:
-                continue
+                if past_end:
+                    continue
+                past_end = True
             for cid, log_time, publish_time, payload in self._chunk_messages(chunk_index, ids):
                 if start_ns is not None and max(log_time, publish_time) < start_ns:
                     continue

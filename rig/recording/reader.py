@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 from rig.errors import RecordingError
 from rig.recording.format import (  # noqa: F401 - names re-exported for older imports
     CHUNK_OPCODE,
+    CLOCK_METADATA,
     DEVICE_TOPIC_PREFIX,
     EVENTS_TOPIC,
     FRAME_FLAGS,
@@ -30,6 +31,7 @@ from rig.recording.format import (  # noqa: F401 - names re-exported for older i
     RAW_SCHEMA,
     RAW_SCHEMA_ENCODING,
     RAW_SCHEMA_NAME,
+    RAW_SCHEMA_NAMES,
     RAW_TOPIC,
     RECORD_HEADER,
     STEPS_TOPIC,
@@ -55,11 +57,12 @@ class RecordingReader(IndexedMcap):
     def _check_raw_channel(self) -> ChannelInfo:
         channel = self._channel(RAW_TOPIC)
         if (
-            channel.schema_name != RAW_SCHEMA_NAME
+            channel.schema_name not in RAW_SCHEMA_NAMES
             or channel.message_encoding != RAW_MESSAGE_ENCODING
         ):
             raise RecordingError(
-                f"{self.path}: channel {RAW_TOPIC}: expected schema {RAW_SCHEMA_NAME!r} with "
+                f"{self.path}: channel {RAW_TOPIC}: expected schema "
+                f"{' or '.join(repr(n) for n in RAW_SCHEMA_NAMES)} with "
                 f"encoding {RAW_MESSAGE_ENCODING!r}, found {channel.schema_name!r} "
                 f"with {channel.message_encoding!r}"
             )
@@ -71,6 +74,23 @@ class RecordingReader(IndexedMcap):
                 f"{schema.get('struct')!r} of {schema.get('record_size')!r}"
             )
         return channel
+
+    def log_time_offset_ns(self) -> int:
+        """``log_time - bus time`` in ns (metadata ``clock``; 0 in files without it, whose
+        log times are bus times): see :mod:`rig.recording.format`."""
+        cached = getattr(self, "_offset_ns", None)
+        if cached is not None:
+            return int(cached)
+        text = self.metadata().get(CLOCK_METADATA, {}).get("log_time_offset_s", "0")
+        try:
+            offset = int(round(float(text) * 1e9))
+        except ValueError:
+            raise RecordingError(
+                f"{self.path}: metadata {CLOCK_METADATA}.log_time_offset_s: expected seconds, "
+                f"found {text!r}"
+            ) from None
+        self._offset_ns = offset
+        return offset
 
     def has_frames(self) -> bool:
         """True if the recording has a ``/can/raw`` channel."""
@@ -98,8 +118,9 @@ class RecordingReader(IndexedMcap):
         for topic in topics:
             self._check_json_channel(topic)
         dtype = frame_dtype()
-        start_ns = None if start_s is None else int(start_s * 1e9) - 1
-        end_ns = None if end_s is None else int(end_s * 1e9) + 1
+        offset = self.log_time_offset_ns() if start_s is not None or end_s is not None else 0
+        start_ns = None if start_s is None else int(start_s * 1e9) - 1 + offset
+        end_ns = None if end_s is None else int(end_s * 1e9) + 1 + offset
         for topic, _log, _pub, payload in self.iter_topics((RAW_TOPIC, *topics), start_ns, end_ns):
             if topic != RAW_TOPIC:
                 yield topic, self._json(topic, _log, payload)
@@ -208,7 +229,14 @@ class RecordingReader(IndexedMcap):
         return sum(len(p) // FRAME_SIZE for _, _, p in self.iter_raw(RAW_TOPIC))
 
     def time_range_ns(self) -> tuple[int, int]:
-        """``(first, last)`` message time in ns over every channel (raw batches: last frame)."""
+        """``(first, last)`` message time in ns over every channel, on the bus clock (the
+        frames' timestamps; :meth:`log_time_offset_ns` less than the log times). A raw batch
+        reaches from its first frame to its last."""
+        start, end = self._log_time_range_ns()
+        offset = self.log_time_offset_ns()
+        return start - offset, end - offset
+
+    def _log_time_range_ns(self) -> tuple[int, int]:
         stats = self._summary.statistics
         start = stats.message_start_time if stats else 0
         end = stats.message_end_time if stats else 0
@@ -216,13 +244,21 @@ class RecordingReader(IndexedMcap):
             start = min(c.message_start_time for c in self._chunks)
             end = max(c.message_end_time for c in self._chunks)
         if RAW_TOPIC in self.channels and self._chunks:
-            last = None
-            raw_id = self.channels[RAW_TOPIC].id
+            raw = frozenset((self.channels[RAW_TOPIC].id,))
+            first = last = None
+            for chunk_index in self._chunks:
+                for _cid, log, pub, _p in self._chunk_messages(chunk_index, raw):
+                    first = min(log, pub)
+                    break
+                if first is not None:
+                    break
             for chunk_index in reversed(self._chunks):
-                for _cid, _log, pub, _p in self._chunk_messages(chunk_index, frozenset((raw_id,))):
-                    last = pub
+                for _cid, log, pub, _p in self._chunk_messages(chunk_index, raw):
+                    last = max(log, pub)
                 if last is not None:
                     break
+            if first is not None:
+                start = min(start, first)
             if last is not None:
                 end = max(end, last)
         return start, end
@@ -230,12 +266,16 @@ class RecordingReader(IndexedMcap):
     def summary(self) -> dict[str, Any]:
         """What ``rig info --json`` prints.
 
-        ``{"path", "start_s", "end_s", "duration_s", "frames", "channels": {topic:
+        ``{"path", "start_utc" (first log time), "start_s", "end_s" (bus clock), "duration_s", "frames", "channels": {topic:
         {"messages", "schema"}}, "metadata": [names], "attachments": [names]}``.
         """
         start_ns, end_ns = self.time_range_ns()
+        import datetime as dt
+
+        started = dt.datetime.fromtimestamp(self._log_time_range_ns()[0] / 1e9, dt.timezone.utc)
         return {
             "path": str(self.path),
+            "start_utc": started.isoformat(timespec="milliseconds"),
             "start_s": start_ns / 1e9,
             "end_s": end_ns / 1e9,
             "duration_s": max(0.0, (end_ns - start_ns) / 1e9),

@@ -54,7 +54,11 @@ def _property(name: str, json_type: Any, description: str | None = None) -> dict
     return prop
 
 
-_FLOAT_TYPE = ["number", "null"]  # null: a non-finite value (JSON has no NaN)
+#: Every property has ONE type string: Foxglove's and Lichtblick's JSON-Schema parser
+#: (packages/mcap-support/src/parseJsonSchema.ts) skips the whole channel on a type list such as
+#: ``["number", "null"]``. A non-finite float (JSON has no NaN) is omitted from the message
+#: instead (:func:`present_fields`), so readers take a missing number as NaN.
+_FLOAT_TYPE = "number"
 
 
 def _json_type_of_annotation(annotation: Any) -> str:
@@ -91,9 +95,63 @@ _SCHEMA_TYPES: dict[str, Any] = {
 _plain = json_safe  # the one NaN/None rule (rig.values)
 
 
+def present_fields(value: Mapping[str, Any]) -> dict[str, Any]:
+    """``value`` made JSON-safe (:func:`rig.values.json_safe`) without the keys whose value is
+    then ``None`` (a NaN, an infinity, a missing value): how every JSON message of a recording
+    says "no value", since its schema has one type string per property (``_FLOAT_TYPE``)."""
+    return {k: v for k, v in _plain(value).items() if v is not None}
+
+
+def encode_json(value: Mapping[str, Any]) -> bytes:
+    """The compact JSON bytes of one message (:func:`present_fields`)."""
+    return json.dumps(present_fields(value), separators=(",", ":")).encode()
+
+
 _BOOL_JSON = ("false", "true")
 FLOAT_FORMAT = "%.12g"
 _TIME_FIELDS = ("t_s", "rx_time_s")
+
+
+#: what the sample-time fields mean (said in every device schema: the clocks of a recording,
+#: docs/ARCHITECTURE.md "Clocks")
+_TIME_DESCRIPTIONS = {
+    "t_s": "device sample time, rebuilt from the device's sample counter and nominal period "
+           "(the device clock: simulated time in a simulated session)",
+    "rx_time_s": "host receive time of the sample's frame (the bus clock: simulated time in a "
+                 "simulated session); the message's log_time is this time on the recording "
+                 "clock",
+}
+
+
+def device_schema_name(device: str, cls_name: str) -> str:
+    """The schema name of one device's channel: one per device (``aberdeen.top_encoder.
+    EncoderSample``), since Foxglove keeps one datatype per schema name over a whole file."""
+    return f"aberdeen.{device}.{cls_name}"
+
+
+def device_schema(
+    device: str, cls_name: str, names: list[str], kinds: list[str]
+) -> dict[str, Any]:
+    """The JSON Schema of one device's samples: one type string per property (a field of no
+    simple type is left out of ``properties``: its value is still in the message), units in
+    ``unit``; ``required`` lists the fields never omitted (all but the floats, see
+    :func:`present_fields`)."""
+    properties = {
+        n: _property(n, _SCHEMA_TYPES[k], _TIME_DESCRIPTIONS.get(n))
+        for n, k in zip(names, kinds)
+        if k in _SCHEMA_TYPES
+    }
+    return {
+        "$schema": "https://json-schema.org/draft/2020-12/schema",
+        "title": f"{device} sample ({cls_name})",
+        "description": (
+            f"decoded samples of device {device}; SI units, each key carries its unit; a "
+            "number that is not finite is left out of the message"
+        ),
+        "type": "object",
+        "properties": properties,
+        "required": [n for n, k in zip(names, kinds) if k in _SCHEMA_TYPES and k != "float"],
+    }
 
 
 class SampleEncoder:
@@ -158,23 +216,8 @@ class SampleEncoder:
         if self._fast and len(self._bool_fields) <= 1:
             self._batch = self._batch_plan(specs)
         cls_name = type(first).__name__
-        self.schema: dict[str, Any] = {
-            "$schema": "https://json-schema.org/draft/2020-12/schema",
-            "title": f"{device} sample ({cls_name})",
-            "description": (
-                f"decoded samples of device {device}; SI units, each key carries its unit"
-            ),
-            "type": "object",
-            "properties": {
-                n: _property(n, _SCHEMA_TYPES.get(k, {}) if k != "any" else None)
-                for n, k in zip(self.names, kinds)
-            },
-            "required": list(self.names),
-        }
-        for prop in self.schema["properties"].values():
-            if prop["type"] is None or prop["type"] == {}:
-                del prop["type"]
-        self.schema_name = f"aberdeen.{cls_name}"
+        self.schema_name = device_schema_name(device, cls_name)
+        self.schema: dict[str, Any] = device_schema(device, cls_name, self.names, kinds)
 
     def _batch_plan(self, specs: list[str]) -> tuple[Any, ...]:
         """What :meth:`encode_many` needs: a getter of the non-bool fields, a getter of the
@@ -243,10 +286,10 @@ class SampleEncoder:
         return [e[0] for e in encoded], [e[1] for e in encoded]
 
     def to_dict(self, sample: Any) -> dict[str, Any]:
-        """The sample as a JSON-safe dict."""
+        """The sample as a JSON-safe dict, without its non-finite (or None) values."""
         if self._getter is None:
-            return {str(k): _plain(v) for k, v in sample.items()}
-        return {n: _plain(v) for n, v in zip(self.names, self._getter(sample))}
+            return present_fields(sample)
+        return present_fields(dict(zip(self.names, self._getter(sample))))
 
     def encode(self, sample: Any) -> tuple[bytes, float | None]:
         """``(JSON bytes, time of the sample in s or None)``: rx_time_s, else t_s."""
@@ -276,18 +319,22 @@ def _time_or_none(t: Any) -> float | None:
     return float(t) if isinstance(t, (int, float)) and math.isfinite(t) else None
 
 
+EVENT_SCHEMA_NAME = "aberdeen.RunEvent"
+STEP_SCHEMA_NAME = "aberdeen.StepResult"
 EVENT_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "run event",
     "description": (
         "a run event; kind is one of run_started, stack_changed, wob_checked, step_started, "
         "step_settled, step_done, interlock_tripped, paused, resumed, operator_note, "
-        "checkpoint, run_ended (others allowed); further keys depend on the kind"
+        "checkpoint, run_ended (others allowed); further keys depend on the kind; a number "
+        "that is not finite is left out"
     ),
     "type": "object",
     "properties": {
         "kind": {"type": "string"},
-        "t_s": _property("t_s", "number", "sample time of the event"),
+        "t_s": _property("t_s", "number", "time of the event on the bus clock (simulated time "
+                         "in a simulated session); log_time is this time on the recording clock"),
     },
     "required": ["kind", "t_s"],
 }
@@ -316,7 +363,8 @@ _STEP_FIELDS: dict[str, Any] = {
 STEP_SCHEMA: dict[str, Any] = {
     "$schema": "https://json-schema.org/draft/2020-12/schema",
     "title": "TOB step result",
-    "description": "one finished step of the TOB experiment (docs/ARCHITECTURE.md)",
+    "description": "one finished step of the TOB experiment (docs/ARCHITECTURE.md); a number "
+                   "that is not finite is left out",
     "type": "object",
     "properties": {name: _property(name, t) for name, t in _STEP_FIELDS.items()},
 }

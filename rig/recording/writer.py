@@ -39,6 +39,7 @@ from rig.errors import RecordingError
 from rig.output import open_locked
 from rig.recording.chunks import _ChunkAppender
 from rig.recording.format import (
+    CLOCK_METADATA,
     DEVICE_TOPIC_PREFIX,
     EVENTS_TOPIC,
     FRAME_FLAGS,
@@ -53,6 +54,8 @@ from rig.recording.format import (
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
     STEPS_TOPIC,
+    clock_metadata,
+    log_time_ns,
 )
 from rig.recording.metadata import (  # noqa: F401 - re-exported
     _MEDIA_TYPES,
@@ -64,9 +67,12 @@ from rig.recording.metadata import (  # noqa: F401 - re-exported
 )
 from rig.recording.schema import (  # noqa: F401 - re-exported (tests, older imports)
     EVENT_SCHEMA,
+    EVENT_SCHEMA_NAME,
     STEP_SCHEMA,
+    STEP_SCHEMA_NAME,
     SampleEncoder,
     _plain,
+    encode_json,
     unit_of,
 )
 
@@ -115,6 +121,10 @@ class Recorder(can.Listener):
         chunk_size: bytes of uncompressed messages per chunk at most.
         force: replace an existing file (never one another recorder is writing: the file
             holds an exclusive lock while it is written, see :func:`rig.output.open_locked`).
+        simulated_start_s: the bus time (frame timestamps) now, for a session whose frames
+            carry simulated time: every ``log_time`` is then anchored to the wall-clock time
+            the recording started (``log_time = bus time + offset``, metadata ``clock``,
+            :mod:`rig.recording.format`). None: the bus clock is the wall clock (offset 0).
     """
 
     def __init__(
@@ -128,8 +138,15 @@ class Recorder(can.Listener):
         flush_interval_s: float = 1.0,
         chunk_size: int = 2 * 1024 * 1024,
         force: bool = False,
+        simulated_start_s: float | None = None,
     ) -> None:
         self.path = Path(path)
+        self._started_ns = time.time_ns()
+        self._simulated = simulated_start_s is not None
+        self._offset_ns = (
+            0 if simulated_start_s is None
+            else self._started_ns - int(round(float(simulated_start_s) * 1e9))
+        )
         self.flush_interval_s = float(flush_interval_s)
         self.stats = RecorderStats()
         self._frames: collections.deque[can.Message] = collections.deque()
@@ -179,12 +196,14 @@ class Recorder(can.Listener):
         self._add_many = appender.add_many
         meta = {name: dict(values) for name, values in (metadata or {}).items()}
         meta.setdefault("software", software_metadata())
+        meta[CLOCK_METADATA] = clock_metadata(
+            self._offset_ns / 1e9, self._simulated, self._started_ns
+        )
         for name, values in meta.items():
             self._writer.add_metadata(name, {str(k): _metadata_value(v) for k, v in values.items()})
-        for name, data in files:
-            now = time.time_ns()
+        for name, data in files:  # at the recording's start, on the recording clock
             media = _MEDIA_TYPES.get(Path(name).suffix.lower(), "application/octet-stream")
-            self._writer.add_attachment(now, now, name, media, data)
+            self._writer.add_attachment(self._started_ns, self._started_ns, name, media, data)
         raw_schema = self._writer.register_schema(
             RAW_SCHEMA_NAME, RAW_SCHEMA_ENCODING, json.dumps(RAW_SCHEMA, indent=1).encode()
         )
@@ -194,8 +213,8 @@ class Recorder(can.Listener):
             raw_schema,
             {"struct": FRAME_STRUCT.format, "record_size": str(FRAME_SIZE)},
         )
-        self._events_channel = self._json_channel(EVENTS_TOPIC, "aberdeen.RunEvent", EVENT_SCHEMA)
-        self._steps_channel = self._json_channel(STEPS_TOPIC, "aberdeen.StepResult", STEP_SCHEMA)
+        self._events_channel = self._json_channel(EVENTS_TOPIC, EVENT_SCHEMA_NAME, EVENT_SCHEMA)
+        self._steps_channel = self._json_channel(STEPS_TOPIC, STEP_SCHEMA_NAME, STEP_SCHEMA)
         self._writer.flush()
 
     @staticmethod
@@ -438,13 +457,24 @@ class Recorder(can.Listener):
             written = offset // FRAME_SIZE
             self.stats.frames += written
             self.stats.frame_batches += 1
+            log_ns, publish_ns = self._batch_times_ns(first, last)
             add(
                 self._raw_channel,
-                _ns(first),
+                log_ns,
                 bytes(buf[:offset]) if offset < len(buf) else bytes(buf),
-                _ns(last),
+                publish_ns,
                 self.stats.frame_batches,
             )
+
+    def _log_ns(self, t_s: float) -> int:
+        """A bus-clock time as a recording-clock ``log_time`` (the file's one clock)."""
+        return log_time_ns(t_s, self._offset_ns)
+
+    def _batch_times_ns(self, first_s: float, last_s: float) -> tuple[int, int]:
+        """``(log_time, publish_time)`` of a raw batch: its last frame's time (when the batch
+        was complete) and its first frame's, so publish_time is never after log_time."""
+        log_ns, publish_ns = self._log_ns(last_s), self._log_ns(first_s)
+        return log_ns, min(publish_ns, log_ns)
 
     def _encoder(self, device: str, sample: Any) -> tuple[int, SampleEncoder]:
         key = (device, type(sample))
@@ -467,32 +497,37 @@ class Recorder(can.Listener):
                 continue
             popleft = queue.popleft
             samples = [popleft() for _ in range(n)]
-            last_ns = _ns(self._last_time_s)
+            last_ns = self._log_ns(self._last_time_s)
             for run in _runs_of_one_type(samples):
                 channel, encoder = self._encoder(device, run[0])
                 datas, times = encoder.encode_many(run)
-                log_times = [
-                    last_ns if t is None else (int(t * 1e9 + 0.5) if t > 0 else 0) for t in times
-                ]
-                add_many(channel, log_times, datas)
+                add_many(channel, self._sample_log_times(times, last_ns), datas)
             self.stats.samples += n
+
+    def _sample_log_times(self, times: list[Any], default_ns: int) -> list[int]:
+        """The ``log_time`` of each sample: its ``rx_time_s`` (else ``t_s``) on the recording
+        clock, ``default_ns`` (the latest frame's) for a sample without a time."""
+        offset = self._offset_ns
+        return [
+            default_ns if t is None else (int(t * 1e9 + 0.5) if t > 0 else 0) + offset
+            for t in times
+        ]
 
     def _write_event(self, kind: str, t_s: float | None, fields: Mapping[str, Any]) -> None:
         when = self._last_time_s if t_s is None else float(t_s)
         event = {"kind": str(kind), "t_s": when}
         event.update({k: v for k, v in fields.items() if k not in event})
-        self._write_json(self._events_channel, event, _ns(when))
+        self._write_json(self._events_channel, event, self._log_ns(when))
         self.stats.events += 1
 
     def _result_time_ns(self, result: Mapping[str, Any]) -> int:
         end = result.get("window_end_s")
         if isinstance(end, (int, float)) and math.isfinite(end):
-            return _ns(end)
-        return _ns(self._last_time_s)
+            return self._log_ns(end)
+        return self._log_ns(self._last_time_s)
 
     def _write_json(self, channel: int, value: Mapping[str, Any], t_ns: int) -> None:
-        data = json.dumps(_plain(value), separators=(",", ":")).encode()
-        self._append(channel, t_ns, data, t_ns)
+        self._append(channel, t_ns, encode_json(value), t_ns)
 
 
 def _runs_of_one_type(samples: list[Any]) -> list[list[Any]]:
@@ -508,14 +543,6 @@ def _runs_of_one_type(samples: list[Any]) -> list[list[Any]]:
             start = i
     runs.append(samples[start:])
     return runs
-
-
-def _ns(t_s: float) -> int:
-    """Seconds to MCAP nanoseconds (uint64: negative or non-finite times become 0)."""
-    try:
-        return max(0, int(round(t_s * 1e9)))
-    except (OverflowError, ValueError):
-        return 0
 
 
 def record_session(
@@ -574,6 +601,8 @@ def record_session(
     else:
         for extra in attachments:
             files.setdefault(Path(extra).name, extra)
+    if mode == "accelerated":  # frames carry simulated time: anchor it to the wall clock
+        recorder_kwargs.setdefault("simulated_start_s", session.now())
     recorder = Recorder(path, metadata=metadata, attachments=files, **recorder_kwargs)
     try:
         session.add_listener(recorder)
