@@ -108,8 +108,10 @@ def bit_geometry(metadata: Mapping[str, Mapping[str, str]],
     return BitGeometry(DEFAULT_N_BLADES, None, "default (the rig's 5-blade bit)")
 
 
-def _load_dbc_and_rig(attachments: Mapping[str, bytes]) -> tuple[Any, dict[str, Any], str]:
-    """The DBC and the rig config as used by the recording (attachments), else the repo's."""
+def _load_dbc_and_rig(attachments: Mapping[str, bytes],
+                      warnings: list[str] | None = None) -> tuple[Any, dict[str, Any], str]:
+    """The DBC and the rig config as used by the recording (attachments), else the repo's;
+    each file taken from the repo instead is said in one line appended to ``warnings``."""
     import cantools
 
     from rig.config.loader import parse_yaml, read_yaml
@@ -131,6 +133,9 @@ def _load_dbc_and_rig(attachments: Mapping[str, bytes]) -> tuple[Any, dict[str, 
     if dbc is None:
         dbc = load_dbc(REPO_CONFIG / "aberdeen.dbc")
         sources.append(f"DBC {REPO_CONFIG / 'aberdeen.dbc'}")
+        if warnings is not None:
+            warnings.append(f"the recording has no attached DBC; decoding with "
+                            f"{REPO_CONFIG / 'aberdeen.dbc'} instead")
     rig_raw = None
     for name, data in attachments.items():
         if Path(name).name == "rig.yaml":
@@ -140,6 +145,9 @@ def _load_dbc_and_rig(attachments: Mapping[str, bytes]) -> tuple[Any, dict[str, 
     if not isinstance(rig_raw, Mapping):
         rig_raw = read_yaml(REPO_CONFIG / "rig.yaml").data
         sources.append(f"calibration from {REPO_CONFIG / 'rig.yaml'}")
+        if warnings is not None:
+            warnings.append(f"the recording has no attached rig.yaml; calibrating with "
+                            f"{REPO_CONFIG / 'rig.yaml'} instead")
     return dbc, dict(rig_raw), "; ".join(sources)
 
 
@@ -291,7 +299,8 @@ def analyze_recording(path: str | Path, out_dir: str | Path | None = None,
     with open_recording(path) as reader:
         metadata = reader.metadata()
         attachments = reader.attachments()
-        dbc, rig_raw, cal_source = _load_dbc_and_rig(attachments)
+        warnings: list[str] = []
+        dbc, rig_raw, cal_source = _load_dbc_and_rig(attachments, warnings)
         bit = bit_geometry(metadata, attachments)
         if n_blades is not None:
             bit = BitGeometry(n_blades, None, "command line")
@@ -325,7 +334,7 @@ def analyze_recording(path: str | Path, out_dir: str | Path | None = None,
                                      progress)
     sources = {"calibration": cal_source, "windows": windows[0].source,
                "frames_decoded": channels.frames_used, "analysis_config": config.source,
-               "tob_model": config.tob_fit.model}
+               "tob_model": config.tob_fit.model, "warnings": warnings}
     return AnalysisReport(str(path), steps, json_safe(fits_json), json_safe(regenerative),
                           figure_paths, sources, analyses)
 

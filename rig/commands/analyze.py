@@ -68,6 +68,7 @@ def _run(args: argparse.Namespace, config: Any, out: tuple[Path, Path] | None) -
     if args.json:
         report = finish(analyze_recording(args.path, out_dir, config, args.blades,
                                           figures=not args.no_figures))
+        _print_warnings(args.path, report)
         json.dump(report.to_dict(), sys.stdout, indent=1, allow_nan=False)
         sys.stdout.write("\n")
         return 0
@@ -86,6 +87,14 @@ def _run(args: argparse.Namespace, config: Any, out: tuple[Path, Path] | None) -
 
         report = finish(analyze_recording(args.path, out_dir, config, args.blades,
                                           figures=not args.no_figures, progress=progress))
+    _print_warnings(args.path, report)
     for line in summary_lines(report):
         print(line)
     return 0
+
+
+def _print_warnings(path: str, report: Any) -> None:
+    """What the analysis took from elsewhere than the recording (a lost attachment), one line
+    each on stderr."""
+    for warning in report.sources.get("warnings", ()):
+        print(f"rig analyze: warning: {path}: {warning}", file=sys.stderr)

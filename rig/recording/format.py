@@ -94,7 +94,7 @@ METADATA_NAMES = ("rig", "protocol", "software", "session", "recorder", "clock")
 CLOCK_METADATA = "clock"
 
 
-def clock_metadata(log_time_offset_s: float, simulated: bool, started_ns: int) -> dict[str, str]:
+def clock_metadata(log_time_offset_ns: int, simulated: bool, started_ns: int) -> dict[str, str]:
     """The :data:`CLOCK_METADATA` record: the recording clock, the bus clock, their offset
     and the recording's start on the recording clock (when its attachments are stamped)."""
     import datetime as dt
@@ -103,7 +103,8 @@ def clock_metadata(log_time_offset_s: float, simulated: bool, started_ns: int) -
     return {
         "recording_clock": "wall-clock UTC, ns since 1970 (every log_time and attachment time)",
         "bus_clock": "simulated" if simulated else "wall-clock",
-        "log_time_offset_s": f"{log_time_offset_s:.9f}",
+        "log_time_offset_ns": str(log_time_offset_ns),
+        "log_time_offset_s": f"{log_time_offset_ns / 1e9:.9f}",
         "started_ns": str(started_ns),
         "started_utc": started.isoformat(timespec="microseconds"),
         "fields": "frame timestamp, t_s (device sample time) and rx_time_s (host receive "

@@ -42,6 +42,7 @@ from rig.recording.format import (  # noqa: F401 - names re-exported for older i
 if TYPE_CHECKING:  # pragma: no cover
     import can
     import numpy as np
+    import pandas as pd
 
 from rig.recording.mcap_index import (  # noqa: F401 - re-exported
     MAX_CHUNK_BYTES,
@@ -81,13 +82,13 @@ class RecordingReader(IndexedMcap):
         cached = getattr(self, "_offset_ns", None)
         if cached is not None:
             return int(cached)
-        text = self.metadata().get(CLOCK_METADATA, {}).get("log_time_offset_s", "0")
+        text = self.metadata().get(CLOCK_METADATA, {}).get("log_time_offset_ns", "0")
         try:
-            offset = int(round(float(text) * 1e9))
+            offset = int(text)
         except ValueError:
             raise RecordingError(
-                f"{self.path}: metadata {CLOCK_METADATA}.log_time_offset_s: expected seconds, "
-                f"found {text!r}"
+                f"{self.path}: metadata {CLOCK_METADATA}.log_time_offset_ns: expected an "
+                f"integer (ns), found {text!r}"
             ) from None
         self._offset_ns = offset
         return offset
@@ -219,6 +220,14 @@ class RecordingReader(IndexedMcap):
                 times, payloads = [], []
         if payloads:
             yield parse()
+
+    def to_dataframe(self, device: str) -> "pd.DataFrame":
+        """One device's samples (or a JSON topic's messages, ``/results/steps``) as a pandas
+        DataFrame: one row per sample, calibrated SI columns, ``t_s`` the device time,
+        ``log_time`` UTC (:func:`rig.recording.tables.topic_dataframe`)."""
+        from rig.recording.tables import topic_dataframe
+
+        return topic_dataframe(self, device)
 
     # -- metadata, attachments, summary --------------------------------------------------
     def frame_count(self) -> int:

@@ -196,9 +196,7 @@ class Recorder(can.Listener):
         self._add_many = appender.add_many
         meta = {name: dict(values) for name, values in (metadata or {}).items()}
         meta.setdefault("software", software_metadata())
-        meta[CLOCK_METADATA] = clock_metadata(
-            self._offset_ns / 1e9, self._simulated, self._started_ns
-        )
+        meta[CLOCK_METADATA] = clock_metadata(self._offset_ns, self._simulated, self._started_ns)
         for name, values in meta.items():
             self._writer.add_metadata(name, {str(k): _metadata_value(v) for k, v in values.items()})
         for name, data in files:  # at the recording's start, on the recording clock
