@@ -13,9 +13,11 @@ from rig.output import atomic_output
 from rig.recording.reader import DEVICE_TOPIC_PREFIX, open_recording
 
 #: format name -> file suffix python-can knows it by
-FRAME_FORMATS = {"candump": ".log", "blf": ".blf", "asc": ".asc"}
-FORMATS = (*FRAME_FORMATS, "csv")
-SUFFIXES = {**FRAME_FORMATS, "csv": ".csv"}
+FRAME_FORMATS = {"candump": ".log", "blf": ".blf", "asc": ".asc", "mf4": ".mf4"}
+#: one MCAP message per frame (can_msgs/msg/Frame, rig.recording.can_formats)
+MCAP_FRAMES = "mcap-frames"
+FORMATS = (*FRAME_FORMATS, MCAP_FRAMES, "csv", "csv-tables", "parquet")
+SUFFIXES = {**FRAME_FORMATS, MCAP_FRAMES: ".mcap", "csv": ".csv"}
 #: how frame times are written: as recorded (the recording's clock), from 0 at the first
 #: frame, or as wall-clock epoch seconds (a simulated recording: its start time + offset)
 TIME_BASES = ("recorded", "relative", "absolute")
@@ -31,6 +33,13 @@ def _frame_writer(fmt: str, output: Path, channel: str) -> Any:
         return can.BLFWriter(output)
     if fmt == "asc":
         return can.ASCWriter(output)
+    if fmt == "mf4":
+        try:
+            import asammdf  # noqa: F401 - python-can's MF4Writer needs it
+        except ImportError:
+            raise RecordingError("export --format mf4: python-can's MF4 writer needs asammdf "
+                                 "(pip install 'aberdeen-rig[mf4]'), found none") from None
+        return can.MF4Writer(output)
     raise RecordingError(f"export: unknown format {fmt!r} (expected one of {', '.join(FORMATS)})")
 
 
@@ -66,7 +75,8 @@ def export_frames(
     force: bool = False,
     time_base: str = "recorded",
 ) -> int:
-    """Write the raw frames of a recording as candump ``.log``, BLF or ASC; returns the count.
+    """Write the raw frames of a recording as candump ``.log``, BLF, ASC or MF4 (ASAM MDF 4,
+    python-can's writer over asammdf); returns the count.
 
     ``start_s``/``end_s`` are relative to the first frame of the recording. Frames the host
     sends (:func:`rig.recording.to_bus.host_sent_ids`) are marked Tx (``is_rx=False``), the

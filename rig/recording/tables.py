@@ -53,6 +53,8 @@ def topic_dataframe(reader: Any, name: str) -> "pd.DataFrame":
     frame = frame.reindex(columns=columns)
     for column, prop in properties.items():
         kind = prop.get("type")
+        if isinstance(kind, list):  # older files: ["number", "null"]
+            kind = next((k for k in kind if k != "null"), None)
         if kind == "number":  # None (older files) and absent values alike become NaN
             frame[column] = pd.to_numeric(frame[column], errors="coerce").astype("float64")
         elif kind in _DTYPES and not frame[column].isna().any():
