@@ -19,6 +19,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
+#: bus times from this on (2001) are epoch seconds (a real bus), below it simulated seconds
+#: (an accelerated session, from 0): export --time absolute and the live view's timeline
+EPOCH_THRESHOLD_S = 1e9
 #: the trailing window of the ROP curve shown in the live view and the replay, s
 ROP_WINDOW_S = 1.0
 #: a trailing ROP value needs samples spanning more than this fraction of the window

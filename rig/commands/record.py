@@ -94,7 +94,10 @@ def _run(args: argparse.Namespace, duration: float | None, rrd: Any) -> int:
             from rig.view.liveview import LiveView
 
             sink = "serve" if args.serve else ("rrd" if args.rrd else "spawn")
+            from rig.recording.metadata import session_properties
+
             view = LiveView(str(args.out), sink=sink, rrd_path=rrd)
+            view.show_session(session_properties(recorder.metadata))
             if view.url:
                 print(f"live view: {view.web_url}", file=sys.stderr)
             for device, driver in session.drivers.drivers.items():

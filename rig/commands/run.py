@@ -350,6 +350,10 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
         )
         stack.callback(recorder.close)
         live, rrd_path = _open_liveview(options, rec_dir, session_id, session)
+        if live is not None and hasattr(live, "show_session"):
+            from rig.recording.metadata import session_properties
+
+            live.show_session(session_properties(recorder.metadata))
         if live is not None:
             if live is not options.view:  # the caller's view is the caller's to close
                 stack.callback(live.close)

@@ -11,6 +11,7 @@ from typing import Any
 from rig.errors import RecordingError
 from rig.output import atomic_output
 from rig.recording.reader import DEVICE_TOPIC_PREFIX, open_recording
+from rig.values import EPOCH_THRESHOLD_S
 
 #: format name -> file suffix python-can knows it by
 FRAME_FORMATS = {"candump": ".log", "blf": ".blf", "asc": ".asc", "mf4": ".mf4"}
@@ -21,7 +22,6 @@ SUFFIXES = {**FRAME_FORMATS, MCAP_FRAMES: ".mcap", "csv": ".csv"}
 #: how frame times are written: as recorded (the recording's clock), from 0 at the first
 #: frame, or as wall-clock epoch seconds (a simulated recording: its start time + offset)
 TIME_BASES = ("recorded", "relative", "absolute")
-EPOCH_THRESHOLD_S = 1e9  # timestamps above this (2001 on) are already epoch seconds
 
 
 def _frame_writer(fmt: str, output: Path, channel: str) -> Any:

@@ -9,6 +9,7 @@ import os
 import platform
 import socket
 import subprocess
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -127,6 +128,32 @@ def session_metadata(
         "notes": notes,
     }
     out.update({k: _metadata_value(v) for k, v in extra.items()})
+    return out
+
+
+#: what the live view shows of a session (:func:`session_properties`): (shown name, metadata
+#: record, key) in order
+SESSION_PROPERTIES = (
+    ("rig", "rig", "rig"), ("protocol", "protocol", "description"), ("bit", "session", "bit"),
+    ("rock", "session", "rock"), ("operator", "session", "operator"),
+    ("bus", "session", "bus"), ("mode", "session", "mode"),
+    ("started_utc", "session", "started_utc"), ("session_id", "session", "session_id"),
+)
+
+
+def session_properties(metadata: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
+    """The properties of a session the viewer shows (rig, protocol, bit, rock, operator, ...)
+    from a recording's metadata records (a recorder's, or a file's); blank ones are left out
+    (the protocol's path stands in for a missing description)."""
+    out: dict[str, str] = {}
+    for shown, record, key in SESSION_PROPERTIES:
+        value = (metadata.get(record) or {}).get(key)
+        if shown == "protocol" and not value:
+            value = (metadata.get("protocol") or {}).get("path")
+        if shown == "rig" and not value:
+            value = (metadata.get("rig") or {}).get("name")  # older files
+        if value not in (None, ""):
+            out[shown] = str(value)
     return out
 
 

@@ -197,6 +197,8 @@ class Recorder(can.Listener):
         meta = {name: dict(values) for name, values in (metadata or {}).items()}
         meta.setdefault("software", software_metadata())
         meta[CLOCK_METADATA] = clock_metadata(self._offset_ns, self._simulated, self._started_ns)
+        #: the metadata records written at the start (the live view shows the session's)
+        self.metadata: dict[str, dict[str, Any]] = meta
         for name, values in meta.items():
             self._writer.add_metadata(name, {str(k): _metadata_value(v) for k, v in values.items()})
         for name, data in files:  # at the recording's start, on the recording clock

@@ -3,7 +3,10 @@
 One rerun recording stream per session, with a blueprint laid out for the TOB experiment:
 top and bottom speed, TOB and WOB, spindle position and ROP, the eddy-probe orbit (x-y, the
 last 2 s), the TOB-vs-bottom-speed curves (one per disk stack, growing as steps finish) and
-the event log. Entities (timeline ``time``, seconds of device sample time):
+the event log. Entities (timeline ``time``: device sample time; a duration from 0 in an
+accelerated simulated session, a timestamp (UTC) when the times are epoch seconds, as on a real
+bus, so the viewer shows the date and time of day rather than decades of duration; event rows
+then say seconds since the first time seen):
 
 =========================  =====================================  ======
 entity                     from                                   unit
@@ -25,6 +28,10 @@ entity                     from                                   unit
 ``<series>/step_start``    ``step_started`` events (markers)      as the series
 ``<series>/step_end``      ``step_done`` events (markers)         as the series
 =========================  =====================================  ======
+
+The session's properties (rig, protocol, bit, rock, operator, ...: :meth:`LiveView.
+show_session`) are the recording's ``session`` property (the viewer's recording properties)
+and the first row of the event log.
 
 The orbit is drawn with y up (rerun's 2-D y axis points down: y is logged negated, so the
 sense of whirl is the true one) inside the borehole clearance circle; the view shows the last
@@ -53,6 +60,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 import warnings
@@ -62,7 +70,7 @@ from typing import Any
 
 import numpy as np
 
-from rig.values import ROP_INTERVAL_S, ROP_WINDOW_S, TrailingRop
+from rig.values import EPOCH_THRESHOLD_S, ROP_INTERVAL_S, ROP_WINDOW_S, TrailingRop
 from rig.view.charts import CHART_X_RANGE, CHART_Y_RANGE, StackCurve, circle, tob_chart
 
 log = logging.getLogger(__name__)
@@ -283,6 +291,14 @@ class LiveView:
         self.clearance_mm = default_clearance_mm() if clearance_mm is None else clearance_mm
         self._last_send = time.monotonic()
         self._last_t = 0.0
+        #: the timeline's kind, fixed by the first time seen (:meth:`_time_kind`): a
+        #: ``timestamp`` for epoch seconds (a real bus), else a ``duration``
+        self._timestamps: bool | None = None
+        self._t0: float | None = None
+        self._session_row: str | None = None
+        #: on a real bus the samples arrive on the Notifier's thread and events on the
+        #: engine's: one lock over the buffers and what is sent
+        self._lock = threading.RLock()
         self._server: subprocess.Popen[bytes] | None = None
         self.url: str | None = None
         self.sink = sink
@@ -450,6 +466,10 @@ class LiveView:
         """One decoded driver sample (any device; unknown devices are ignored)."""
         if not self.enabled:
             return
+        with self._lock:
+            self._sample(device, sample)
+
+    def _sample(self, device: str, sample: Any) -> None:
         try:
             t = sample.t_s
             if device == ORBIT_DEVICE:
@@ -509,6 +529,10 @@ class LiveView:
         """Send what is buffered (called by :meth:`sample` a few times a second)."""
         if not self.enabled:
             return
+        with self._lock:
+            self._send()
+
+    def _send(self) -> None:
         self._last_send = time.monotonic()
         try:
             for entity, series in self._series.items():
@@ -539,7 +563,7 @@ class LiveView:
             scalars = np.asarray(values, dtype=np.float64)
             rr.send_columns(
                 entity,
-                indexes=[rr.TimeColumn(TIMELINE, duration=times)],
+                indexes=[self._time_column(times)],
                 columns=rr.Scalars.columns(scalars=scalars),
                 recording=self._rec,
             )
@@ -576,7 +600,7 @@ class LiveView:
             radius = ORBIT_POINT_FRACTION * (self.clearance_mm or 1.0)
             rr.send_columns(
                 ORBIT_ENTITY,
-                indexes=[rr.TimeColumn(TIMELINE, duration=np.asarray(times_s, dtype=np.float64))],
+                indexes=[self._time_column(np.asarray(times_s, dtype=np.float64))],
                 columns=rr.Points2D.columns(
                     positions=xy,
                     radii=np.full(len(xy), radius, dtype=np.float32),
@@ -604,7 +628,7 @@ class LiveView:
         radius = -1.5  # UI points: the whirl's scale is not known beforehand
         self._rr.send_columns(
             WHIRL_ENTITY,
-            indexes=[self._rr.TimeColumn(TIMELINE, duration=t)],
+            indexes=[self._time_column(t)],
             columns=self._rr.Points2D.columns(
                 positions=um.astype(np.float32),
                 radii=np.full(len(t), radius, dtype=np.float32),
@@ -613,20 +637,76 @@ class LiveView:
             recording=self._rec,
         )
 
+    # -- the timeline and the session -------------------------------------------------------
+    def _time_kind(self, first_s: float) -> bool:
+        """True for a timestamp timeline: fixed once, by the first time seen (a rerun timeline
+        has one kind), epoch seconds (:data:`EPOCH_THRESHOLD_S` on) giving timestamps."""
+        if self._timestamps is None:
+            self._timestamps = bool(first_s >= EPOCH_THRESHOLD_S)
+            self._t0 = float(first_s)
+            if self._session_row is not None:
+                self._log_session_row(float(first_s))
+        return self._timestamps
+
+    def _time_column(self, times: np.ndarray) -> Any:
+        """The ``time`` index of a ``send_columns`` call (see :meth:`_time_kind`)."""
+        if len(times) and self._time_kind(float(times[0])):
+            return self._rr.TimeColumn(TIMELINE, timestamp=times)
+        return self._rr.TimeColumn(TIMELINE, duration=times)
+
+    def _set_time(self, t: float) -> None:
+        if self._time_kind(t):
+            self._rec.set_time(TIMELINE, timestamp=t)
+        else:
+            self._rec.set_time(TIMELINE, duration=t)
+
+    def _shown_time(self, t: float) -> float:
+        """An event row's time: as is on a duration timeline, from the first time seen on a
+        timestamp timeline (the row's date is the timeline's)."""
+        return t - (self._t0 or 0.0) if self._timestamps else t
+
+    def show_session(self, properties: Mapping[str, Any]) -> None:
+        """The session's properties (rig, protocol, bit, rock, operator, ...): the
+        recording's ``session`` property and the first row of the event log (at the first
+        time seen, since the timeline's kind is fixed by it)."""
+        if not self.enabled:
+            return
+        try:
+            shown = {str(k): str(v) for k, v in properties.items() if v not in (None, "")}
+            if not shown:
+                return
+            self._rec.send_property("session", self._rr.AnyValues(**shown))  # type: ignore[arg-type]
+            self._session_row = "session: " + ", ".join(f"{k} {v}" for k, v in shown.items())
+            if self._timestamps is not None:
+                self._log_session_row(self._last_t if self._t0 is None else self._t0)
+        except Exception as err:
+            self._fail(err)
+
+    def _log_session_row(self, t: float) -> None:
+        row, self._session_row = self._session_row, None
+        if row is None:
+            return
+        self._set_time(t)
+        self._rec.log(EVENTS_ENTITY, self._rr.TextLog(row, level="INFO"))
+
     # -- run events and step results --------------------------------------------------------
     def event(self, kind: str, t_s: float | None = None, **fields: Any) -> None:
         """One run event: a row of the event log at its time; step starts and ends are also
         marked on the time-series panels."""
         if not self.enabled:
             return
+        with self._lock:
+            self._event(kind, t_s, fields)
+
+    def _event(self, kind: str, t_s: float | None, fields: Mapping[str, Any]) -> None:
         try:
             rr = self._rr
             if kind in STEP_MARKS:
                 self.send()  # the series up to now: the markers take their height from them
             t = self._last_t if t_s is None else float(t_s)
-            self._rec.set_time(TIMELINE, duration=t)
+            self._set_time(t)
             level = _EVENT_LEVELS.get(kind, "INFO")
-            text = f"{t:8.2f} s  {event_text(kind, fields)}"
+            text = f"{self._shown_time(t):8.2f} s  {event_text(kind, fields)}"
             self._rec.log(EVENTS_ENTITY, rr.TextLog(text, level=level))
             if kind in STEP_MARKS:
                 self._mark_step(kind, t)
@@ -647,16 +727,20 @@ class LiveView:
         curve grows by a point (the chart is drawn again, whole, at the step's time)."""
         if not self.enabled:
             return
+        with self._lock:
+            self._step_result(result)
+
+    def _step_result(self, result: Mapping[str, Any]) -> None:
         try:
             rr = self._rr
             speed = _number(result.get("bottom_speed_mean_rpm"))
             tob = _number(result.get("tob_mean_Nm"))
             stack = result.get("stack_index", result.get("n_disks", 0))
             t = result.get("window_end_s")
-            self._rec.set_time(TIMELINE, duration=self._last_t if t is None else float(t))
+            self._set_time(self._last_t if t is None else float(t))
             wob = _number(result.get("wob_mean_N", result.get("wob_nominal_N")))
             when = self._last_t if t is None else float(t)
-            text = f"{when:8.2f} s  result stack {stack}: {speed:.2f} rpm, TOB {tob:.2f} N m"
+            text = f"{self._shown_time(when):8.2f} s  result stack {stack}: {speed:.2f} rpm, TOB {tob:.2f} N m"
             if math.isfinite(wob):
                 text += f", WOB {wob / 1e3:.2f} kN"
             self._rec.log(EVENTS_ENTITY, rr.TextLog(text, level="INFO"))

@@ -160,6 +160,10 @@ def replay_to_view(
         wanted: dict[str, list[dict[str, Any]]] = {
             t: [] for t in (EVENTS_TOPIC, STEPS_TOPIC) if t in rec.channels
         }
+        if hasattr(view, "show_session"):
+            from rig.recording.metadata import session_properties
+
+            view.show_session(session_properties(rec.metadata()))
         feed = _EventFeed(wanted, view, lo, hi, report)
         rop_estimator = _rop_estimator(view)
         if rec.has_frames():
