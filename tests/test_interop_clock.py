@@ -187,3 +187,18 @@ def test_old_files_are_still_read(tmp_path: Path) -> None:
         expected = [t for t, _, _ in frames if 0.7499 <= t <= 1.2501]
         assert window["timestamp"].tolist() == expected
         assert np.all(window["arbitration_id"] >= 0x100)
+
+
+def test_a_recovered_recording_keeps_its_clock(tmp_path: Path) -> None:
+    from rig.recording.recover import recover_recording
+
+    cut = tmp_path / "cut.mcap"
+    data = SAMPLE.read_bytes()
+    cut.write_bytes(data[: len(data) * 2 // 3])  # a recording cut by a crash
+    report = recover_recording(cut, tmp_path / "fixed.mcap")
+    with open_recording(SAMPLE) as whole, open_recording(tmp_path / "fixed.mcap") as fixed:
+        assert fixed.log_time_offset_ns() == whole.log_time_offset_ns() > 0
+        start_ns, end_ns = fixed.time_range_ns()
+    # the report is on the bus clock (simulated seconds), as rig info is
+    assert report["start_s"] == pytest.approx(start_ns / 1e9, abs=1e-6) and report["start_s"] < 0.01
+    assert report["end_s"] == pytest.approx(end_ns / 1e9, abs=1e-6) and 2 < report["end_s"] < 12.2

@@ -51,7 +51,10 @@ def _time_shift(rec: Any, time_base: str, t0: float) -> float:
         return -t0
     if t0 >= EPOCH_THRESHOLD_S:
         return 0.0
-    import datetime as dt
+    offset_ns = rec.log_time_offset_ns()
+    if offset_ns:  # the recording clock: the wall-clock time the session ran at
+        return offset_ns / 1e9
+    import datetime as dt  # older files: the session's start (to the second)
 
     started = rec.metadata().get("session", {}).get("started_utc", "")
     try:

@@ -25,7 +25,14 @@ from typing import Any
 
 from rig.errors import RecordingError
 from rig.output import atomic_output, check_output
-from rig.recording.format import CHUNK_OPCODE, FRAME_SIZE, MCAP_MAGIC, OPCODES, RAW_TOPIC
+from rig.recording.format import (
+    CHUNK_OPCODE,
+    CLOCK_METADATA,
+    FRAME_SIZE,
+    MCAP_MAGIC,
+    OPCODES,
+    RAW_TOPIC,
+)
 from rig.recording.format import RECORD_HEADER as _RECORD_HEADER
 
 _SKIPPED = {0x01, 0x07, 0x08, 0x0A, 0x0B, 0x0D, 0x0E}  # header and index records: rebuilt
@@ -46,9 +53,11 @@ class _Gap:
     before_ns: int | None = None  # last raw frame time before the gap
     after_ns: int | None = None  # first raw frame time after it
 
-    def as_dict(self, rate_hz: float | None) -> dict[str, Any]:
-        start = None if self.before_ns is None else self.before_ns / 1e9
-        end = None if self.after_ns is None else self.after_ns / 1e9
+    def as_dict(self, rate_hz: float | None, offset_ns: int = 0) -> dict[str, Any]:
+        """The gap in the report, its times on the bus clock (log times less ``offset_ns``,
+        the recording's ``clock`` record)."""
+        start = None if self.before_ns is None else (self.before_ns - offset_ns) / 1e9
+        end = None if self.after_ns is None else (self.after_ns - offset_ns) / 1e9
         lost = None
         if start is not None and end is not None and rate_hz:
             lost = max(0, round((end - start) * rate_hz) - 1)
@@ -72,6 +81,9 @@ class _State:
     t_first: int | None = None
     t_last: int | None = None
     last_raw_ns: int | None = None
+    #: log_time less bus time (the ``clock`` metadata record, once read): the report's times
+    #: are on the bus clock, as ``rig info``'s
+    offset_ns: int = 0
     #: messages whose channel is not defined yet (a chunk moved before the one defining it)
     orphans: dict[int, list[Any]] = field(default_factory=dict)
 
@@ -377,6 +389,11 @@ def _record(data: bytes, opcode: int, start: int, end: int, offset: int, state: 
         rec = _read_exact(Metadata.read, data, start, end)
         state.writer.add_metadata(rec.name, rec.metadata)
         state.report["metadata"].append(rec.name)
+        if rec.name == CLOCK_METADATA:
+            try:
+                state.offset_ns = int(rec.metadata.get("log_time_offset_ns", "0"))
+            except ValueError:
+                pass  # a damaged clock record: log times reported as they are
     elif opcode == 0x09:
         rec = _attachment(data, start, end)
         state.writer.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type,
@@ -429,22 +446,24 @@ def _add_message(state: _State, rec: Any) -> None:
     topic = state.topics[rec.channel_id]
     report = state.report
     report["messages"][topic] = report["messages"].get(topic, 0) + 1
-    end = rec.log_time
-    if topic == RAW_TOPIC:
+    start = end = rec.log_time
+    if topic == RAW_TOPIC:  # a batch reaches from its first frame to its last (v1 or v2)
         report["frames"] += len(rec.data) // FRAME_SIZE
+        start = min(rec.log_time, rec.publish_time)
         end = max(rec.log_time, rec.publish_time)
         for gap in state.gaps:
             if gap.after_ns is None:
-                gap.after_ns = rec.log_time
+                gap.after_ns = start
         state.last_raw_ns = end
-    state.t_first = rec.log_time if state.t_first is None else min(state.t_first, rec.log_time)
+    state.t_first = start if state.t_first is None else min(state.t_first, start)
     state.t_last = end if state.t_last is None else max(state.t_last, end)
 
 
 def _finish_report(state: _State) -> None:
     report = state.report
-    report["start_s"] = None if state.t_first is None else state.t_first / 1e9
-    report["end_s"] = None if state.t_last is None else state.t_last / 1e9
+    offset = state.offset_ns
+    report["start_s"] = None if state.t_first is None else (state.t_first - offset) / 1e9
+    report["end_s"] = None if state.t_last is None else (state.t_last - offset) / 1e9
     rate = None  # frames per second of the time the recovered frames cover (gaps left out)
     if state.t_first is not None and state.t_last and state.t_last > state.t_first:
         missing_ns = sum(max(0, g.after_ns - g.before_ns) for g in state.gaps
@@ -452,7 +471,7 @@ def _finish_report(state: _State) -> None:
         covered_ns = state.t_last - state.t_first - missing_ns
         if covered_ns > 0:
             rate = report["frames"] / (covered_ns / 1e9)
-    report["gaps"] = [gap.as_dict(rate) for gap in state.gaps]
+    report["gaps"] = [gap.as_dict(rate, offset) for gap in state.gaps]
     lost = sum(len(v) for v in state.orphans.values())
     if lost:
         report["orphaned_messages"] = lost  # their channel was never defined
