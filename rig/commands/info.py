@@ -39,6 +39,9 @@ def run(args: argparse.Namespace) -> int:
         f"  duration   {summary['duration_s']:.3f} s  "
         f"({summary['start_s']:.6f} .. {summary['end_s']:.6f})"
     )
+    bus_clock = metadata.get("clock", {}).get("bus_clock", "")
+    print(f"  started    {summary['start_utc']}"
+          + (f"  (bus clock: {safe(bus_clock)})" if bus_clock else ""))
     print(f"  frames     {summary['frames']}")
     print("  channels")
     width = max((len(t) for t in summary["channels"]), default=0)
