@@ -29,7 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "info": ("info", "summary of a recording"),
     "recover": ("recover", "rebuild a truncated recording"),
     "replay": ("replay", "a recording to the rerun viewer, to an .rrd file, or back onto a bus"),
-    "export": ("export", "a recording to candump .log, BLF, ASC or CSV"),
+    "export": ("export", "a recording to candump .log, BLF, ASC, MF4, per-frame MCAP, CSV or Parquet"),
     "analyze": ("analyze", "TOB curves, fits, spectra and the regenerative-effect check"),
     "stability": ("stability", "rightmost characteristic roots and stability charts of the model"),
     "simulate": ("simulate", "time histories of the drill-string model"),

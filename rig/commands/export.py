@@ -25,7 +25,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "ROS 2 can_msgs/msg/Frame per frame, for Foxglove and ROS 2 tools), csv (decoded "
         "samples, one table), csv-tables or parquet (a folder, one table per device)",
     )
-    parser.add_argument("-o", "--output", required=True, help="file to write")
+    parser.add_argument("-o", "--output", required=True,
+                        help="file to write (a folder for csv-tables and parquet)")
     parser.add_argument("--force", action="store_true", help="replace an existing OUT file")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
