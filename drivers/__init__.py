@@ -4,7 +4,7 @@ Every driver is a ``can.Listener`` built as ``Driver(bus, db, config)`` (never c
 bus or the database); :class:`DriverSet` is the one listener that dispatches by frame id.
 """
 
-from drivers.base import DeviceDriver, DriverHealth, SampleClock
+from drivers.base import DeviceDriver, DriverHealth, FrameBatch, SampleBatch, SampleClock
 from drivers.codec import Codec, CodecError, MessageCodec
 from drivers.devices import (
     BottomEncoderDriver,
@@ -38,6 +38,7 @@ __all__ = [
     "EddyProbeSample",
     "EncoderDriver",
     "EncoderSample",
+    "FrameBatch",
     "LoadCellDriver",
     "LoadCellSample",
     "LvdtDriver",
@@ -46,6 +47,7 @@ __all__ = [
     "MotorCommand",
     "MotorDriver",
     "MotorStatusSample",
+    "SampleBatch",
     "SampleClock",
     "TopEncoderDriver",
     "device_config",

@@ -12,6 +12,12 @@ Every frame a driver receives lands in exactly one *category* of :class:`DriverH
 fuzz test can account for every frame. ``lost``, ``duplicates``, ``out_of_range``,
 ``saturated``, ``status_not_ok`` are *properties* of decoded data frames, counted beside.
 Nothing escapes a listener: problems are counted and logged once per kind.
+
+Columnar path (the accelerated simulated rig): :meth:`DeviceDriver.on_frame_batch` takes the
+frames of one driver as arrays (:class:`FrameBatch`), each route decodes its rows with the
+codec's batch decoder and its ``batch_hook``, and samples go out as one :class:`SampleBatch`
+per hook call (columns by field name). Subscribers that gave ``on_batch`` get the batch;
+the others get the samples one by one, so a subscriber sees every sample on either path.
 """
 
 from __future__ import annotations
@@ -20,9 +26,10 @@ import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, ClassVar, Generic, TypeVar
+from typing import Any, ClassVar, Generic, NamedTuple, TypeVar
 
 import can
+import numpy as np
 
 from drivers.codec import Codec, CodecError, MessageCodec
 
@@ -138,6 +145,19 @@ class SampleClock:
         if n == 0:
             return np.zeros(0), np.zeros(0, dtype=bool)
         modulo = self.modulo
+        t_first = self.t_first_s
+        if t_first is not None:  # the common case: every frame the next counter, in time
+            c_last = int(c[-1])
+            if (c_last - self.last_counter) % modulo == n % modulo and (
+                    float(rx[-1]) - self.last_rx_s) / self.period_s <= n + modulo // 2:
+                d = np.diff(c, prepend=self.last_counter) % modulo
+                gaps = np.diff(rx, prepend=self.last_rx_s) / self.period_s
+                if bool((d == 1).all()) and float(gaps.max()) <= self.next_max_elapsed:
+                    k = np.arange(self.k + 1, self.k + n + 1)
+                    self.k += n
+                    self.last_counter = c_last
+                    self.last_rx_s = float(rx[-1])
+                    return t_first + k * self.period_s, np.ones(n, dtype=bool)
         half = modulo // 2
         if self.t_first_s is None:
             prev_c = np.concatenate(([c[0]], c[:-1]))
@@ -179,10 +199,70 @@ class SampleClock:
         return times, np.ones(n, dtype=bool)
 
 
+class FrameBatch(NamedTuple):
+    """Received 11-bit classic data frames as columns, in arrival order (the columnar path).
+
+    ``data`` is ``(n, 8)`` uint8, each payload zero-padded to 8 bytes; ``dlc`` its length.
+    """
+
+    timestamp: Any  # float64 (n,), s
+    arbitration_id: Any  # integer (n,)
+    dlc: Any  # integer (n,)
+    data: Any  # uint8 (n, 8)
+
+    def __len__(self) -> int:  # type: ignore[override]
+        return int(self.timestamp.shape[0])
+
+    def take(self, rows: Any) -> FrameBatch:
+        """The frames at ``rows`` (an index array, or a slice)."""
+        return FrameBatch(self.timestamp[rows], self.arbitration_id[rows], self.dlc[rows],
+                          self.data[rows])
+
+    def messages(self) -> list[can.Message]:
+        """The frames as received ``can.Message`` objects (for per-frame listeners)."""
+        data = np.ascontiguousarray(self.data, dtype=np.uint8).tobytes()
+        out = []
+        for i, (t, arb, dlc) in enumerate(zip(self.timestamp.tolist(),
+                                              self.arbitration_id.tolist(),
+                                              self.dlc.tolist())):
+            out.append(can.Message(timestamp=t, arbitration_id=arb, is_extended_id=False,
+                                   dlc=dlc, data=data[8 * i: 8 * i + dlc], is_rx=True,
+                                   check=False))
+        return out
+
+
+class SampleBatch(Generic[SampleT]):
+    """Consecutive samples of one driver as columns: ``batch["t_s"]`` is a numpy array.
+
+    ``sample_type`` is the sample dataclass; its fields are the column names, in order.
+    """
+
+    __slots__ = ("columns", "sample_type")
+
+    def __init__(self, sample_type: type[SampleT], columns: dict[str, Any]) -> None:
+        self.sample_type = sample_type
+        self.columns = columns
+
+    def __len__(self) -> int:
+        return int(self.columns["t_s"].shape[0])
+
+    def __getitem__(self, name: str) -> Any:
+        return self.columns[name]
+
+    def samples(self) -> list[SampleT]:
+        """The samples as ``sample_type`` objects (Python numbers, as the per-frame path)."""
+        return list(map(self.sample_type, *(c.tolist() for c in self.columns.values())))
+
+    def sample(self, i: int) -> SampleT:
+        """Sample ``i`` as a ``sample_type`` object."""
+        return self.sample_type(*(c[i].item() for c in self.columns.values()))
+
+
 class Route:
     """How a driver handles one frame id: expected length, decoder, hook, sample clock."""
 
-    __slots__ = ("clock", "codec", "decode", "hook", "kind", "length")
+    __slots__ = ("batch_decode", "batch_hook", "clock", "codec", "decode", "hook", "kind",
+                 "length")
 
     def __init__(
         self,
@@ -198,6 +278,10 @@ class Route:
         self.hook = hook
         self.clock = clock
         self.kind = kind  # "data" | "heartbeat" | "command"
+        #: columnar twins: ``batch_decode(payloads)`` and ``batch_hook(route, values, frames)``
+        #: (None: the rows go through ``hook`` one by one)
+        self.batch_decode: Callable[[Any], tuple[Any, ...]] | None = None
+        self.batch_hook: Callable[[Route, tuple[Any, ...], FrameBatch], None] | None = None
 
 
 def find_signals(codec: MessageCodec, suffixes: Sequence[str]) -> list[str]:
@@ -260,12 +344,15 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self.last_heartbeat_rx_s: float | None = None
         self._routes: dict[int, Route] = {}
         self._subscribers: list[Callable[[SampleT], None]] = []
+        #: ``(callback, on_batch or None)`` of every subscriber, for :meth:`_publish_batch`
+        self._batch_subscribers: list[tuple[Callable[[SampleT], None],
+                                            Callable[[SampleBatch[SampleT]], None] | None]] = []
         self._logged: set[str] = set()
         self._closed = False
         self._setup()
         if self.heartbeat_frame:
             self._route(self.heartbeat_frame, ("HbState", "HbCounter"), self._decode_heartbeat,
-                        kind="heartbeat", range_flag=False)
+                        kind="heartbeat", range_flag=False, batch_hook=self._batch_heartbeat)
         periods = [r.clock.period_s for r in self._routes.values() if r.clock is not None]
         #: The shortest nominal period of this device's data frames (sets staleness).
         self.period_s: float = min(periods) if periods else 0.1
@@ -283,17 +370,23 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         *,
         kind: str = "data",
         range_flag: bool = True,
+        batch_hook: Callable[[Route, tuple[Any, ...], FrameBatch], None] | None = None,
     ) -> Route:
         """Send frames of ``message`` to ``hook(route, values, msg)``; values in ``suffixes``
-        order (then the out-of-range flag unless ``range_flag`` is False)."""
+        order (then the out-of-range flag unless ``range_flag`` is False). ``batch_hook``
+        (optional) is the columnar twin: ``batch_hook(route, arrays, frames)``."""
         codec = self.codec.message(message)
         if codec.is_extended_id:
             raise CodecError(f"{message}: extended ids are not used on this rig")
-        decode = codec.decoder(find_signals(codec, suffixes), range_flag=range_flag)
+        names = find_signals(codec, suffixes)
+        decode = codec.decoder(names, range_flag=range_flag)
         clock = None
         if kind == "data":
             clock = SampleClock(codec.period_s or 0.01)
         route = Route(codec, decode, hook, clock, kind)
+        if batch_hook is not None:
+            route.batch_decode = codec.batch_decoder(names, range_flag=range_flag)
+            route.batch_hook = batch_hook
         self._routes[codec.frame_id] = route
         return route
 
@@ -301,6 +394,11 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self.health.heartbeats += 1
         self.node_state = values[0]
         self.last_heartbeat_rx_s = msg.timestamp
+
+    def _batch_heartbeat(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
+        self.health.heartbeats += len(frames)
+        self.node_state = int(values[0][-1])
+        self.last_heartbeat_rx_s = float(frames.timestamp[-1])
 
     # ----- public listener interface --------------------------------------------------
     @property
@@ -338,6 +436,48 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
             route.hook(route, route.decode(data), msg)
         except Exception as err:
             self._decode_failed(msg, err)
+
+    def on_frame_batch(self, frames: FrameBatch) -> None:
+        """The columnar :meth:`on_message_received`: every frame of ``frames`` (11-bit data
+        frames, arrival order), grouped by id; ids not of this driver are counted unknown."""
+        ids = frames.arbitration_id
+        for frame_id, route in self._routes.items():
+            rows = np.flatnonzero(ids == frame_id)
+            if rows.size:
+                self._accept_batch(route, frames.take(rows), rows)
+        mine = np.isin(ids, list(self._routes))
+        self.health.unknown += int(mine.size - np.count_nonzero(mine))
+        self._end_batch()
+
+    def _end_batch(self) -> None:
+        """Hook: called after every route of a batch was handled (in id order)."""
+
+    def _accept_batch(self, route: Route, frames: FrameBatch, positions: Any) -> None:
+        """The frames of one route (``positions``: their rows in the whole batch, ascending):
+        length check, batch decode and the batch hook; per frame where there is no batch
+        hook or a length is wrong. Never raises."""
+        try:
+            batch_hook = route.batch_hook
+            good = frames.dlc == route.length
+            if batch_hook is None or not bool(good.all()):
+                bad = ~good if batch_hook is not None else np.ones(len(frames), dtype=bool)
+                for msg in frames.take(np.flatnonzero(bad)).messages():
+                    self._accept(route, msg)
+                if batch_hook is None or not bool(good.any()):
+                    return
+                keep = np.flatnonzero(good)
+                frames, positions = frames.take(keep), positions[keep]
+            assert route.batch_decode is not None
+            values = route.batch_decode(frames.data)
+            if self._wants_positions:
+                batch_hook(route, values + (positions,), frames)
+            else:
+                batch_hook(route, values, frames)
+        except Exception as err:
+            self._decode_failed(frames, err)  # type: ignore[arg-type]
+
+    #: True for a driver whose batch hooks get the frames' positions as a last value
+    _wants_positions: ClassVar[bool] = False
 
     def _wrong_length(self, route: Route, data: bytes | bytearray) -> None:
         self.health.wrong_length += 1
@@ -379,15 +519,47 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self.close()
 
     # ----- samples --------------------------------------------------------------------
-    def subscribe(self, callback: Callable[[SampleT], None]) -> Callable[[], None]:
-        """Call ``callback(sample)`` for every new sample; returns an unsubscribe function."""
+    def subscribe(
+        self,
+        callback: Callable[[SampleT], None],
+        *,
+        on_batch: Callable[[SampleBatch[SampleT]], None] | None = None,
+    ) -> Callable[[], None]:
+        """Call ``callback(sample)`` for every new sample; returns an unsubscribe function.
+
+        With ``on_batch``, samples decoded as a batch (the columnar path) reach
+        ``on_batch(batch)`` instead, as one :class:`SampleBatch`; either way every sample
+        is seen once, in order."""
         self._subscribers.append(callback)
+        entry = (callback, on_batch)
+        self._batch_subscribers.append(entry)
 
         def unsubscribe() -> None:
             if callback in self._subscribers:
                 self._subscribers.remove(callback)
+            if entry in self._batch_subscribers:
+                self._batch_subscribers.remove(entry)
 
         return unsubscribe
+
+    def _publish_batch(self, batch: SampleBatch[SampleT]) -> None:
+        """Publish the samples of ``batch`` (at least one): batch subscribers get it whole,
+        the others sample by sample."""
+        self.latest = batch.sample(-1)
+        samples: list[SampleT] | None = None
+        for callback, on_batch in self._batch_subscribers:
+            try:
+                if on_batch is not None:
+                    on_batch(batch)
+                else:
+                    if samples is None:
+                        samples = batch.samples()
+                    for sample in samples:
+                        callback(sample)
+            except Exception as err:
+                self.health.subscriber_errors += 1
+                self._note("subscriber_error", "%s: subscriber %r failed: %r", self.name,
+                           on_batch or callback, err)
 
     def _publish(self, sample: SampleT) -> None:
         self.latest = sample
@@ -425,6 +597,59 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
             self._note("lost", "%s: %d frame(s) lost before counter %d", route.codec.name,
                        lost, counter)
         return t_s
+
+    def _time_many(self, route: Route, counters: Any, rx_s: Any) -> tuple[Any, Any]:
+        """:meth:`_time` of a batch: ``(t_s of the kept frames, kept mask)`` (counts frames,
+        lost and duplicate frames), through :meth:`SampleClock.update_many`."""
+        health = self.health
+        n = int(counters.shape[0])
+        health.frames += n
+        self.last_rx_s = float(rx_s[-1])
+        clock: SampleClock = route.clock  # type: ignore[assignment]
+        first = clock.t_first_s is None
+        k0 = 0 if first else clock.k
+        times, kept = clock.update_many(counters, rx_s)
+        n_kept = int(times.shape[0])
+        if n_kept < n:
+            health.duplicates += n - n_kept
+            self._note("duplicate", "%s: repeated/out-of-order counter", route.codec.name)
+        lost = clock.k - k0 - n_kept + (1 if first else 0)
+        if lost > 0:
+            health.lost += lost
+            self._note("lost", "%s: %d frame(s) lost", route.codec.name, lost)
+        return times, kept
+
+    def _timed_batch(self, route: Route, values: tuple[Any, ...], frames: FrameBatch,
+                     counter_index: int) -> tuple[Any, Any, tuple[Any, ...]] | None:
+        """A data route's batch after :meth:`_time_many`: ``(t_s, rx_s, values)`` of the
+        frames kept (repeated counters dropped, as per frame), None if none is."""
+        rx = frames.timestamp
+        t_s, kept = self._time_many(route, values[counter_index], rx)
+        if t_s.shape[0] == 0:
+            return None
+        if t_s.shape[0] < kept.shape[0]:
+            rx = rx[kept]
+            values = tuple(v[kept] for v in values)
+        return t_s, rx, values
+
+    def _flag_many(self, out_of_range: Any, saturated: Any, status: Any) -> None:
+        """:meth:`_flag` of a batch (bool arrays, or None for none saturated)."""
+        health = self.health
+        bad = status != 0
+        n_bad = int(np.count_nonzero(bad))
+        if n_bad:
+            health.status_not_ok += n_bad
+            out_of_range = out_of_range | (status > STATUS_MAX_DEFINED)
+            sat = status == STATUS_SATURATED
+            saturated = sat if saturated is None else saturated | sat
+        n_oor = int(np.count_nonzero(out_of_range))
+        if n_oor:
+            health.out_of_range += n_oor
+            self._note("out_of_range", "%s: value out of range", self.name)
+        n_sat = 0 if saturated is None else int(np.count_nonzero(saturated))
+        if n_sat:
+            health.saturated += n_sat
+            self._note("saturated", "%s: saturated", self.name)
 
     def _flag(self, out_of_range: bool, saturated: bool, status: int) -> None:
         health = self.health

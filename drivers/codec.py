@@ -7,6 +7,10 @@ extension and the scale/offset, returning a tuple in the order the caller asked 
 trailing boolean says whether any value fell outside the DBC ``[min|max]`` of its signal
 (checked only for signals whose DBC range is narrower than what their bits can hold).
 
+:meth:`MessageCodec.batch_decoder` is the columnar twin: it decodes a whole batch of payloads
+(an ``(n, 8)`` uint8 array, zero-padded) with numpy, one array per signal, the same numbers
+as the per-frame decoder (both are checked against cantools by the tests).
+
 Supported: integer signals, little- and big-endian, signed or unsigned, any scale/offset.
 Not supported (rejected when the codec is built): IEEE float signals, multiplexed messages.
 """
@@ -116,6 +120,7 @@ class MessageCodec:
             s.name: _layout(s, message.length) for s in message.signals
         }
         self._decoders: dict[tuple[tuple[str, ...], bool], Callable[[bytes | bytearray], tuple[Any, ...]]] = {}
+        self._batch_decoders: dict[tuple[tuple[str, ...], bool], Callable[[Any], tuple[Any, ...]]] = {}
         self._all = tuple(self.signals)
 
     def __repr__(self) -> str:
@@ -178,6 +183,60 @@ class MessageCodec:
         fn = namespace["decode"]
         fn.__doc__ = f"Decode {self.name} -> ({', '.join(names)}{', out_of_range' if range_flag else ''})"
         return fn  # type: ignore[no-any-return]
+
+    def batch_decoder(
+        self, names: Sequence[str] | None = None, *, range_flag: bool = True
+    ) -> Callable[[Any], tuple[Any, ...]]:
+        """The columnar :meth:`decoder`: ``payloads -> (array_1, ..., array_n[, out_of_range])``.
+
+        ``payloads`` is an ``(n, 8)`` uint8 array, each row one frame's payload zero-padded to
+        8 bytes (the caller checks the lengths). Integral signals come back as int64 arrays,
+        others as float64 (``raw * scale + offset``, the same IEEE operations as the per-frame
+        decoder); the flag is a bool array.
+        """
+        key = (tuple(names) if names is not None else self._all, range_flag)
+        cached = self._batch_decoders.get(key)
+        if cached is None:
+            cached = self._batch_decoders[key] = self._build_batch_decoder(*key)
+        return cached
+
+    def _build_batch_decoder(self, names: tuple[str, ...],
+                             range_flag: bool) -> Callable[[Any], tuple[Any, ...]]:
+        import numpy as np
+
+        layouts = [self.signal(n) for n in names]
+        length = self.length
+        checks = [(i, s) for i, s in enumerate(layouts) if range_flag and s.needs_range_check()]
+
+        def decode(payloads: Any) -> tuple[Any, ...]:
+            rows = np.ascontiguousarray(payloads, dtype=np.uint8).reshape(-1, 8)
+            le = rows.view("<u8").reshape(-1).astype(np.int64, copy=False)
+            be = None
+            out: list[Any] = []
+            for s in layouts:
+                if s.big_endian:
+                    if be is None:
+                        be = (rows.view(">u8").reshape(-1) >> np.uint64(8 * (8 - length))) \
+                            .astype(np.int64)
+                    word = be
+                else:
+                    word = le
+                raw = (word >> s.shift) & s.mask if s.shift else word & s.mask
+                if s.signed:
+                    raw = raw - ((raw & (1 << (s.length - 1))) << 1)
+                out.append(raw if s.is_integer else raw * s.scale + s.offset)
+            if range_flag:
+                flag = np.zeros(rows.shape[0], dtype=bool)
+                for i, s in checks:
+                    if s.minimum is not None:
+                        flag |= out[i] < s.minimum
+                    if s.maximum is not None:
+                        flag |= out[i] > s.maximum
+                out.append(flag)
+            return tuple(out)
+
+        decode.__doc__ = f"Decode a batch of {self.name} -> ({', '.join(names)})"
+        return decode
 
     def decode(self, data: bytes | bytearray) -> dict[str, float | int]:
         """Decode all signals to a dict (convenience; the hot path uses :meth:`decoder`)."""

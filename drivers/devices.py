@@ -13,8 +13,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import can
+import numpy as np
 
-from drivers.base import DeviceDriver, Route, config_number
+from drivers.base import DeviceDriver, FrameBatch, Route, SampleBatch, config_number
 
 TWO_PI = 2.0 * math.pi
 RPM_PER_RAD_S = 60.0 / TWO_PI
@@ -121,10 +122,94 @@ class DynamometerDriver(DeviceDriver[DynamometerSample]):
         self._lateral_max_N = float(self.limits.get("lateral_force_N", math.inf))
         fxy, fzmz = self.frames
         suffixes = ("Charge", "Sat", "_Status", "_Counter")
-        self._route(fxy, ("FxCharge", "FyCharge") + suffixes[1:], self._decode_fxy)
-        self._route(fzmz, ("FzCharge", "MzCharge") + suffixes[1:], self._decode_fzmz)
+        self._route(fxy, ("FxCharge", "FyCharge") + suffixes[1:], self._decode_fxy,
+                    batch_hook=self._batch_fxy)
+        self._route(fzmz, ("FzCharge", "MzCharge") + suffixes[1:], self._decode_fzmz,
+                    batch_hook=self._batch_fzmz)
         # (counter, fx_N, fy_N, saturated, out_of_range) of the last DYN_FXY
         self._pending_fxy: tuple[int, float, float, bool, bool] | None = None
+        # the DYN_FXY frames of the batch being handled: (positions, counter, fx, fy, sat)
+        self._batch_fxy_rows: tuple[Any, ...] | None = None
+
+    _wants_positions = True
+
+    def _end_batch(self) -> None:
+        self._settle_fxy()
+
+    def _settle_fxy(self) -> None:
+        """A batch's DYN_FXY frames after its last DYN_FZMZ stay pending (as per frame)."""
+        rows = self._batch_fxy_rows
+        if rows is not None:
+            positions, counter, fx, fy, sat = rows
+            self._pending_fxy = (int(counter[-1]), float(fx[-1]), float(fy[-1]),
+                                 bool(sat[-1]), False)
+            self._batch_fxy_rows = None
+
+    def _batch_fxy(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
+        timed = self._timed_batch(route, values, frames, 4)
+        if timed is None:
+            return
+        fx_pC, fy_pC, sat, status, counter, oor, positions = timed[2]
+        fx = fx_pC / self._fx_pC_per_N
+        fy = fy_pC / self._fy_pC_per_N
+        lim = self._lateral_max_N
+        oor = oor | (np.abs(fx) > lim) | (np.abs(fy) > lim)
+        saturated = (sat != 0) | (np.abs(fx_pC) >= self._range_pC) \
+            | (np.abs(fy_pC) >= self._range_pC)
+        if oor.any() or saturated.any() or status.any():
+            self._flag_many(oor, saturated, status)
+        self._settle_fxy()
+        self._batch_fxy_rows = (positions, counter, fx, fy, saturated | (status == 3))
+
+    def _batch_fzmz(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
+        timed = self._timed_batch(route, values, frames, 4)
+        if timed is None:
+            return
+        t_s, rx, (fz_pC, mz_pC, sat, status, counter, oor, positions) = timed
+        fz = fz_pC / self._fz_pC_per_N
+        mz = mz_pC / self._mz_pC_per_Nm
+        oor = oor | (fz < self._fz_min_N) | (fz > self._fz_max_N)
+        saturated = (sat != 0) | (np.abs(fz_pC) >= self._range_pC) \
+            | (np.abs(mz_pC) >= self._range_pC)
+        if oor.any() or saturated.any() or status.any():
+            self._flag_many(oor, saturated, status)
+        fx, fy, pending_sat = self._pair_fxy(positions, counter)
+        self._publish_batch(SampleBatch(DynamometerSample, {
+            "t_s": t_s, "rx_time_s": rx, "counter": counter, "fx_N": fx, "fy_N": fy,
+            "fz_N": fz, "mz_Nm": mz, "saturated": saturated | pending_sat | (status == 3),
+            "status": status,
+        }))
+
+    def _pair_fxy(self, positions: Any, counter: Any) -> tuple[Any, Any, Any]:
+        """Fx, Fy and saturation of the DYN_FXY each DYN_FZMZ pairs with (as per frame: the
+        last DYN_FXY since the previous DYN_FZMZ, with the same counter; else NaN)."""
+        n = counter.shape[0]
+        fx = np.full(n, NAN)
+        fy = np.full(n, NAN)
+        sat = np.zeros(n, dtype=bool)
+        pending = self._pending_fxy
+        if pending is not None and pending[0] == int(counter[0]):
+            rows = self._batch_fxy_rows
+            if rows is None or int(rows[0][0]) > int(positions[0]):
+                fx[0], fy[0], sat[0] = pending[1], pending[2], pending[3]
+        self._pending_fxy = None
+        rows = self._batch_fxy_rows
+        if rows is None:
+            return fx, fy, sat
+        fxy_pos, fxy_counter, fxy_fx, fxy_fy, fxy_sat = rows
+        last = np.searchsorted(fxy_pos, positions) - 1  # the last DYN_FXY before each
+        previous = np.concatenate(([-1], positions[:-1]))  # the DYN_FZMZ before each
+        safe = np.maximum(last, 0)
+        paired = (last >= 0) & (fxy_pos[safe] > previous) & (fxy_counter[safe] == counter)
+        fx[paired] = fxy_fx[safe[paired]]
+        fy[paired] = fxy_fy[safe[paired]]
+        sat[paired] = fxy_sat[safe[paired]]
+        tail = fxy_pos > positions[-1]  # DYN_FXY after the last DYN_FZMZ: pending
+        if tail.any():
+            self._batch_fxy_rows = tuple(v[tail] for v in rows)
+        else:
+            self._batch_fxy_rows = None
+        return fx, fy, sat
 
     def _decode_fxy(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         fx_pC, fy_pC, sat, status, counter, oor = values
@@ -170,9 +255,28 @@ class EncoderDriver(DeviceDriver[EncoderSample]):
         self._counts_per_rev = config_number(self.config, "calibration", "counts_per_rev")
         self._rad_per_count = TWO_PI / self._counts_per_rev
         (frame,) = self.frames
-        self._route(frame, ("_Count", "_Speed", "_Status", "_Counter"), self._decode_encoder)
+        self._route(frame, ("_Count", "_Speed", "_Status", "_Counter"), self._decode_encoder,
+                    batch_hook=self._batch_encoder)
         self._last_count: int | None = None
         self._total_counts = 0
+
+    def _batch_encoder(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
+        timed = self._timed_batch(route, values, frames, 3)
+        if timed is None:
+            return
+        t_s, rx, (count, speed, status, counter, oor) = timed
+        last = self._last_count
+        delta = ((np.diff(count, prepend=count[0] if last is None else last) + 0x8000)
+                 & 0xFFFF) - 0x8000
+        total = self._total_counts + np.cumsum(delta)
+        self._total_counts = int(total[-1])
+        self._last_count = int(count[-1])
+        if oor.any() or status.any():
+            self._flag_many(oor, None, status)
+        self._publish_batch(SampleBatch(EncoderSample, {
+            "t_s": t_s, "rx_time_s": rx, "counter": counter,
+            "angle_rad": total * self._rad_per_count, "speed_rad_s": speed, "status": status,
+        }))
 
     def _decode_encoder(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         count, speed, status, counter, oor = values
@@ -219,7 +323,20 @@ class EddyProbeDriver(DeviceDriver[EddyProbeSample]):
         self._yg = config_number(c, "calibration", "y_gain_m_per_V")
         self._yo = config_number(c, "calibration", "y_offset_m")
         (frame,) = self.frames
-        self._route(frame, ("XVoltage", "YVoltage", "_Status", "_Counter"), self._decode_eddy)
+        self._route(frame, ("XVoltage", "YVoltage", "_Status", "_Counter"), self._decode_eddy,
+                    batch_hook=self._batch_eddy)
+
+    def _batch_eddy(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
+        timed = self._timed_batch(route, values, frames, 3)
+        if timed is None:
+            return
+        t_s, rx, (x_V, y_V, status, counter, oor) = timed
+        if oor.any() or status.any():
+            self._flag_many(oor, None, status)
+        self._publish_batch(SampleBatch(EddyProbeSample, {
+            "t_s": t_s, "rx_time_s": rx, "counter": counter, "x_m": self._xg * x_V + self._xo,
+            "y_m": self._yg * y_V + self._yo, "x_V": x_V, "y_V": y_V, "status": status,
+        }))
 
     def _decode_eddy(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         x_V, y_V, status, counter, oor = values
@@ -252,7 +369,22 @@ class LvdtDriver(DeviceDriver[LvdtSample]):
         tol = 0.01 * (high - low) if math.isfinite(high - low) else 0.0
         self._min_m, self._max_m = low - tol, high + tol
         (frame,) = self.frames
-        self._route(frame, ("_Voltage", "_Status", "_Counter"), self._decode_lvdt)
+        self._route(frame, ("_Voltage", "_Status", "_Counter"), self._decode_lvdt,
+                    batch_hook=self._batch_lvdt)
+
+    def _batch_lvdt(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
+        timed = self._timed_batch(route, values, frames, 2)
+        if timed is None:
+            return
+        t_s, rx, (volts, status, counter, oor) = timed
+        position = self._gain * volts + self._offset
+        oor = oor | ~((self._min_m <= position) & (position <= self._max_m))
+        if oor.any() or status.any():
+            self._flag_many(oor, None, status)
+        self._publish_batch(SampleBatch(LvdtSample, {
+            "t_s": t_s, "rx_time_s": rx, "counter": counter, "position_m": position,
+            "voltage_V": volts, "status": status,
+        }))
 
     def _decode_lvdt(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         volts, status, counter, oor = values
@@ -277,7 +409,20 @@ class LoadCellDriver(DeviceDriver[LoadCellSample]):
         self._gain = config_number(self.config, "calibration", "gain_N_per_mV")
         self._offset = config_number(self.config, "calibration", "offset_N")
         (frame,) = self.frames
-        self._route(frame, ("_Signal", "_Status", "_Counter"), self._decode_load)
+        self._route(frame, ("_Signal", "_Status", "_Counter"), self._decode_load,
+                    batch_hook=self._batch_load)
+
+    def _batch_load(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
+        timed = self._timed_batch(route, values, frames, 2)
+        if timed is None:
+            return
+        t_s, rx, (mV, status, counter, oor) = timed
+        if oor.any() or status.any():
+            self._flag_many(oor, None, status)
+        self._publish_batch(SampleBatch(LoadCellSample, {
+            "t_s": t_s, "rx_time_s": rx, "counter": counter,
+            "force_N": self._gain * mV + self._offset, "signal_mV": mV, "status": status,
+        }))
 
     def _decode_load(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         mV, status, counter, oor = values

@@ -8,8 +8,9 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import can
+import numpy as np
 
-from drivers.base import DeviceDriver, Route
+from drivers.base import DeviceDriver, FrameBatch, Route
 from drivers.devices import (
     BottomEncoderDriver,
     DynamometerDriver,
@@ -46,6 +47,26 @@ def device_config(rig_config: Mapping[str, Any], device: str) -> dict[str, Any]:
     section["calibration"] = dict((rig_config.get("calibration") or {}).get(device) or {})
     section["limits"] = dict(rig_config.get("limits") or {})
     return section
+
+
+class _Row:
+    """One row of a :class:`FrameBatch` as the per-frame hooks read a received frame (its
+    ``timestamp``; reused from row to row: the hooks keep values, never the frame)."""
+
+    __slots__ = ("arbitration_id", "data", "timestamp")
+
+    is_extended_id = False
+    is_remote_frame = False
+    is_error_frame = False
+    is_rx = True
+
+    def __init__(self) -> None:
+        self.timestamp = 0.0
+        self.arbitration_id = 0
+        self.data = b""
+
+    def __repr__(self) -> str:
+        return f"frame 0x{self.arbitration_id:X} at {self.timestamp:.6f} s: {self.data.hex()}"
 
 
 @dataclass(slots=True)
@@ -165,6 +186,79 @@ class DriverSet(can.Listener):
             route.hook(route, route.decode(data), msg)
         except Exception as err:
             driver._decode_failed(msg, err)
+
+    def on_frame_batch(self, frames: FrameBatch) -> None:
+        """The columnar :meth:`on_message_received` (11-bit data frames in arrival order).
+
+        A batch of at least :attr:`vector_min_frames` frames is decoded per id with the
+        codecs' batch decoders (:meth:`_on_columns`); a smaller one (the accelerated
+        session's 5 ms chunks hold about 20 frames, too few for numpy to pay) frame by frame
+        with the per-frame decoders, straight from the arrays, without a ``can.Message``
+        (:meth:`_on_rows`). Both give the same samples and health counts (tested)."""
+        n = len(frames)
+        if n == 0:
+            return
+        if n >= self.vector_min_frames:
+            self._on_columns(frames)
+        else:
+            self._on_rows(frames)
+
+    #: the smallest batch decoded with numpy (measured: below ~200 frames the per-frame
+    #: decoders are faster)
+    vector_min_frames = 256
+
+    def _on_rows(self, frames: FrameBatch) -> None:
+        """Frame by frame: the same work as :meth:`on_message_received` per frame."""
+        self.health.received += len(frames)
+        row = _Row()
+        routes = self._routes
+        data = frames.data.tobytes()
+        offset = 0
+        for t, frame_id, dlc in zip(frames.timestamp.tolist(), frames.arbitration_id.tolist(),
+                                    frames.dlc.tolist()):
+            payload = data[offset: offset + dlc]
+            offset += 8
+            entry = routes.get(frame_id)
+            if entry is None:
+                self.health.unknown += 1
+                self._note("unknown", "frame 0x%X not in the rig's database", frame_id)
+                continue
+            driver, route = entry
+            row.timestamp = t
+            row.arbitration_id = frame_id
+            row.data = payload
+            try:
+                if dlc != route.length:
+                    driver._wrong_length(route, payload)
+                    continue
+                route.hook(route, route.decode(payload), row)  # type: ignore[arg-type]
+            except Exception as err:
+                driver._decode_failed(row, err)  # type: ignore[arg-type]
+
+    def _on_columns(self, frames: FrameBatch) -> None:
+        """Per id, with the codecs' batch decoders and the drivers' batch hooks."""
+        n = len(frames)
+        self.health.received += n
+        ids = frames.arbitration_id
+        order = np.argsort(ids, kind="stable")
+        ordered = frames.take(order)
+        sorted_ids = ordered.arbitration_id
+        cuts = (np.flatnonzero(sorted_ids[1:] != sorted_ids[:-1]) + 1).tolist()
+        touched: list[DeviceDriver[Any]] = []
+        routes = self._routes
+        for start, end in zip([0] + cuts, cuts + [n]):
+            entry = routes.get(int(sorted_ids[start]))
+            if entry is None:
+                self.health.unknown += end - start
+                self._note("unknown", "frame 0x%X not in the rig's database",
+                           int(sorted_ids[start]))
+                continue
+            driver, route = entry
+            driver._accept_batch(route, ordered.take(slice(start, end)), order[start:end])
+            if driver not in touched:
+                touched.append(driver)
+        for driver in touched:
+            driver._end_batch()
 
     def on_error(self, exc: Exception) -> None:
         """A Notifier's receive error: counted and logged once, never re-raised."""

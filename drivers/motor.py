@@ -30,7 +30,7 @@ from typing import Any
 
 import can
 
-from drivers.base import DeviceDriver, Route, config_number
+from drivers.base import DeviceDriver, FrameBatch, Route, SampleBatch, config_number
 from drivers.codec import value_table
 from drivers.devices import RPM_PER_RAD_S
 from drivers.errors import DriverError, LimitError, SendError
@@ -90,7 +90,7 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         self.accel_limit_rpm_per_s = config_number(self.config, "limits", "acceleration_rpm_per_s")
         (frame,) = self.frames
         self._route(frame, ("_ActualSpeed", "_Torque", "_State", "_Status", "_FaultCode",
-                            "_Counter"), self._decode_status)
+                            "_Counter"), self._decode_status, batch_hook=self._batch_status)
         command = self.config.get("command", "MOTOR_CMD")
         self._cmd_codec = self.codec.message(command)
         #: ``{code: name}`` of the drive's state and fault code, from the DBC's VAL_ tables
@@ -98,7 +98,7 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         self.fault_names = value_table(self.db, frame, self._signal_named(frame, "_FaultCode"))
         self._state_codes = {name: code for code, name in self.state_names.items()}
         self._route(command, ("_TargetSpeed",), self._decode_command_seen, kind="command",
-                    range_flag=False)
+                    range_flag=False, batch_hook=self._batch_command_seen)
         self._cmd_signals = {
             key: name for key, name in zip(
                 ("target", "enable", "quick_stop", "fault_reset", "accel", "heartbeat"),
@@ -160,6 +160,24 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         self._flag(oor, False, status)
         self._publish(MotorStatusSample(t_s, msg.timestamp, counter, rpm / RPM_PER_RAD_S,
                                         torque, state, status, fault))
+
+    def _batch_status(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
+        timed = self._timed_batch(route, values, frames, 5)
+        if timed is None:
+            return
+        t_s, rx, (rpm, torque, state, status, fault, counter, oor) = timed
+        if oor.any() or status.any():
+            self._flag_many(oor, None, status)
+        self._publish_batch(SampleBatch(MotorStatusSample, {
+            "t_s": t_s, "rx_time_s": rx, "counter": counter, "speed_rad_s": rpm / RPM_PER_RAD_S,
+            "torque_Nm": torque, "state": state, "status": status, "fault_code": fault,
+        }))
+
+    def _batch_command_seen(self, route: Route, values: tuple[Any, ...],
+                            frames: FrameBatch) -> None:
+        self.health.commands_seen += len(frames)
+        self._note("command_seen", "%s: a MOTOR_CMD from another sender is on the bus",
+                   self.name)
 
     def _decode_command_seen(self, route: Route, values: tuple[Any, ...], msg: can.Message) -> None:
         self.health.commands_seen += 1

@@ -26,6 +26,7 @@ import json
 import logging
 import math
 import os
+import struct
 import threading
 import time
 import weakref
@@ -35,6 +36,7 @@ from typing import Any
 
 import can
 
+from drivers import FrameBatch, SampleBatch
 from rig.errors import RecordingError
 from rig.output import open_locked
 from rig.recording.chunks import _ChunkAppender
@@ -53,6 +55,7 @@ from rig.recording.format import (
     RAW_SCHEMA_NAME,
     RAW_TOPIC,
     STEPS_TOPIC,
+    frame_dtype,
 )
 from rig.recording.metadata import (  # noqa: F401 - re-exported
     _MEDIA_TYPES,
@@ -100,6 +103,7 @@ class RecorderStats:
 
 
 _FLUSH = object()  # marker in the item queue
+_TIMESTAMP = struct.Struct("<d")  # the first field of a frame record
 
 
 class Recorder(can.Listener):
@@ -133,6 +137,7 @@ class Recorder(can.Listener):
         self.flush_interval_s = float(flush_interval_s)
         self.stats = RecorderStats()
         self._frames: collections.deque[can.Message] = collections.deque()
+        self._dtype = frame_dtype()
         self._items: collections.deque[tuple[Any, ...]] = collections.deque()
         self._encoders: dict[tuple[str, type], SampleEncoder] = {}
         self._sample_queues: dict[str, collections.deque[Any]] = {}
@@ -231,6 +236,10 @@ class Recorder(can.Listener):
         """Queue one frame (the whole per-frame cost on the bus thread: a deque append)."""
         self._frames.append(msg)
 
+    def on_frame_batch(self, frames: FrameBatch) -> None:
+        """Queue a batch of received frames (the columnar path of an accelerated session)."""
+        self._frames.append(frames)  # type: ignore[arg-type]
+
     def on_error(self, exc: Exception) -> None:
         """Count and log a listener error; never raise into the Notifier."""
         self.stats.listener_errors += 1
@@ -251,10 +260,15 @@ class Recorder(can.Listener):
         bound ``append`` of the device's queue, so a sample costs the driver one C call."""
         return self._sample_queue(device).append
 
+    def batch_callback(self, device: str) -> Callable[[Any], None]:
+        """The ``on_batch`` twin of :meth:`sample_callback` (a ``drivers.SampleBatch`` is
+        queued whole; the writer thread turns it into samples)."""
+        return self._sample_queue(device).append
+
     def subscribe_drivers(self, drivers: Mapping[str, Any]) -> None:
         """Record the samples of every driver (``{device: driver}``, each with ``subscribe``)."""
         for device, driver in drivers.items():
-            driver.subscribe(self.sample_callback(device))
+            driver.subscribe(self.sample_callback(device), on_batch=self.batch_callback(device))
 
     def event(self, kind: str, t_s: float | None = None, **fields: Any) -> None:
         """Queue one run event ``{"kind", "t_s", ...}`` (``t_s``: the latest frame's time if
@@ -403,48 +417,81 @@ class Recorder(can.Listener):
                 item[1].set()
 
     def _write_frames(self, count: int) -> None:
+        """The first ``count`` queued items (frames, or frame batches of the columnar path)
+        as ``/can/raw`` messages of up to FRAMES_PER_BATCH records each."""
+        if count <= 0:
+            return
         frames = self._frames
+        items = [frames.popleft() for _ in range(count)]
+        if all(type(item) is not FrameBatch for item in items):
+            self._write_records(self._pack_messages(items))
+            return
+        import numpy as np
+
+        parts = []
+        run: list[can.Message] = []
+        for item in items:
+            if type(item) is FrameBatch:
+                if run:
+                    parts.append(np.frombuffer(self._pack_messages(run), dtype=self._dtype))
+                    run = []
+                parts.append(self._batch_records(item))
+            else:
+                run.append(item)
+        if run:
+            parts.append(np.frombuffer(self._pack_messages(run), dtype=self._dtype))
+        records = np.concatenate(parts) if len(parts) > 1 else parts[0]
+        self._write_records(records.tobytes())
+
+    def _batch_records(self, batch: FrameBatch) -> Any:
+        """A frame batch as records of :data:`FRAME_STRUCT` (received 11-bit data frames)."""
+        import numpy as np
+
+        records = np.empty(len(batch), dtype=self._dtype)
+        records["timestamp"] = batch.timestamp
+        records["arbitration_id"] = batch.arbitration_id
+        records["flags"] = FRAME_FLAGS["is_rx"]
+        records["dlc"] = batch.dlc
+        records["data"] = batch.data
+        return records
+
+    def _pack_messages(self, messages: list[can.Message]) -> bytes:
+        """``can.Message`` objects as records of :data:`FRAME_STRUCT` (CAN FD frames longer
+        than 8 bytes are counted unsupported and left out)."""
         pack_into = FRAME_STRUCT.pack_into
-        add = self._append
         fd_flag = FRAME_FLAGS["is_fd"]
-        while count > 0:
-            n = min(count, FRAMES_PER_BATCH)
-            count -= n
-            buf = bytearray(n * FRAME_SIZE)
-            offset = 0
-            first = last = None
-            for _ in range(n):
-                m = frames.popleft()
-                data = m.data
-                if len(data) > 8:
-                    self.stats.unsupported_frames += 1
-                    continue
-                flags = (
-                    m.is_extended_id
-                    | (m.is_remote_frame << 1)
-                    | (m.is_error_frame << 2)
-                    | (m.is_rx << 6)
-                )
-                if m.is_fd:
-                    flags |= fd_flag | (m.bitrate_switch << 4) | (m.error_state_indicator << 5)
-                pack_into(buf, offset, m.timestamp, m.arbitration_id, flags, m.dlc, data)
-                offset += FRAME_SIZE
-                if first is None:
-                    first = m.timestamp
-                last = m.timestamp
-            if first is None or last is None:
+        buf = bytearray(len(messages) * FRAME_SIZE)
+        offset = 0
+        for m in messages:
+            data = m.data
+            if len(data) > 8:
+                self.stats.unsupported_frames += 1
                 continue
-            self._last_time_s = last
-            written = offset // FRAME_SIZE
-            self.stats.frames += written
-            self.stats.frame_batches += 1
-            add(
-                self._raw_channel,
-                _ns(first),
-                bytes(buf[:offset]) if offset < len(buf) else bytes(buf),
-                _ns(last),
-                self.stats.frame_batches,
+            flags = (
+                m.is_extended_id
+                | (m.is_remote_frame << 1)
+                | (m.is_error_frame << 2)
+                | (m.is_rx << 6)
             )
+            if m.is_fd:
+                flags |= fd_flag | (m.bitrate_switch << 4) | (m.error_state_indicator << 5)
+            pack_into(buf, offset, m.timestamp, m.arbitration_id, flags, m.dlc, data)
+            offset += FRAME_SIZE
+        return bytes(buf[:offset]) if offset < len(buf) else bytes(buf)
+
+    def _write_records(self, records: bytes) -> None:
+        """Packed frame records, FRAMES_PER_BATCH to a ``/can/raw`` message."""
+        step = FRAMES_PER_BATCH * FRAME_SIZE
+        unpack_time = _TIMESTAMP.unpack_from
+        add = self._append
+        for start in range(0, len(records), step):
+            chunk = records[start : start + step]
+            first = unpack_time(chunk, 0)[0]
+            last = unpack_time(chunk, len(chunk) - FRAME_SIZE)[0]
+            self._last_time_s = last
+            self.stats.frames += len(chunk) // FRAME_SIZE
+            self.stats.frame_batches += 1
+            add(self._raw_channel, _ns(first), chunk, _ns(last), self.stats.frame_batches)
 
     def _encoder(self, device: str, sample: Any) -> tuple[int, SampleEncoder]:
         key = (device, type(sample))
@@ -467,6 +514,11 @@ class Recorder(can.Listener):
                 continue
             popleft = queue.popleft
             samples = [popleft() for _ in range(n)]
+            if any(type(s) is SampleBatch for s in samples):
+                samples = _expand_batches(samples)
+                n = len(samples)
+                if not n:
+                    continue
             last_ns = _ns(self._last_time_s)
             for run in _runs_of_one_type(samples):
                 channel, encoder = self._encoder(device, run[0])
@@ -493,6 +545,17 @@ class Recorder(can.Listener):
     def _write_json(self, channel: int, value: Mapping[str, Any], t_ns: int) -> None:
         data = json.dumps(_plain(value), separators=(",", ":")).encode()
         self._append(channel, t_ns, data, t_ns)
+
+
+def _expand_batches(items: list[Any]) -> list[Any]:
+    """Queued samples with every ``SampleBatch`` replaced by its samples, in order."""
+    out: list[Any] = []
+    for item in items:
+        if type(item) is SampleBatch:
+            out.extend(item.samples())
+        else:
+            out.append(item)
+    return out
 
 
 def _runs_of_one_type(samples: list[Any]) -> list[list[Any]]:

@@ -4,7 +4,11 @@
   advances in chunks of at most 5 ms of simulated time; per chunk: the pollers (the motor
   driver's ``poll(now)`` sends due MOTOR_CMD frames), ``sim.advance(chunk)``, then the host
   bus is drained synchronously (all waiting frames, no thread) into the listeners, then the tick
-  hooks (``on_tick``: the runner's interlocks) run with the new time. No threads: a run is
+  hooks (``on_tick``: the runner's interlocks) run with the new time. Columnar path: a
+  simulated rig with a ``column_sink`` hands the chunk's frames over as arrays instead of
+  sending them on the bus; they reach each listener as one ``drivers.FrameBatch``
+  (``on_frame_batch``; a listener without it gets ``can.Message`` objects), before the frames
+  that did come over the bus (fault-mode and late frames, nothing else). No threads: a run is
   deterministic for a seed. Time is kept as integer nanoseconds, never ``t += dt``.
 - :class:`WallClock` (any other bus): ``now()`` is ``time.time()`` (the time base of received
   frames), ``sleep`` sleeps in chunks of at most 5 ms and runs the tick hooks after each.
@@ -21,6 +25,8 @@ from typing import Any, Protocol
 
 import can
 from can.interfaces.virtual import VirtualBus
+
+from drivers import FrameBatch
 
 TickHook = Callable[[float], None]
 CHUNK_S = 0.005
@@ -84,6 +90,9 @@ class AcceleratedClock(_Ticking):
         self._chunk_ns = round(chunk_s * 1e9)
         self._ns = round(float(getattr(sim, "time_s", 0.0)) * 1e9)
         self.frames_drained = 0
+        self._columns: list[tuple[Any, ...]] = []
+        if hasattr(sim, "column_sink"):
+            sim.column_sink = self._columns.append
 
     def now(self) -> float:
         return self._ns / 1e9
@@ -99,8 +108,36 @@ class AcceleratedClock(_Ticking):
             poll(now)
         self.sim.advance(chunk_ns / 1e9)
         self._ns += chunk_ns
+        if self._columns:
+            self._hand_over_columns()
         self.drain()
         self._run_ticks(self._ns / 1e9)
+
+    def _hand_over_columns(self) -> None:
+        """The frames the simulated rig handed over as arrays, to every listener at once."""
+        parts = self._columns
+        if len(parts) == 1:
+            batch = FrameBatch(*parts[0])
+        else:
+            import numpy as np
+
+            batch = FrameBatch(*(np.concatenate(cols) for cols in zip(*parts)))
+        parts.clear()
+        messages: list[can.Message] | None = None
+        for listener in self.listeners:
+            try:
+                on_batch = getattr(listener, "on_frame_batch", None)
+                if on_batch is not None:
+                    on_batch(batch)
+                    continue
+                if messages is None:
+                    messages = batch.messages()
+                handle = listener.on_message_received
+                for msg in messages:
+                    handle(msg)
+            except Exception as err:  # like can.Notifier: the listener's on_error
+                listener.on_error(err)
+        self.frames_drained += len(batch)
 
     def drain(self) -> int:
         """Hand every frame waiting on the host bus to the listeners; returns how many."""
@@ -133,7 +170,7 @@ class AcceleratedClock(_Ticking):
         bus = self.bus
         rx_queue = getattr(bus, "queue", None)
         if isinstance(bus, VirtualBus) and not bus.filters and rx_queue is not None:
-            while True:
+            while rx_queue.queue:  # (an unlocked peek: only this thread takes from it)
                 with rx_queue.mutex:
                     batch = list(rx_queue.queue)
                     rx_queue.queue.clear()
@@ -141,6 +178,7 @@ class AcceleratedClock(_Ticking):
                 if not batch:
                     return
                 yield batch
+            return
         else:
             while (msg := bus.recv(timeout=0)) is not None:
                 yield [msg]

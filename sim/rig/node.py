@@ -149,6 +149,12 @@ class SimulatedRig:
         self._lf, self._li = layout_tables(self._layouts, BINDINGS)
         self._ids = [self._layouts[name].frame_id for name, _ in BINDINGS]
         self._dlcs = [self._layouts[name].length for name, _ in BINDINGS]
+        self._id_table = np.array(self._ids, dtype=np.int64)
+        self._dlc_table = np.array(self._dlcs, dtype=np.int64)
+        #: accelerated mode: when set, :meth:`advance` hands the frames (when no frame fault is
+        #: active) to ``column_sink((timestamp_s, arbitration_id, dlc, data))`` as arrays
+        #: instead of sending them on the bus (the columnar path of the in-process session)
+        self.column_sink: Callable[[tuple[np.ndarray, ...]], None] | None = None
         self._periods = np.array([self._period_ticks(name) for name, _ in BINDINGS], dtype=np.int64)
         self._cmd_layout = self._layouts["MOTOR_CMD"]
         self.state_names = value_table(db, "MOTOR_STATUS", "Motor_State")
@@ -657,6 +663,11 @@ class SimulatedRig:
         epoch = self._realtime_epoch if realtime else None
         send = self._bus.send
         sent = 0
+        if not frame_faults and not realtime and self.column_sink is not None:
+            # the columnar hand-over: the frames as arrays, no can.Message, no bus
+            self.column_sink(self._columns(n_out))
+            self.frames_sent += n_out
+            return n_out
         if not frame_faults and not realtime:  # the hot path of accelerated mode
             reuse = self._reusable_frames
             if reuse is not None and self._one_receiver():
@@ -709,6 +720,14 @@ class SimulatedRig:
             sent += send_counted(frame)
         self.frames_sent += sent
         return sent
+
+    def _columns(self, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The first ``n_out`` packed frames as ``(timestamp_s, arbitration_id, dlc, data)``
+        arrays (``data`` (n, 8) uint8: the kernel packs whole 64-bit words, so the bytes past
+        a frame's dlc are zero), in send order; copies (the buffers are reused)."""
+        msgs = self._out_msg[:n_out]
+        return (self._out_sub[:n_out] * self._h, self._id_table[msgs], self._dlc_table[msgs],
+                self._buf[:n_out].copy())
 
     def _one_receiver(self) -> bool:
         """True if this virtual bus delivers to exactly one other bus (and not to itself)."""
