@@ -165,3 +165,42 @@ def test_the_served_viewer_ends_with_its_command(how: str) -> None:
     while any(port_open(p) for p in ports) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not [p for p in ports if port_open(p)], "the served viewer outlived its command"
+
+
+def test_the_decimating_callback_buffers_what_sample_buffers(tmp_path: Path) -> None:
+    """The live callback's early drop (most samples of a 1 kHz device) keeps exactly the
+    points :meth:`LiveView.sample` keeps, for every device."""
+    import math as _math
+    import random
+
+    from drivers import DynamometerSample, EddyProbeSample, EncoderSample, LvdtSample
+
+    rng = random.Random(2)
+    streams = {
+        "dynamometer": [DynamometerSample(k * 1e-3, k * 1e-3, k & 255, 1.0, 2.0,
+                                          rng.uniform(0, 2e3), rng.uniform(-9, 9), False, 0)
+                        for k in range(3000)],
+        "top_encoder": [EncoderSample(k * 2e-3 + (3e-3 if k > 700 else 0.0), 0.0, k & 255,
+                                      0.1 * k, rng.uniform(0, 5), 0) for k in range(1500)],
+        "eddy_probes": [EddyProbeSample(k * 2e-3, 0.0, k & 255, 1e-4 * k, 2e-4, 1.0, 2.0, 0)
+                        for k in range(1500)],
+        "lvdt": [LvdtSample(k * 1e-2, k * 1e-2, k & 255, 0.1 + 1e-6 * k, 1.0, 0)
+                 for k in range(300)],
+    }
+    views = [LiveView(f"v{i}", sink="rrd", rrd_path=tmp_path / f"v{i}.rrd",
+                      send_interval_s=1e9) for i in range(2)]
+    for device, samples in streams.items():
+        show = views[0].sample_callback(device)
+        for s in samples:
+            show(s)
+            views[1].sample(device, s)
+    direct, gated = views[1], views[0]
+    assert direct._series.keys() == gated._series.keys() and len(direct._series) >= 5
+    for entity, series in direct._series.items():
+        assert series.times == gated._series[entity].times, entity
+        assert series.values == gated._series[entity].values, entity
+        assert 0 < len(series.times) < 3000
+    assert direct._orbit.times == gated._orbit.times and direct._orbit_y == gated._orbit_y
+    assert _math.isclose(direct._last_t, gated._last_t)
+    for view in views:
+        view.close()

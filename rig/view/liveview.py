@@ -477,12 +477,34 @@ class LiveView:
             self._fail(err)
 
     def sample_callback(self, device: str) -> Any:
-        """A callback for ``driver.subscribe(...)`` showing ``device``'s samples."""
+        """A callback for ``driver.subscribe(...)`` showing ``device``'s samples.
 
-        def show(sample: Any) -> None:
+        A sample earlier than the next one any of the device's series takes (decimation to
+        ``display_rate_hz``) is dropped at once, before :meth:`sample` (most of a 1 kHz
+        device's samples); the LVDT's all go through (the ROP estimate takes every one)."""
+        if device == "lvdt" or not self._min_dt:
+            def show(sample: Any) -> None:
+                self.sample(device, sample)
+
+            return show
+        entities = [entity for entity, _, _ in SERIES.get(device, ())]
+        gate = [-math.inf]
+
+        def show_decimated(sample: Any) -> None:
+            t = sample.t_s
+            if t < gate[0]:
+                self._last_t = t
+                return
             self.sample(device, sample)
+            if device == ORBIT_DEVICE:
+                gate[0] = self._orbit.next_t
+            else:
+                series = [self._series.get(e) for e in entities]
+                gate[0] = min((s.next_t for s in series if s is not None), default=-math.inf)
+                if None in series:
+                    gate[0] = -math.inf
 
-        return show
+        return show_decimated
 
     @staticmethod
     def _append(series: _Series, t: float, value: float) -> None:
