@@ -149,13 +149,15 @@ def test_frame_batches_give_the_same_samples_and_health_as_messages(
         d.health.wrong_length for d in reference) >= 1
 
 
-def _session_recording(path: Any, rig_config: Any, columnar: bool) -> dict[str, Any]:
+def _session_recording(path: Any, rig_config: Any, how: str) -> dict[str, Any]:
     from rig.recording.writer import record_session
     from rig.session.core import Session
 
     with Session("sim", config=rig_config, seed=7) as s:
-        if not columnar:  # the per-frame path: the frames go over the virtual bus
+        if how == "bus":  # the per-frame path: the frames go over the virtual bus
             s.sim.column_sink = None
+        elif how == "columns":  # every 5 ms chunk decoded with numpy, samples as batches
+            s.drivers.vector_min_frames = 1
         recorder = record_session(s, path)
         s.motor.enable()
         s.motor.set_speed_rpm(20.0)
@@ -170,13 +172,14 @@ def test_the_columnar_session_records_what_the_bus_path_records(tmp_path: Any,
                                                                  rig_config: Any) -> None:
     from rig.recording.reader import open_recording
 
-    health_bus = _session_recording(tmp_path / "bus.mcap", rig_config, columnar=False)
-    health_col = _session_recording(tmp_path / "col.mcap", rig_config, columnar=True)
-    assert health_bus == health_col
-    with open_recording(tmp_path / "bus.mcap") as bus, \
-            open_recording(tmp_path / "col.mcap") as col:
-        a, b = bus.frame_array(), col.frame_array()
-        assert len(a) > 5000 and a.tobytes() == b.tobytes()  # the same raw records
-        assert bus.device_topics() == col.device_topics()
-        for topic in bus.device_topics():
-            assert list(bus.messages(topic)) == list(col.messages(topic)), topic
+    health = {how: _session_recording(tmp_path / f"{how}.mcap", rig_config, how)
+              for how in ("bus", "rows", "columns")}
+    assert health["bus"] == health["rows"] == health["columns"]
+    for how in ("rows", "columns"):
+        with open_recording(tmp_path / "bus.mcap") as bus, \
+                open_recording(tmp_path / f"{how}.mcap") as col:
+            a, b = bus.frame_array(), col.frame_array()
+            assert len(a) > 5000 and a.tobytes() == b.tobytes()  # the same raw records
+            assert bus.device_topics() == col.device_topics()
+            for topic in bus.device_topics():
+                assert list(bus.messages(topic)) == list(col.messages(topic)), (how, topic)

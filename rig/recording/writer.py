@@ -514,7 +514,7 @@ class Recorder(can.Listener):
                 continue
             popleft = queue.popleft
             samples = [popleft() for _ in range(n)]
-            if any(type(s) is SampleBatch for s in samples):
+            if SampleBatch in set(map(type, samples)):
                 samples = _expand_batches(samples)
                 n = len(samples)
                 if not n:
