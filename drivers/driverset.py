@@ -51,7 +51,8 @@ def device_config(rig_config: Mapping[str, Any], device: str) -> dict[str, Any]:
 
 class _Row:
     """One row of a :class:`FrameBatch` as the per-frame hooks read a received frame (its
-    ``timestamp``; reused from row to row: the hooks keep values, never the frame)."""
+    ``timestamp``; reused from row to row: the hooks keep values, never the frame; id and
+    payload are filled in for an error report only)."""
 
     __slots__ = ("arbitration_id", "data", "timestamp")
 
@@ -224,15 +225,14 @@ class DriverSet(can.Listener):
                 self._note("unknown", "frame 0x%X not in the rig's database", frame_id)
                 continue
             driver, route = entry
-            row.timestamp = t
-            row.arbitration_id = frame_id
-            row.data = payload
+            row.timestamp = t  # all a hook reads of the frame
             try:
                 if dlc != route.length:
                     driver._wrong_length(route, payload)
                     continue
                 route.hook(route, route.decode(payload), row)  # type: ignore[arg-type]
             except Exception as err:
+                row.arbitration_id, row.data = frame_id, payload
                 driver._decode_failed(row, err)  # type: ignore[arg-type]
 
     def _on_columns(self, frames: FrameBatch) -> None:
