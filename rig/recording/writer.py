@@ -426,33 +426,40 @@ class Recorder(can.Listener):
         if all(type(item) is not FrameBatch for item in items):
             self._write_records(self._pack_messages(items))
             return
-        import numpy as np
-
-        parts = []
-        run: list[can.Message] = []
-        for item in items:
+        batches = [item for item in items if type(item) is FrameBatch]
+        packed = self._batch_records(batches).tobytes()  # every batch in one numpy fill
+        pieces: list[bytes] = []
+        messages: list[can.Message] = []
+        offset = end = 0
+        for item in items:  # the batches' records and the messages' in arrival order
             if type(item) is FrameBatch:
-                if run:
-                    parts.append(np.frombuffer(self._pack_messages(run), dtype=self._dtype))
-                    run = []
-                parts.append(self._batch_records(item))
+                if messages:
+                    pieces.append(packed[offset:end])
+                    pieces.append(self._pack_messages(messages))
+                    messages = []
+                    offset = end
+                end += len(item) * FRAME_SIZE  # type: ignore[arg-type]
             else:
-                run.append(item)
-        if run:
-            parts.append(np.frombuffer(self._pack_messages(run), dtype=self._dtype))
-        records = np.concatenate(parts) if len(parts) > 1 else parts[0]
-        self._write_records(records.tobytes())
+                messages.append(item)
+        pieces.append(packed[offset:end])
+        if messages:
+            pieces.append(self._pack_messages(messages))
+        self._write_records(b"".join(pieces))
 
-    def _batch_records(self, batch: FrameBatch) -> Any:
-        """A frame batch as records of :data:`FRAME_STRUCT` (received 11-bit data frames)."""
+    def _batch_records(self, batches: list[FrameBatch]) -> Any:
+        """Frame batches as records of :data:`FRAME_STRUCT` (received 11-bit data frames):
+        one numpy fill per column for all of them."""
         import numpy as np
 
-        records = np.empty(len(batch), dtype=self._dtype)
-        records["timestamp"] = batch.timestamp
-        records["arbitration_id"] = batch.arbitration_id
+        columns = [np.concatenate(c) for c in zip(*batches)] if len(batches) > 1 \
+            else list(batches[0])
+        timestamp, arbitration_id, dlc, data = columns
+        records = np.empty(timestamp.shape[0], dtype=self._dtype)
+        records["timestamp"] = timestamp
+        records["arbitration_id"] = arbitration_id
         records["flags"] = FRAME_FLAGS["is_rx"]
-        records["dlc"] = batch.dlc
-        records["data"] = batch.data
+        records["dlc"] = dlc
+        records["data"] = data
         return records
 
     def _pack_messages(self, messages: list[can.Message]) -> bytes:
