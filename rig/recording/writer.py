@@ -426,7 +426,8 @@ class Recorder(can.Listener):
         if all(type(item) is not FrameBatch for item in items):
             self._write_records(self._pack_messages(items))
             return
-        batches = [item for item in items if type(item) is FrameBatch]
+        batches: list[FrameBatch] = [item for item in items  # type: ignore[misc]
+                                     if type(item) is FrameBatch]
         packed = self._batch_records(batches).tobytes()  # every batch in one numpy fill
         pieces: list[bytes] = []
         messages: list[can.Message] = []
