@@ -181,5 +181,7 @@ def test_the_columnar_session_records_what_the_bus_path_records(tmp_path: Any,
             a, b = bus.frame_array(), col.frame_array()
             assert len(a) > 5000 and a.tobytes() == b.tobytes()  # the same raw records
             assert bus.device_topics() == col.device_topics()
-            for topic in bus.device_topics():
-                assert list(bus.messages(topic)) == list(col.messages(topic)), (how, topic)
+            for topic in bus.device_topics():  # log times on each file's own anchored clock
+                assert [(t - bus.log_time_offset_ns(), m) for t, m in bus.messages(topic)] == \
+                    [(t - col.log_time_offset_ns(), m) for t, m in col.messages(topic)], \
+                    (how, topic)
