@@ -38,15 +38,15 @@ MOTOR_CMD_ID = 0x080
 
 
 def _expected_from_capture(frames: list[can.Message], db: Any, cal: dict[str, Any]
-                           ) -> dict[str, dict[int, list[tuple[float, dict[str, float]]]]]:
-    """device -> counter -> [(capture time, physical values)], decoded with cantools."""
+                           ) -> dict[str, list[tuple[int, dict[str, float]]]]:
+    """device -> [(counter, physical values)] in capture order, decoded with cantools."""
     dyn, lvdt, eddy, load = (cal["dynamometer"], cal["lvdt"], cal["eddy_probes"],
                              cal["load_cell"])
     fxy: dict[int, dict[str, float]] = {}
-    out: dict[str, dict[int, list[tuple[float, dict[str, float]]]]] = {}
+    out: dict[str, list[tuple[int, dict[str, float]]]] = {}
 
     def put(device: str, counter: int, t: float, values: dict[str, float]) -> None:
-        out.setdefault(device, {}).setdefault(counter, []).append((t, values))
+        out.setdefault(device, []).append((counter, values))
 
     for msg in frames:
         if msg.is_error_frame or msg.is_extended_id:
@@ -87,6 +87,13 @@ def _expected_from_capture(frames: list[can.Message], db: Any, cal: dict[str, An
     return out
 
 
+def _same(sample: Any, counter: int, values: dict[str, float]) -> bool:
+    """Is ``sample`` the captured frame's sample (same counter, every value to 1e-9)?"""
+    return sample.counter == counter and all(
+        math.isclose(getattr(sample, field), value, rel_tol=1e-9, abs_tol=1e-12)
+        for field, value in values.items())
+
+
 def test_candump_capture_decoded_with_the_dbc_matches_the_drivers(vcan_sim: Any,  # noqa: F811
                                                                   tmp_path: Path) -> None:
     devices = ("dynamometer", "lvdt", "eddy_probes", "load_cell", "top_encoder",
@@ -100,28 +107,29 @@ def test_candump_capture_decoded_with_the_dbc_matches_the_drivers(vcan_sim: Any,
         for remove in removers:
             remove()
         rig.motor.set_speed_rpm(0.0)
-        to_rig = rig.rig_clock.to_rig if rig.session is None else (lambda t: t)
     expected = _expected_from_capture(dump.frames, rig.db, rig.config.raw["calibration"])
     for name in devices:
         got = samples[name]
         assert len(got) > 10, f"{name}: too few samples"
-        unmatched: list[tuple[int, float]] = []
+        # in bus order: a socket delivers frames in order, and the drivers' socket may lose
+        # some under load but never reorders; receive times are not compared (in a starved
+        # guest each socket's copy is stamped when that process reads it, seconds apart)
+        captured = expected.get(name, [])
+        at = 0
+        unmatched: list[int] = []
         for sample in got:
-            # the frame with the sample's counter nearest in time (both receive times are the
-            # kernel's; a counter repeats only after 256 frames, >= 0.25 s at the fastest rate)
-            candidates = sorted(expected.get(name, {}).get(sample.counter, []),
-                                key=lambda c: abs(to_rig(c[0]) - sample.rx_time_s))
-            off = abs(to_rig(candidates[0][0]) - sample.rx_time_s) if candidates else math.inf
-            if off > 0.05:
-                unmatched.append((sample.counter, off))
+            k = at
+            while k < len(captured) and not _same(sample, *captured[k]):
+                k += 1
+            if k == len(captured):
+                unmatched.append(sample.counter)
                 continue
-            for field, value in candidates[0][1].items():
-                assert getattr(sample, field) == pytest.approx(value, rel=1e-9, abs=1e-12), \
-                    f"{name}.{field} counter {sample.counter}"
+            at = k + 1
         # a sample may miss from the capture only where candump said it lost frames
         assert len(unmatched) <= dump.dropped, (
-            f"{name}: {len(unmatched)} of {len(got)} samples not in the capture (candump lost "
-            f"{dump.dropped} frames); (counter, nearest time offset s): {unmatched[:5]}")
+            f"{name}: {len(unmatched)} of {len(got)} samples not in the capture in bus order "
+            f"with the same counter and values (candump lost {dump.dropped} frames); "
+            f"counters: {unmatched[:8]}")
     # the motor really turned: the values compared were not all zeros
     assert max(s.speed_rad_s for s in samples["top_encoder"]) * RPM_PER_RAD_S > 5.0
 
