@@ -18,15 +18,15 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 from mcap.writer import Writer
+from mcap_ros2.decoder import DecoderFactory
 
 from rig.cli import main
 from rig.recording.format import (
     DEVICE_TOPIC_PREFIX,
-    FRAME_SIZE,
     FRAME_STRUCT,
-    RAW_MESSAGE_ENCODING,
-    RAW_SCHEMA,
-    RAW_SCHEMA_ENCODING,
+    RAW_STRUCT_MESSAGE_ENCODING,
+    RAW_STRUCT_SCHEMA,
+    RAW_STRUCT_SCHEMA_ENCODING,
     RAW_TOPIC,
 )
 from rig.recording.reader import open_recording
@@ -58,12 +58,14 @@ def _check_one_clock(path: Path) -> tuple[int, int]:
     offset = int(clock["log_time_offset_ns"])
     assert clock["bus_clock"] == "simulated"
     raw = 0
+    ros2 = DecoderFactory()
     for _schema, channel, message in messages:
         assert message.publish_time <= message.log_time, channel.topic
         if channel.topic == RAW_TOPIC:
-            data = message.data
-            first = FRAME_STRUCT.unpack_from(data, 0)[0]
-            last = FRAME_STRUCT.unpack_from(data, len(data) - FRAME_SIZE)[0]
+            decode = ros2.decoder_for(channel.message_encoding, _schema)  # independent
+            assert decode is not None, (channel.message_encoding, _schema)
+            times = decode(message.data).timestamp
+            first, last = times[0], times[-1]
             assert abs(message.log_time - offset - round(last * 1e9)) <= 2
             assert abs(message.publish_time - offset - round(first * 1e9)) <= 2
             raw += 1
@@ -152,10 +154,10 @@ def write_v1_recording(path: Path) -> list[tuple[float, int, bytes]]:
     with open(path, "wb") as f:
         writer = Writer(f, chunk_size=4096)
         writer.start()
-        raw_schema = dict(RAW_SCHEMA, title="aberdeen.CanFrameBatch.v1")
-        sid = writer.register_schema("aberdeen.CanFrameBatch.v1", RAW_SCHEMA_ENCODING,
+        raw_schema = dict(RAW_STRUCT_SCHEMA, title="aberdeen.CanFrameBatch.v1")
+        sid = writer.register_schema("aberdeen.CanFrameBatch.v1", RAW_STRUCT_SCHEMA_ENCODING,
                                      json.dumps(raw_schema).encode())
-        raw = writer.register_channel(RAW_TOPIC, RAW_MESSAGE_ENCODING, sid)
+        raw = writer.register_channel(RAW_TOPIC, RAW_STRUCT_MESSAGE_ENCODING, sid)
         schema = {"type": "object", "properties": {
             "t_s": {"type": ["number", "null"]}, "rx_time_s": {"type": ["number", "null"]},
             "counter": {"type": "integer"}, "fz_N": {"type": ["number", "null"]}}}

@@ -1,12 +1,14 @@
-"""Foxglove / Lichtblick show every JSON channel of our recordings.
+"""Foxglove / Lichtblick show every channel of our recordings, the raw CAN batches included.
 
 The checker (:mod:`tests.foxglove_schema`) is a port of Lichtblick's (the open-source line of
 Foxglove Studio) channel parser, ``packages/mcap-support/src/parseJsonSchema.ts`` and
 ``parseChannel.ts`` (Lichtblick-Suite/lichtblick at 9554e1e4). It fails on any channel they
 would skip. It runs on the shipped sample (``recordings/sample/``) and on a fresh
-``rig run tob`` recording; the raw ``/can/raw`` batches (a custom encoding, the compact default)
-are the one channel they do not decode, and ``rig export --format mcap-frames`` writes those
-per frame (tests/test_interop_frames.py).
+``rig run tob`` recording: no channel is skipped. The raw ``/can/raw`` batches (the compact
+default, one message per up to 1,024 frames) are a ROS 2 message in CDR
+(``aberdeen_msgs/msg/CanFrameBatch``, decoded independently in tests/test_interop_raw_cdr.py);
+``rig export --format mcap-frames`` writes one ``can_msgs/msg/Frame`` per frame
+(tests/test_interop_frames.py).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 import pytest
 from mcap.writer import Writer
 
-from rig.recording.format import DEVICE_TOPIC_PREFIX, RAW_TOPIC
+from rig.recording.format import DEVICE_TOPIC_PREFIX, RAW_SCHEMA_NAME, RAW_TOPIC
 from tests.foxglove_schema import FoxgloveReport, foxglove_report
 from tests.interop_support import SAMPLE, run_tob
 
@@ -79,11 +81,26 @@ def test_the_checker_finds_one_schema_name_with_two_shapes(tmp_path: Path) -> No
     assert report.collisions == {"aberdeen.Sample": ["/devices/a", "/devices/b"]}
 
 
-def _assert_every_json_channel_shown(path: Path) -> None:
+def test_the_checker_skips_the_old_raw_batches(tmp_path: Path) -> None:
+    """v1/v2 raw batches (a custom encoding) are what Lichtblick skips; v3 (CDR) it reads."""
+    path = tmp_path / "raw.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        old = writer.register_schema("aberdeen.CanFrameBatch.v2", "x-aberdeen-struct", b"{}")
+        writer.register_channel("/old", "x-aberdeen-can-frames", old)
+        new = writer.register_schema(RAW_SCHEMA_NAME, "ros2msg", b"float64[] timestamp")
+        writer.register_channel("/new", "cdr", new)
+        writer.finish()
     report = foxglove_report(path)
-    assert report.skipped.keys() <= {RAW_TOPIC}, report.skipped  # nothing else skipped
-    if RAW_TOPIC in report.skipped:  # the compact batches: a custom encoding, by design
-        assert "Unsupported encoding x-aberdeen-can-frames" in report.skipped[RAW_TOPIC]
+    assert "Unsupported encoding x-aberdeen-can-frames" in report.skipped["/old"]
+    assert set(report.shown) == {"/new"}
+
+
+def _assert_every_channel_shown(path: Path) -> None:
+    report = foxglove_report(path)
+    assert not report.skipped, report.skipped  # no channel skipped, /can/raw included
+    assert report.shown[RAW_TOPIC] == RAW_SCHEMA_NAME
     assert not report.collisions, report.collisions
     devices = {t: n for t, n in report.shown.items() if t.startswith(DEVICE_TOPIC_PREFIX)}
     assert len(devices) >= 7
@@ -92,8 +109,8 @@ def _assert_every_json_channel_shown(path: Path) -> None:
 
 
 def test_the_shipped_sample_passes() -> None:
-    _assert_every_json_channel_shown(SAMPLE)
+    _assert_every_channel_shown(SAMPLE)
 
 
 def test_a_fresh_tob_recording_passes(fresh_tob: Path) -> None:
-    _assert_every_json_channel_shown(fresh_tob)
+    _assert_every_channel_shown(fresh_tob)

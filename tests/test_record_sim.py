@@ -282,7 +282,8 @@ def test_schema_mismatch_is_one_clear_message(
     _fails_cleanly(
         capsys,
         ["replay", str(foreign), "--to-bus", "virtual:schema-test"],
-        "expected schema 'aberdeen.CanFrameBatch.v1'",
+        "expected schema 'aberdeen_msgs/msg/CanFrameBatch' (ros2msg) with encoding 'cdr', or an "
+        "older 'aberdeen.CanFrameBatch.v1' or 'aberdeen.CanFrameBatch.v2'",
     )
     with open_recording(foreign) as rec:
         with pytest.raises(RecordingError, match="/chatter: expected 'json' messages"):

@@ -177,11 +177,7 @@ def test_replay_of_a_recording_without_our_metadata(
     with open_recording(recorded.path) as rec, open(bare, "wb") as f:
         w = Writer(f)
         w.start()
-        import json
-
-        sid = w.register_schema(
-            RAW_SCHEMA_NAME, RAW_SCHEMA_ENCODING, json.dumps(RAW_SCHEMA).encode()
-        )
+        sid = w.register_schema(RAW_SCHEMA_NAME, RAW_SCHEMA_ENCODING, RAW_SCHEMA.encode())
         cid = w.register_channel(RAW_TOPIC, RAW_MESSAGE_ENCODING, sid)
         for log_time, pub, payload in rec.iter_raw(RAW_TOPIC):
             w.add_message(cid, log_time, payload, pub)

@@ -4,14 +4,17 @@ A recording is one MCAP file with these channels (see ``docs/ARCHITECTURE.md``):
 
 ``/can/raw``
     every CAN frame, in arrival order, packed in batches: one MCAP message holds up to
-    :data:`FRAMES_PER_BATCH` frames as consecutive little-endian records of
-    :data:`FRAME_STRUCT` (22 bytes: ``timestamp`` float64 s, ``arbitration_id`` uint32,
-    ``flags`` uint8, ``dlc`` uint8, ``data`` 8 bytes zero-padded). ``flags`` bits: see
-    :data:`FRAME_FLAGS`. The message's ``log_time`` is its last frame's time (when the batch
-    was complete) and its ``publish_time`` its first frame's time, both on the recording clock
-    (schema ``aberdeen.CanFrameBatch.v2``; ``v1`` files, still read, had them the other way
-    round). The channel's schema (encoding :data:`RAW_SCHEMA_ENCODING`) is a JSON document
-    that spells this layout out.
+    :data:`FRAMES_PER_BATCH` frames as a ROS 2 message (schema :data:`RAW_SCHEMA_NAME`,
+    encoding ``ros2msg``, text :data:`RAW_SCHEMA`; message encoding ``cdr``, little endian),
+    a struct of arrays: ``float64[] timestamp`` (s), ``uint32[] arbitration_id``,
+    ``uint8[] flags`` (bits: :data:`FRAME_FLAGS`), ``uint8[] dlc``, ``uint8[] data`` (8 bytes
+    a frame, zero-padded), so Foxglove, Lichtblick and ROS 2 tools decode it
+    (:func:`encode_batch` / :func:`decode_batch`, schema version 3). The message's
+    ``log_time`` is its last frame's time (when the batch was complete) and its
+    ``publish_time`` its first frame's time, both on the recording clock. Older files, still
+    read: ``aberdeen.CanFrameBatch.v2`` (the same times) and ``v1`` (the times the other way
+    round) held consecutive 22-byte records of :data:`FRAME_STRUCT` (message encoding
+    :data:`RAW_STRUCT_MESSAGE_ENCODING`, a JSON schema :data:`RAW_STRUCT_SCHEMA`).
 ``/devices/<device>``
     decoded samples, one JSON object per sample, with a JSON Schema whose properties carry
     ``unit``; ``log_time`` is the host receive time of the sample (``rx_time_s``) on the
@@ -58,14 +61,35 @@ FRAME_FLAGS = {
     "error_state_indicator": 0x20,
     "is_rx": 0x40,
 }
-RAW_MESSAGE_ENCODING = "x-aberdeen-can-frames"
-RAW_SCHEMA_NAME = "aberdeen.CanFrameBatch.v2"
-#: raw batch schemas the readers know: v1 (log_time = first frame, publish_time = last frame)
-#: and v2 (the other way round: publish_time never after log_time)
-RAW_SCHEMA_NAMES = ("aberdeen.CanFrameBatch.v1", RAW_SCHEMA_NAME)
-RAW_SCHEMA_ENCODING = "x-aberdeen-struct"
-RAW_SCHEMA: dict[str, Any] = {
-    "title": RAW_SCHEMA_NAME,
+#: the raw batches of schema version 3 (this writer): ROS 2 message, CDR
+RAW_SCHEMA_NAME = "aberdeen_msgs/msg/CanFrameBatch"
+RAW_SCHEMA_ENCODING = "ros2msg"
+RAW_MESSAGE_ENCODING = "cdr"
+RAW_SCHEMA_VERSION = "3"
+RAW_SCHEMA = f"""\
+# aberdeen.CanFrameBatch version {RAW_SCHEMA_VERSION}: the raw CAN frames of /can/raw in arrival
+# order, up to {FRAMES_PER_BATCH} a message, as a struct of arrays of one length n: frame i is
+# timestamp[i], arbitration_id[i], flags[i], dlc[i] and data[8*i : 8*i+8].
+# MCAP log_time = the last frame's time, publish_time = the first frame's, on the recording
+# clock (wall-clock UTC, ns since 1970): log_time = timestamp * 1e9 + log_time_offset_ns of
+# the file's metadata record 'clock' (0 on a real bus, whose bus clock is wall-clock time).
+# flags bits:{"".join(f"{chr(10)}#   0x{bit:02x} {name}" for name, bit in FRAME_FLAGS.items())}
+# The frame's bytes are data[8*i : 8*i + min(dlc[i], 8)] (none for a remote frame).
+float64[] timestamp # s on the bus clock (simulated s in an accelerated simulated session)
+uint32[] arbitration_id # 11-bit, or 29-bit if flags & 0x01
+uint8[] flags # bits above
+uint8[] dlc # data length code
+uint8[] data # 8 bytes per frame, zero-padded (length 8 n)
+"""
+#: the raw batches of schema versions 1 and 2 (still read): records of FRAME_STRUCT
+RAW_STRUCT_SCHEMA_NAMES = ("aberdeen.CanFrameBatch.v1", "aberdeen.CanFrameBatch.v2")
+RAW_STRUCT_MESSAGE_ENCODING = "x-aberdeen-can-frames"
+RAW_STRUCT_SCHEMA_ENCODING = "x-aberdeen-struct"
+#: raw batch schemas the readers know: v1 (log_time = first frame, publish_time = last frame),
+#: v2 (the other way round: publish_time never after log_time) and v3 (CDR, v2's times)
+RAW_SCHEMA_NAMES = (*RAW_STRUCT_SCHEMA_NAMES, RAW_SCHEMA_NAME)
+RAW_STRUCT_SCHEMA: dict[str, Any] = {
+    "title": RAW_STRUCT_SCHEMA_NAMES[1],
     "description": (
         "A batch of raw CAN frames in arrival order: the message payload is a concatenation "
         "of fixed-size little-endian records, no header. log_time = the last frame's time, "
@@ -135,6 +159,80 @@ def frame_dtype() -> "np.dtype":
             ("data", "u1", (8,)),
         ]
     )
+
+
+#: CDR encapsulation header: plain CDR, little endian, no options
+CDR_HEADER = b"\x00\x01\x00\x00"
+_U32 = struct.Struct("<I")
+#: the fields of a CDR batch in order: (name, bytes per element, alignment, elements a frame)
+_CDR_FIELDS = (
+    ("timestamp", 8, 8, 1),
+    ("arbitration_id", 4, 4, 1),
+    ("flags", 1, 1, 1),
+    ("dlc", 1, 1, 1),
+    ("data", 1, 1, 8),
+)
+
+
+def _cdr_layout(n: int) -> tuple[list[tuple[str, int, int, int]], int]:
+    """``([(field, length offset, data offset, element count)], size)`` of a CDR batch of
+    ``n`` frames; offsets in the payload, aligned relative to the body after the 4-byte
+    encapsulation header (an element's alignment applies only if there is one)."""
+    out = []
+    body = 0
+    for name, size, align, per_frame in _CDR_FIELDS:
+        body += -body % 4
+        length_at = body
+        body += 4
+        count = n * per_frame
+        if count:
+            body += -body % align
+        out.append((name, 4 + length_at, 4 + body, count))
+        body += size * count
+    return out, 4 + body
+
+
+def encode_batch(frames: "np.ndarray") -> bytes:
+    """A structured array of :func:`frame_dtype` as one ``/can/raw`` message of schema
+    :data:`RAW_SCHEMA` (CDR, little endian): numpy copies, no Python per frame."""
+    layout, size = _cdr_layout(len(frames))
+    buf = bytearray(size)
+    buf[:4] = CDR_HEADER
+    for name, length_at, data_at, count in layout:
+        _U32.pack_into(buf, length_at, count)
+        buf[data_at : data_at + count * frames.dtype[name].base.itemsize] = \
+            frames[name].tobytes()
+    return bytes(buf)
+
+
+def cdr_batch_size(payload: bytes) -> int:
+    """The number of frames of a CDR batch (its first array's length), without decoding."""
+    if len(payload) < 8:
+        return 0
+    return int(_U32.unpack_from(payload, 4)[0])
+
+
+def decode_batch(payload: bytes) -> "np.ndarray":
+    """One ``/can/raw`` message of schema :data:`RAW_SCHEMA` as a structured array of
+    :func:`frame_dtype` (raises ValueError, saying what is wrong, on a malformed one)."""
+    import numpy as np
+
+    if len(payload) < 8 or payload[:2] != CDR_HEADER[:2]:
+        raise ValueError(f"expected a little-endian CDR message (header {CDR_HEADER[:2].hex()}"
+                         f"...), found {payload[:4].hex() or 'nothing'}")
+    n = cdr_batch_size(payload)
+    layout, size = _cdr_layout(n)
+    if not size <= len(payload) < size + 4:  # a serialiser may pad the end to 4 bytes
+        raise ValueError(f"a batch of {n} frames is {size} bytes, found {len(payload)}")
+    frames = np.empty(n, dtype=frame_dtype())
+    for name, length_at, data_at, count in layout:
+        found = _U32.unpack_from(payload, length_at)[0]
+        if found != count:
+            raise ValueError(f"field {name}: expected {count} elements, found {found}")
+        base = frames.dtype[name].base
+        values = np.frombuffer(payload, dtype=base, count=count, offset=data_at)
+        frames[name] = values.reshape(frames[name].shape)
+    return frames
 
 
 def array_to_messages(frames: "np.ndarray") -> Iterator["can.Message"]:

@@ -1,7 +1,7 @@
 """Reading session recordings (MCAP files written by :mod:`rig.recording.writer`).
 
-The channels and the 22-byte frame layout of ``/can/raw`` are described once, in
-:mod:`rig.recording.format` (and ``docs/ARCHITECTURE.md``).
+The channels and the layout of the ``/can/raw`` batches (v3 CDR; v1/v2 22-byte records) are
+described once, in :mod:`rig.recording.format` (and ``docs/ARCHITECTURE.md``).
 """
 
 from __future__ import annotations
@@ -32,10 +32,16 @@ from rig.recording.format import (  # noqa: F401 - names re-exported for older i
     RAW_SCHEMA_ENCODING,
     RAW_SCHEMA_NAME,
     RAW_SCHEMA_NAMES,
+    RAW_STRUCT_MESSAGE_ENCODING,
+    RAW_STRUCT_SCHEMA,
+    RAW_STRUCT_SCHEMA_ENCODING,
+    RAW_STRUCT_SCHEMA_NAMES,
     RAW_TOPIC,
     RECORD_HEADER,
     STEPS_TOPIC,
     array_to_messages,
+    cdr_batch_size,
+    decode_batch,
     frame_dtype,
 )
 
@@ -56,16 +62,23 @@ class RecordingReader(IndexedMcap):
     ``can.Message``, JSON channels, metadata, attachments and the summary of ``rig info``."""
 
     def _check_raw_channel(self) -> ChannelInfo:
+        """The ``/can/raw`` channel, checked to be one of :data:`RAW_SCHEMA_NAMES`."""
         channel = self._channel(RAW_TOPIC)
+        if (channel.schema_name, channel.message_encoding, channel.schema_encoding) == (
+            RAW_SCHEMA_NAME, RAW_MESSAGE_ENCODING, RAW_SCHEMA_ENCODING
+        ):
+            return channel
         if (
-            channel.schema_name not in RAW_SCHEMA_NAMES
-            or channel.message_encoding != RAW_MESSAGE_ENCODING
+            channel.schema_name not in RAW_STRUCT_SCHEMA_NAMES
+            or channel.message_encoding != RAW_STRUCT_MESSAGE_ENCODING
         ):
             raise RecordingError(
                 f"{self.path}: channel {RAW_TOPIC}: expected schema "
-                f"{' or '.join(repr(n) for n in RAW_SCHEMA_NAMES)} with "
-                f"encoding {RAW_MESSAGE_ENCODING!r}, found {channel.schema_name!r} "
-                f"with {channel.message_encoding!r}"
+                f"{RAW_SCHEMA_NAME!r} ({RAW_SCHEMA_ENCODING}) with encoding "
+                f"{RAW_MESSAGE_ENCODING!r}, or an older "
+                f"{' or '.join(repr(n) for n in RAW_STRUCT_SCHEMA_NAMES)} with "
+                f"{RAW_STRUCT_MESSAGE_ENCODING!r}, found {channel.schema_name!r} "
+                f"({channel.schema_encoding or 'no schema'}) with {channel.message_encoding!r}"
             )
         schema = channel.json_schema()
         if schema.get("struct") != FRAME_STRUCT.format or schema.get("record_size") != FRAME_SIZE:
@@ -75,6 +88,25 @@ class RecordingReader(IndexedMcap):
                 f"{schema.get('struct')!r} of {schema.get('record_size')!r}"
             )
         return channel
+
+    def _raw_batch(self, payload: bytes, log_time: int, cdr: bool) -> "np.ndarray":
+        """One ``/can/raw`` message as a :func:`frame_dtype` array (v3 CDR, or v1/v2 records)."""
+        import numpy as np
+
+        if cdr:
+            try:
+                return decode_batch(payload)
+            except ValueError as err:
+                raise RecordingError(
+                    f"{self.path}: channel {RAW_TOPIC}: the batch at {log_time} ns is not a "
+                    f"{RAW_SCHEMA_NAME} message ({err})"
+                ) from None
+        if len(payload) % FRAME_SIZE:
+            raise RecordingError(
+                f"{self.path}: channel {RAW_TOPIC}: a batch of {len(payload)} bytes is "
+                f"not a whole number of {FRAME_SIZE}-byte frames (schema mismatch)"
+            )
+        return np.frombuffer(payload, dtype=frame_dtype())
 
     def log_time_offset_ns(self) -> int:
         """``log_time - bus time`` in ns (metadata ``clock``; 0 in files without it, whose
@@ -115,10 +147,9 @@ class RecordingReader(IndexedMcap):
         the JSON ``topics`` asked for, in file order (JSON messages are not time-filtered)."""
         import numpy as np
 
-        self._check_raw_channel()
+        cdr = self._check_raw_channel().message_encoding == RAW_MESSAGE_ENCODING
         for topic in topics:
             self._check_json_channel(topic)
-        dtype = frame_dtype()
         offset = self.log_time_offset_ns() if start_s is not None or end_s is not None else 0
         start_ns = None if start_s is None else int(start_s * 1e9) - 1 + offset
         end_ns = None if end_s is None else int(end_s * 1e9) + 1 + offset
@@ -126,12 +157,7 @@ class RecordingReader(IndexedMcap):
             if topic != RAW_TOPIC:
                 yield topic, self._json(topic, _log, payload)
                 continue
-            if len(payload) % FRAME_SIZE:
-                raise RecordingError(
-                    f"{self.path}: channel {RAW_TOPIC}: a batch of {len(payload)} bytes is "
-                    f"not a whole number of {FRAME_SIZE}-byte frames (schema mismatch)"
-                )
-            batch = np.frombuffer(payload, dtype=dtype)
+            batch = self._raw_batch(payload, _log, cdr)
             if start_s is not None or end_s is not None:
                 t = batch["timestamp"]
                 keep = np.ones(len(batch), dtype=bool)
@@ -234,7 +260,8 @@ class RecordingReader(IndexedMcap):
         """Number of raw CAN frames (reads the batch sizes, not the frames)."""
         if RAW_TOPIC not in self.channels:
             return 0
-        self._check_raw_channel()
+        if self._check_raw_channel().message_encoding == RAW_MESSAGE_ENCODING:
+            return sum(cdr_batch_size(p) for _, _, p in self.iter_raw(RAW_TOPIC))
         return sum(len(p) // FRAME_SIZE for _, _, p in self.iter_raw(RAW_TOPIC))
 
     def time_range_ns(self) -> tuple[int, int]:

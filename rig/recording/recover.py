@@ -31,7 +31,9 @@ from rig.recording.format import (
     FRAME_SIZE,
     MCAP_MAGIC,
     OPCODES,
+    RAW_MESSAGE_ENCODING,
     RAW_TOPIC,
+    cdr_batch_size,
 )
 from rig.recording.format import RECORD_HEADER as _RECORD_HEADER
 
@@ -75,6 +77,7 @@ class _State:
     schemas: dict[int, int] = field(default_factory=dict)
     channels: dict[int, int] = field(default_factory=dict)
     topics: dict[int, str] = field(default_factory=dict)
+    cdr: set[int] = field(default_factory=set)  # channels of CDR messages (raw batches v3)
     pending: dict[int, Any] = field(default_factory=dict)
     seen_chunks: set[tuple[int, int, int, int]] = field(default_factory=set)
     gaps: list[_Gap] = field(default_factory=list)
@@ -424,6 +427,8 @@ def _add_channel(state: _State, rec: Any) -> None:
         rec.topic, rec.message_encoding, state.schemas.get(rec.schema_id, 0), dict(rec.metadata)
     )
     state.topics[rec.id] = rec.topic
+    if rec.message_encoding == RAW_MESSAGE_ENCODING:
+        state.cdr.add(rec.id)
     for message in state.orphans.pop(rec.id, ()):
         _add_message(state, message)
 
@@ -447,8 +452,9 @@ def _add_message(state: _State, rec: Any) -> None:
     report = state.report
     report["messages"][topic] = report["messages"].get(topic, 0) + 1
     start = end = rec.log_time
-    if topic == RAW_TOPIC:  # a batch reaches from its first frame to its last (v1 or v2)
-        report["frames"] += len(rec.data) // FRAME_SIZE
+    if topic == RAW_TOPIC:  # a batch reaches from its first frame to its last (any version)
+        report["frames"] += (cdr_batch_size(rec.data) if rec.channel_id in state.cdr
+                             else len(rec.data) // FRAME_SIZE)
         start = min(rec.log_time, rec.publish_time)
         end = max(rec.log_time, rec.publish_time)
         for gap in state.gaps:

@@ -26,7 +26,6 @@ import json
 import logging
 import math
 import os
-import struct
 import threading
 import time
 import weakref
@@ -54,9 +53,11 @@ from rig.recording.format import (
     RAW_SCHEMA,
     RAW_SCHEMA_ENCODING,
     RAW_SCHEMA_NAME,
+    RAW_SCHEMA_VERSION,
     RAW_TOPIC,
     STEPS_TOPIC,
     clock_metadata,
+    encode_batch,
     frame_dtype,
     log_time_ns,
 )
@@ -109,7 +110,6 @@ class RecorderStats:
 
 
 _FLUSH = object()  # marker in the item queue
-_TIMESTAMP = struct.Struct("<d")  # the first field of a frame record
 
 
 class Recorder(can.Listener):
@@ -210,13 +210,13 @@ class Recorder(can.Listener):
             media = _MEDIA_TYPES.get(Path(name).suffix.lower(), "application/octet-stream")
             self._writer.add_attachment(self._started_ns, self._started_ns, name, media, data)
         raw_schema = self._writer.register_schema(
-            RAW_SCHEMA_NAME, RAW_SCHEMA_ENCODING, json.dumps(RAW_SCHEMA, indent=1).encode()
+            RAW_SCHEMA_NAME, RAW_SCHEMA_ENCODING, RAW_SCHEMA.encode()
         )
         self._raw_channel = self._writer.register_channel(
             RAW_TOPIC,
             RAW_MESSAGE_ENCODING,
             raw_schema,
-            {"struct": FRAME_STRUCT.format, "record_size": str(FRAME_SIZE)},
+            {"schema_version": RAW_SCHEMA_VERSION},
         )
         self._events_channel = self._json_channel(EVENTS_TOPIC, EVENT_SCHEMA_NAME, EVENT_SCHEMA)
         self._steps_channel = self._json_channel(STEPS_TOPIC, STEP_SCHEMA_NAME, STEP_SCHEMA)
@@ -507,19 +507,23 @@ class Recorder(can.Listener):
         return bytes(buf[:offset]) if offset < len(buf) else bytes(buf)
 
     def _write_records(self, records: bytes) -> None:
-        """Packed frame records, FRAMES_PER_BATCH to a ``/can/raw`` message."""
-        step = FRAMES_PER_BATCH * FRAME_SIZE
-        unpack_time = _TIMESTAMP.unpack_from
+        """Packed frame records, FRAMES_PER_BATCH to a ``/can/raw`` message (CDR,
+        :func:`encode_batch`)."""
+        import numpy as np
+
+        frames = np.frombuffer(records, dtype=self._dtype)
+        timestamps = frames["timestamp"]
         add = self._append
-        for start in range(0, len(records), step):
-            chunk = records[start : start + step]
-            first = unpack_time(chunk, 0)[0]
-            last = unpack_time(chunk, len(chunk) - FRAME_SIZE)[0]
+        for start in range(0, len(frames), FRAMES_PER_BATCH):
+            batch = frames[start : start + FRAMES_PER_BATCH]
+            first = float(timestamps[start])
+            last = float(timestamps[start + len(batch) - 1])
             self._last_time_s = last
-            self.stats.frames += len(chunk) // FRAME_SIZE
+            self.stats.frames += len(batch)
             self.stats.frame_batches += 1
             log_ns, publish_ns = self._batch_times_ns(first, last)
-            add(self._raw_channel, log_ns, chunk, publish_ns, self.stats.frame_batches)
+            add(self._raw_channel, log_ns, encode_batch(batch), publish_ns,
+                self.stats.frame_batches)
 
     def _log_ns(self, t_s: float) -> int:
         """A bus-clock time as a recording-clock ``log_time`` (the file's one clock)."""
