@@ -27,8 +27,11 @@ class TestDriversOnVcan(DriverSuite):
     """The whole driver suite over socketcan:vcan0 with the simulated rig in another process."""
 
     realtime = True
-    rate_tolerance = 0.05
-    observe_s = 0.5 if IN_GUEST else 1.0  # rig seconds: 3.3 s of wall time each in the guest
+    # in the guest a frame's receive time is when the slow guest Python read it: up to ~35 ms
+    # of rig time late at either end of the window (93 Hz measured for the 100 Hz motor over
+    # 0.5 s in a quiet CI rehearsal), so a longer window and a wider bound there
+    rate_tolerance = 0.10 if IN_GUEST else 0.05
+    observe_s = 1.0  # rig seconds: 6.7 s of wall time each in the guest
     # host receive time minus device time: scheduling jitter (a QEMU guest under TCG on a
     # loaded 2-core host has been seen at 50.7 ms)
     max_time_spread_s = 0.15 if IN_GUEST else 0.05
