@@ -5,7 +5,7 @@ Python driver; never a downloaded browser), a served rig command, and checks of 
   ``CI=true`` (as ``tests.socketcan_support.require_vcan0`` does for vcan0);
 - :class:`ServedCommand`: ``rig ... --serve`` as a subprocess on free ports; its web viewer's
   URL; ended with SIGTERM as a user's shell would;
-- :func:`panel_regions` (where each panel of ``rig.view.liveview.blueprint()`` is in a
+- :func:`panel_regions` (where each panel of ``rig.view.layout.blueprint()`` is in a
   1600 x 1000 screenshot) and the image checks (:func:`panel_problems`, :func:`ring_coverage`).
 """
 

@@ -16,7 +16,8 @@ from typing import Any
 import pytest
 
 from rig.recording.metadata import session_properties
-from rig.view.liveview import EVENTS_ENTITY, TIMELINE, LiveView
+from rig.view.layout import EVENTS_ENTITY, TIMELINE
+from rig.view.liveview import LiveView
 from tests.interop_support import SAMPLE
 
 

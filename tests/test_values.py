@@ -69,7 +69,8 @@ def test_trailing_rop_follows_a_change_of_feed_rate_within_one_window():
 
 
 def test_the_live_view_and_the_replay_draw_the_same_rop_curve():
-    from rig.view.liveview import ROP_ENTITY, LiveView
+    from rig.view.layout import ROP_ENTITY
+    from rig.view.liveview import LiveView
     from rig.view.replay import ReplayReport, _send_channels
 
     rng = np.random.default_rng(1)

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import yaml
 
-from rig.view.liveview import CLEARANCE_COLOUR, ORBIT_COLOUR, STACK_COLOURS, STYLE
+from rig.view.layout import CLEARANCE_COLOUR, ORBIT_COLOUR, STACK_COLOURS, STYLE
 from tests.browser_support import (
     CHROMIUM,
     CHROMIUM_ARGS,

@@ -13,13 +13,8 @@ import pytest
 import yaml
 
 from rig.view.charts import BOX_H, BOX_W, StackCurve, circle, nice_ticks, tob_chart
-from rig.view.liveview import (
-    CLEARANCE_ENTITY,
-    EVENTS_ENTITY,
-    LiveView,
-    event_text,
-    orbit_clearance_mm,
-)
+from rig.view.layout import CLEARANCE_ENTITY, EVENTS_ENTITY, event_text, orbit_clearance_mm
+from rig.view.liveview import LiveView
 from rig.view.replay import replay_to_view
 
 ROOT = Path(__file__).resolve().parents[1]

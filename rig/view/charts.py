@@ -5,7 +5,8 @@ rerun's 2-D views have equal axes, no axis ticks and y pointing down. Two panels
 - the TOB-vs-bottom-speed chart: rpm against N m in one plot box of fixed size, so each axis
   is scaled to the box, with its own axes, ticks, tick labels and a legend (:func:`tob_chart`);
 - the BHA orbit: millimetres on both axes (equal, as they should be), y up, and the borehole
-  clearance as a circle (:func:`circle`).
+  clearance as a circle (:func:`circle`), and the whirl: the orbit less its running mean
+  (:func:`whirl_um`).
 
 Everything here returns plain numpy arrays and strings; :mod:`rig.view.liveview` logs them.
 """
@@ -151,3 +152,22 @@ def tob_chart(curves: Mapping[object, StackCurve]) -> TobChart:
         curves=mapped,
         legend=legend,
     )
+
+
+def whirl_um(
+    tail: tuple[np.ndarray, np.ndarray], t: np.ndarray, xy: np.ndarray, window_s: float
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    """The orbit points ``xy`` (mm, at times ``t``) less their running mean over the last
+    ``window_s`` (the points of ``tail`` before them included), in um; and the new tail
+    (the points of the last ``window_s``) for the next call."""
+    tail_t, tail_xy = tail
+    all_t = np.concatenate([tail_t, t])
+    all_xy = np.concatenate([tail_xy, xy])
+    sums = np.vstack([np.zeros((1, 2)), np.cumsum(all_xy, axis=0)])
+    start = np.searchsorted(all_t, all_t - window_s, side="left")
+    end = np.arange(1, len(all_t) + 1)
+    mean = (sums[end] - sums[start]) / (end - start)[:, None]
+    new = slice(len(tail_t), None)
+    um = (all_xy[new] - mean[new]) * 1e3
+    keep = all_t >= all_t[-1] - window_s
+    return um, (all_t[keep], all_xy[keep])

@@ -75,7 +75,7 @@ def _send_channels(
 ) -> None:
     """One decoded slice to the view; ``rop_estimator`` carries the ROP across slices (None:
     a fresh one for this slice alone)."""
-    from rig.view.liveview import ORBIT_ENTITY, ROP_ENTITY, RPM_PER_RAD_S
+    from rig.view.layout import ORBIT_ENTITY, ROP_ENTITY, RPM_PER_RAD_S
 
     if rop_estimator is None:
         rop_estimator = _rop_estimator(view)
@@ -149,7 +149,7 @@ def replay_to_view(
     """
     from rig.analysis.frames import frames_to_channels
     from rig.config.rig import load_dbc  # noqa: F401 - imports (cantools) before the clock starts
-    from rig.view.liveview import ORBIT_ENTITY  # noqa: F401
+    from rig.view.liveview import LiveView  # noqa: F401 - the view modules load before the clock starts
 
     wall0 = time.monotonic()
     report = ReplayReport()
@@ -239,7 +239,7 @@ def _replay_device_channels(
     report: ReplayReport,
 ) -> tuple[float | None, float | None]:
     """No raw frames: show the decoded ``/devices/*`` channels (slower, JSON)."""
-    from rig.view.liveview import ORBIT_DEVICE, ORBIT_ENTITY, SERIES
+    from rig.view.layout import ORBIT_DEVICE, ORBIT_ENTITY, SERIES
 
     first: float | None = None
     last: float | None = None
@@ -279,7 +279,7 @@ def _replay_device_channels(
 
 def _set_clearance(view: Any, rig_raw: Any) -> None:
     """The borehole clearance of the recording's rig config, if it has one."""
-    from rig.view.liveview import orbit_clearance_mm
+    from rig.view.layout import orbit_clearance_mm
 
     if hasattr(view, "set_clearance"):
         view.set_clearance(orbit_clearance_mm(rig_raw if isinstance(rig_raw, dict) else None))
