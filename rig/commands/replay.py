@@ -128,7 +128,7 @@ def _to_view(args: argparse.Namespace, rrd: Any) -> int:
     elif args.serve:
         sink, speed = "serve", args.speed or 1.0
     else:
-        from rig.view.liveview import has_display
+        from rig.view.serve import has_display
 
         if not has_display():
             raise RigError("no display for the viewer: use --rrd OUT or --serve")
