@@ -276,12 +276,6 @@ def _resume_folder(out: Path, session: str) -> Path:
     return out / f"{session}-resume{k}"
 
 
-def _has_display() -> bool:
-    import os
-
-    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
-
-
 def run_tob(options: TobRunOptions) -> TobRunOutcome:
     """Validate, open the rig, record, run the TOB plan, write the results. Motor ends at 0."""
     import yaml
@@ -506,7 +500,9 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
     if options.live is False:
         return None, None
     rrd = Path(options.rrd) if options.rrd else None
-    if rrd is None and not _has_display():
+    from rig.view.serve import has_display
+
+    if rrd is None and not has_display():
         rrd = rec_dir / f"{rec_dir.name}.rrd"
     try:
         from rig.view.liveview import LiveView  # owned by the recorder/live-view work

@@ -533,10 +533,3 @@ class RunEngine:
                 reply = handler(msg)
             except _Interrupt as intr:
                 reply = self._after_interrupt(intr)
-
-
-def finite(v: Any) -> Any:
-    """JSON-safe values: NaN and inf become None (the one rule, :func:`rig.values.json_safe`)."""
-    from rig.values import json_safe
-
-    return json_safe(v)

@@ -47,7 +47,6 @@ from rig.run.engine import (
     RunEngine,
     Sinks,
     TripPolicy,
-    finite,
 )
 from rig.run.interlocks import Trip
 from rig.run.operator import Operator, describe_stack
@@ -61,6 +60,7 @@ from rig.run.tob_data import (
     WobCheck,
     _Series,
 )
+from rig.values import json_safe
 
 RAD_S_TO_RPM = 60.0 / TWO_PI
 #: Devices the experiment cannot run without (a stale one pauses the run).
@@ -268,7 +268,7 @@ class TobRunner:
                 self.engine.event(
                     "step_settled", now_s, step_id=msg.step.step_id, settled=check.settled,
                     settle_time_s=outcome.settle_time_s,
-                    **{k: finite(v) for k, v in check.to_dict().items() if k != "settled"},
+                    **{k: json_safe(v) for k, v in check.to_dict().items() if k != "settled"},
                 )
                 return outcome
             wait(min(c.check_every_s, max(give_up - self.clock.now(), 1e-3)))
@@ -391,7 +391,7 @@ class TobRunner:
         self.engine.event(
             "step_done",
             result.window_end_s if math.isfinite(result.window_end_s) else None,
-            step_id=step.step_id, tob_mean_Nm=finite(result.tob_mean_Nm),
+            step_id=step.step_id, tob_mean_Nm=json_safe(result.tob_mean_Nm),
             settled=result.settled, tripped=result.tripped, stick_slip=result.stick_slip,
         )
         if self.on_result is not None:
@@ -465,7 +465,7 @@ class TobRunner:
             check = WobCheck(stack.index, stack.n_disks, nominal, mean, std, dev,
                              absolute_dev, offset, ok, accepted)
             self.wob_checks.append(check)
-            self.engine.event("wob_checked", **{k: finite(v) for k, v in asdict(check).items()})
+            self.engine.event("wob_checked", **{k: json_safe(v) for k, v in asdict(check).items()})
             if not accepted:
                 raise AbortRun(
                     f"static WOB {mean:.1f} N does not match {describe_stack(stack)}: "
