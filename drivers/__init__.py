@@ -4,7 +4,8 @@ Every driver is a ``can.Listener`` built as ``Driver(bus, db, config)`` (never c
 bus or the database); :class:`DriverSet` is the one listener that dispatches by frame id.
 """
 
-from drivers.base import DeviceDriver, DriverHealth, FrameBatch, SampleBatch, SampleClock
+from drivers.base import DeviceDriver
+from drivers.batches import FrameBatch, SampleBatch
 from drivers.codec import Codec, CodecError, MessageCodec
 from drivers.devices import (
     BottomEncoderDriver,
@@ -21,7 +22,9 @@ from drivers.devices import (
     TopEncoderDriver,
 )
 from drivers.driverset import DRIVER_CLASSES, BusHealth, DriverSet, device_config
+from drivers.health import DriverHealth
 from drivers.motor import MotorCommand, MotorDriver, MotorStatusSample
+from drivers.sample_clock import SampleClock
 
 __all__ = [
     "DRIVER_CLASSES",

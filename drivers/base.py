@@ -6,17 +6,14 @@ frames in :meth:`DeviceDriver._setup` with :meth:`DeviceDriver._route` and imple
 private ``_decode_*`` hook per frame, which gets its route, the decoded values tuple and the
 message.
 
-Every frame a driver receives lands in exactly one *category* of :class:`DriverHealth`
-(``frames``, ``heartbeats``, ``commands_seen``, ``wrong_length``, ``decode_errors``,
-``unknown``, ``error_frames``, ``remote_frames``), so ``health.received`` is the sum and a
-fuzz test can account for every frame. ``lost``, ``duplicates``, ``out_of_range``,
-``saturated``, ``status_not_ok`` are *properties* of decoded data frames, counted beside.
+Every frame a driver receives lands in exactly one category of its
+:class:`drivers.health.DriverHealth`; sample times come from :mod:`drivers.sample_clock`.
 Nothing escapes a listener: problems are counted and logged once per kind.
 
 Columnar path (the accelerated simulated rig): :meth:`DeviceDriver.on_frame_batch` takes the
-frames of one driver as arrays (:class:`FrameBatch`), each route decodes its rows with the
+frames of one driver as arrays (:class:`drivers.batches.FrameBatch`), each route decodes its rows with the
 codec's batch decoder and its ``batch_hook``, and samples go out as one :class:`SampleBatch`
-per hook call (columns by field name). Subscribers that gave ``on_batch`` get the batch;
+per hook call (:class:`drivers.batches.SampleBatch`, columns by field name). Subscribers that gave ``on_batch`` get the batch;
 the others get the samples one by one, so a subscriber sees every sample on either path.
 """
 
@@ -25,13 +22,15 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass
-from typing import Any, ClassVar, Generic, NamedTuple, TypeVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import can
 import numpy as np
 
+from drivers.batches import FrameBatch, SampleBatch
 from drivers.codec import Codec, CodecError, MessageCodec
+from drivers.health import DriverHealth
+from drivers.sample_clock import SampleClock
 
 log = logging.getLogger("drivers")
 
@@ -40,222 +39,6 @@ STATUS_OK, STATUS_WARNING, STATUS_SENSOR_FAULT, STATUS_SATURATED, STATUS_CALIBRA
 STATUS_MAX_DEFINED = STATUS_CALIBRATING
 
 SampleT = TypeVar("SampleT")
-
-
-@dataclass(slots=True)
-class DriverHealth:
-    """Counters of one driver. Categories (one per received frame) first, then properties."""
-
-    frames: int = 0  # data frames decoded
-    heartbeats: int = 0  # node heartbeat frames
-    commands_seen: int = 0  # frames with the id of a command this driver sends (another host)
-    wrong_length: int = 0
-    decode_errors: int = 0
-    unknown: int = 0  # ids (or extended ids) not belonging to this driver
-    error_frames: int = 0
-    remote_frames: int = 0
-    # properties of decoded data frames
-    lost: int = 0  # frames missing, from counter gaps
-    duplicates: int = 0  # repeated or out-of-order counters (not published)
-    out_of_range: int = 0
-    saturated: int = 0
-    status_not_ok: int = 0
-    # other
-    stale: bool = True  # as of the last is_stale() call (True before any frame)
-    stale_events: int = 0  # transitions fresh -> stale seen by is_stale()
-    listener_errors: int = 0  # exceptions reported through on_error
-    subscriber_errors: int = 0  # exceptions raised by subscribe() callbacks
-    send_retries: int = 0
-    send_errors: int = 0
-
-    CATEGORIES: ClassVar[tuple[str, ...]] = (
-        "frames", "heartbeats", "commands_seen", "wrong_length", "decode_errors", "unknown",
-        "error_frames", "remote_frames",
-    )
-
-    @property
-    def received(self) -> int:
-        """Every frame this driver was handed (the sum of the categories)."""
-        return (self.frames + self.heartbeats + self.commands_seen + self.wrong_length
-                + self.decode_errors + self.unknown + self.error_frames + self.remote_frames)
-
-    def as_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["received"] = self.received
-        return out
-
-
-class SampleClock:
-    """Rebuilds device sample times from a rolling 8-bit counter.
-
-    ``t_s = t_first + k * period_s`` where ``k`` is the unwrapped counter and ``t_first`` the
-    receive time of the first frame. Gaps of more than one counter wrap are resolved with the
-    receive times (a silent node for 1 s at 1 kHz is 1000 lost frames, not 1000 mod 256).
-    """
-
-    __slots__ = ("k", "last_counter", "last_rx_s", "modulo", "next_max_elapsed", "period_s",
-                 "t_first_s")
-
-    def __init__(self, period_s: float, modulo: int = 256) -> None:
-        self.period_s = period_s
-        self.modulo = modulo
-        #: For the next counter (step 1): the most periods since the last frame before the
-        #: receive times are trusted instead (``elapsed > step + modulo // 2``).
-        self.next_max_elapsed = 1 + modulo // 2
-        self.t_first_s: float | None = None
-        self.k = 0
-        self.last_counter = 0
-        self.last_rx_s = 0.0
-
-    def reset(self) -> None:
-        self.t_first_s = None
-        self.k = 0
-
-    def update(self, counter: int, rx_s: float) -> tuple[float, int] | None:
-        """``(t_s, lost)`` for a frame, or None for a repeated/out-of-order counter."""
-        if self.t_first_s is None:
-            self.t_first_s = rx_s
-            self.k = 0
-            self.last_counter = counter
-            self.last_rx_s = rx_s
-            return rx_s, 0
-        modulo = self.modulo
-        step = (counter - self.last_counter) % modulo
-        elapsed = (rx_s - self.last_rx_s) / self.period_s
-        half = modulo // 2
-        if elapsed > step + half:  # more than a wrap went by: trust the receive times
-            step += modulo * round((elapsed - step) / modulo)
-        elif step == 0 or (step > half and elapsed < step - half):
-            return None  # repeated counter, or an older frame arriving late (out of order)
-        self.k += step
-        self.last_counter = counter
-        self.last_rx_s = rx_s
-        return self.t_first_s + self.k * self.period_s, step - 1
-
-    def update_many(self, counters: Any, rx_s: Any) -> tuple[Any, Any]:
-        """:meth:`update` for a whole array of frames: ``(t_s, kept)`` where ``kept`` marks the
-        frames :meth:`update` would time (the others are repeated or out-of-order counters) and
-        ``t_s`` holds their sample times. Vectorised (numpy) when no frame is rejected, else
-        frame by frame through :meth:`update`; both give the same numbers (tested)."""
-        import numpy as np
-
-        c = np.asarray(counters, dtype=np.int64)
-        rx = np.asarray(rx_s, dtype=np.float64)
-        n = c.size
-        if n == 0:
-            return np.zeros(0), np.zeros(0, dtype=bool)
-        modulo = self.modulo
-        t_first = self.t_first_s
-        if t_first is not None:  # the common case: every frame the next counter, in time
-            c_last = int(c[-1])
-            if (c_last - self.last_counter) % modulo == n % modulo and (
-                    float(rx[-1]) - self.last_rx_s) / self.period_s <= n + modulo // 2:
-                d = np.diff(c, prepend=self.last_counter) % modulo
-                gaps = np.diff(rx, prepend=self.last_rx_s) / self.period_s
-                if bool((d == 1).all()) and float(gaps.max()) <= self.next_max_elapsed:
-                    k = np.arange(self.k + 1, self.k + n + 1)
-                    self.k += n
-                    self.last_counter = c_last
-                    self.last_rx_s = float(rx[-1])
-                    return t_first + k * self.period_s, np.ones(n, dtype=bool)
-        half = modulo // 2
-        if self.t_first_s is None:
-            prev_c = np.concatenate(([c[0]], c[:-1]))
-            prev_rx = np.concatenate(([rx[0]], rx[:-1]))
-        else:
-            prev_c = np.concatenate(([self.last_counter], c[:-1]))
-            prev_rx = np.concatenate(([self.last_rx_s], rx[:-1]))
-        step = (c - prev_c) % modulo
-        elapsed = (rx - prev_rx) / self.period_s
-        wrap = elapsed > step + half
-        step = np.where(wrap, step + modulo * np.round((elapsed - step) / modulo).astype(np.int64),
-                        step)
-        rejected = ~wrap & ((step == 0) | ((step > half) & (elapsed < step - half)))
-        first = self.t_first_s is None
-        if first:
-            rejected[0] = False
-            step[0] = 0
-        if rejected.any():  # the reference frame changes after a rejection: go one by one
-            times: Any = np.empty(n)
-            kept = np.zeros(n, dtype=bool)
-            for i, (ci, ri) in enumerate(zip(c.tolist(), rx.tolist())):
-                timed = self.update(ci, ri)
-                if timed is not None:
-                    times[i] = timed[0]
-                    kept[i] = True
-            return times[kept], kept
-        if first:
-            self.t_first_s = float(rx[0])
-            self.k = 0
-        k = self.k + np.cumsum(step)
-        t_first = self.t_first_s
-        assert t_first is not None
-        self.k = int(k[-1])
-        self.last_counter = int(c[-1])
-        self.last_rx_s = float(rx[-1])
-        times = t_first + k * self.period_s
-        if first:
-            times[0] = rx[0]  # update() returns the receive time itself for the first frame
-        return times, np.ones(n, dtype=bool)
-
-
-class FrameBatch(NamedTuple):
-    """Received 11-bit classic data frames as columns, in arrival order (the columnar path).
-
-    ``data`` is ``(n, 8)`` uint8, each payload zero-padded to 8 bytes; ``dlc`` its length.
-    """
-
-    timestamp: Any  # float64 (n,), s
-    arbitration_id: Any  # integer (n,)
-    dlc: Any  # integer (n,)
-    data: Any  # uint8 (n, 8)
-
-    def __len__(self) -> int:  # type: ignore[override]
-        return int(self.timestamp.shape[0])
-
-    def take(self, rows: Any) -> FrameBatch:
-        """The frames at ``rows`` (an index array, or a slice)."""
-        return FrameBatch(self.timestamp[rows], self.arbitration_id[rows], self.dlc[rows],
-                          self.data[rows])
-
-    def messages(self) -> list[can.Message]:
-        """The frames as received ``can.Message`` objects (for per-frame listeners)."""
-        data = np.ascontiguousarray(self.data, dtype=np.uint8).tobytes()
-        out = []
-        for i, (t, arb, dlc) in enumerate(zip(self.timestamp.tolist(),
-                                              self.arbitration_id.tolist(),
-                                              self.dlc.tolist())):
-            out.append(can.Message(timestamp=t, arbitration_id=arb, is_extended_id=False,
-                                   dlc=dlc, data=data[8 * i: 8 * i + dlc], is_rx=True,
-                                   check=False))
-        return out
-
-
-class SampleBatch(Generic[SampleT]):
-    """Consecutive samples of one driver as columns: ``batch["t_s"]`` is a numpy array.
-
-    ``sample_type`` is the sample dataclass; its fields are the column names, in order.
-    """
-
-    __slots__ = ("columns", "sample_type")
-
-    def __init__(self, sample_type: type[SampleT], columns: dict[str, Any]) -> None:
-        self.sample_type = sample_type
-        self.columns = columns
-
-    def __len__(self) -> int:
-        return int(self.columns["t_s"].shape[0])
-
-    def __getitem__(self, name: str) -> Any:
-        return self.columns[name]
-
-    def samples(self) -> list[SampleT]:
-        """The samples as ``sample_type`` objects (Python numbers, as the per-frame path)."""
-        return list(map(self.sample_type, *(c.tolist() for c in self.columns.values())))
-
-    def sample(self, i: int) -> SampleT:
-        """Sample ``i`` as a ``sample_type`` object."""
-        return self.sample_type(*(c[i].item() for c in self.columns.values()))
 
 
 class Route:

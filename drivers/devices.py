@@ -2,7 +2,7 @@
 
 Each decodes its frames (see ``config/aberdeen.dbc``), applies the calibration of rig.yaml
 and publishes slotted samples with SI fields whose names carry units. Sample times ``t_s``
-come from the device counters (see :class:`drivers.base.SampleClock`), ``rx_time_s`` is the
+come from the device counters (see :class:`drivers.sample_clock.SampleClock`), ``rx_time_s`` is the
 host receive time.
 """
 
@@ -15,7 +15,8 @@ from typing import Any
 import can
 import numpy as np
 
-from drivers.base import DeviceDriver, FrameBatch, Route, SampleBatch, config_number
+from drivers.base import DeviceDriver, Route, config_number
+from drivers.batches import FrameBatch, SampleBatch
 
 TWO_PI = 2.0 * math.pi
 RPM_PER_RAD_S = 60.0 / TWO_PI

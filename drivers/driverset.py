@@ -10,7 +10,8 @@ from typing import Any
 import can
 import numpy as np
 
-from drivers.base import DeviceDriver, FrameBatch, Route
+from drivers.base import DeviceDriver, Route
+from drivers.batches import FrameBatch
 from drivers.devices import (
     BottomEncoderDriver,
     DynamometerDriver,

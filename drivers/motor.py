@@ -30,7 +30,8 @@ from typing import Any
 
 import can
 
-from drivers.base import DeviceDriver, FrameBatch, Route, SampleBatch, config_number
+from drivers.base import DeviceDriver, Route, config_number
+from drivers.batches import FrameBatch, SampleBatch
 from drivers.codec import value_table
 from drivers.devices import RPM_PER_RAD_S
 from drivers.errors import DriverError, LimitError, SendError

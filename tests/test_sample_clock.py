@@ -1,5 +1,5 @@
 """One sample clock: the analysis times samples by the drivers' algorithm
-(``drivers.base.SampleClock``), across lost frames, silences longer than a counter wrap,
+(``drivers.sample_clock.SampleClock``), across lost frames, silences longer than a counter wrap,
 repeated and out-of-order counters. Judged against the drivers decoding the same frames."""
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from drivers import DriverSet
-from drivers.base import SampleClock
+from drivers.sample_clock import SampleClock
 from rig.analysis.frames import FrameCollector, frames_to_channels
 
 PERIOD = 0.001

@@ -4,7 +4,7 @@ The analysis recomputes every per-step number from the raw frames of a recording
 not reuse the drivers' codec: frames are grouped by id into arrays and each DBC signal is
 unpacked for all frames at once (little-endian signals vectorised with numpy; others through
 cantools frame by frame). Sample times are rebuilt by the drivers' own algorithm
-(``drivers.base.SampleClock``, vectorised; ARCHITECTURE.md, Time): the rolling 8-bit counter is
+(``drivers.sample_clock.SampleClock``, vectorised; ARCHITECTURE.md, Time): the rolling 8-bit counter is
 unwrapped and ``t_s = t_first + k * period`` with the period from the DBC's
 ``GenMsgCycleTime``, the receive times trusted across a silence longer than a counter wrap. Calibration comes from the rig config's ``calibration`` section.
 """
@@ -120,10 +120,10 @@ def decode_signals(message: Any, frames: FrameArrays,
 def device_times(counter: Array, timestamp_s: Array, period_s: float
                  ) -> tuple[Array, NDArray[np.bool_]]:
     """Sample times from the rolling 8-bit counter by the drivers' own algorithm
-    (:meth:`drivers.base.SampleClock.update_many`: ``t_first + k * period``, the receive times
+    (:meth:`drivers.sample_clock.SampleClock.update_many`: ``t_first + k * period``, the receive times
     trusted across a silence of more than a counter wrap). Returns ``(t_s, kept)``: ``kept``
     marks the frames the drivers time (repeated or out-of-order counters are dropped)."""
-    from drivers.base import SampleClock
+    from drivers.sample_clock import SampleClock
 
     times, kept = SampleClock(period_s).update_many(counter, timestamp_s)
     return np.asarray(times, dtype=float), np.asarray(kept, dtype=bool)
