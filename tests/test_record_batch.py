@@ -11,7 +11,9 @@ from dataclasses import dataclass
 from mcap.writer import Writer
 
 from drivers.devices import DynamometerSample, EncoderSample
-from rig.recording.writer import SampleEncoder, _ChunkAppender, _runs_of_one_type
+from rig.recording.chunks import _ChunkAppender
+from rig.recording.file_writer import _runs_of_one_type
+from rig.recording.schema import SampleEncoder
 
 
 @dataclass(slots=True)

@@ -2,11 +2,12 @@
 
 One :class:`Recorder` writes one MCAP file (zstd chunks). It is a ``can.Listener``: the
 session adds it beside the drivers, so the bus thread (or the accelerated clock) hands it
-every frame. The listener only appends the frame to a deque; ONE writer thread owns the
-``mcap`` ``Writer`` and does the work in batches: it packs up to
-:data:`rig.recording.reader.FRAMES_PER_BATCH` frames into one ``/can/raw`` message with a
-precompiled ``struct`` (layout in :mod:`rig.recording.reader`), and encodes decoded samples with a
-precompiled format string per sample class.
+every frame. The producers' side (this module) only appends to deques; ONE writer thread
+drains them in batches and hands each drain to the file writer
+(:class:`rig.recording.file_writer.SessionFileWriter`, which packs the ``/can/raw`` batches and
+encodes the samples). With ``process=True`` that encoding runs in a writer process of its own
+(:mod:`rig.recording.writer_process`, off this process's GIL): the writer thread then only
+ships each drain there; the file, its lock and the failure report stay the same.
 
 Nothing is lost wholesale: the writer closes its chunk and flushes the file at least every
 ``flush_interval_s`` of wall time and whenever :meth:`Recorder.flush` is called (the runner
@@ -20,11 +21,7 @@ from __future__ import annotations
 
 import atexit
 import collections
-import dataclasses
-import datetime as _dt
-import json
 import logging
-import math
 import os
 import threading
 import time
@@ -35,32 +32,16 @@ from typing import Any
 
 import can
 
-from drivers import FrameBatch, SampleBatch
+from drivers import FrameBatch
 from rig.errors import RecordingError
 from rig.output import open_locked
-from rig.recording.chunks import _ChunkAppender
-from rig.recording.format import (
-    CLOCK_METADATA,
-    DEVICE_TOPIC_PREFIX,
-    EVENTS_TOPIC,
-    FRAME_FLAGS,
-    FRAME_SIZE,
-    FRAME_STRUCT,
-    FRAMES_PER_BATCH,
-    JSON_ENCODING,
-    JSON_SCHEMA_ENCODING,
-    RAW_MESSAGE_ENCODING,
-    RAW_SCHEMA,
-    RAW_SCHEMA_ENCODING,
-    RAW_SCHEMA_NAME,
-    RAW_SCHEMA_VERSION,
-    RAW_TOPIC,
-    STEPS_TOPIC,
-    clock_metadata,
-    encode_batch,
-    frame_dtype,
-    log_time_ns,
+from rig.recording.chunks import _ChunkAppender  # noqa: F401 - re-exported (tests)
+from rig.recording.file_writer import (
+    Drain,
+    RecorderStats,
+    SessionFileWriter,
 )
+from rig.recording.format import CLOCK_METADATA, clock_metadata
 from rig.recording.metadata import (  # noqa: F401 - re-exported
     _MEDIA_TYPES,
     _metadata_value,
@@ -94,24 +75,6 @@ def _close_open_recorders() -> None:  # pragma: no cover - exercised at interpre
             log.exception("closing recording %s at exit failed", recorder.path)
 
 
-@dataclasses.dataclass
-class RecorderStats:
-    """Counters of one recorder (what was written, what could not be)."""
-
-    frames: int = 0
-    frame_batches: int = 0
-    samples: int = 0
-    events: int = 0
-    steps: int = 0
-    flushes: int = 0
-    unsupported_frames: int = 0  # CAN FD frames longer than 8 bytes (not representable)
-    listener_errors: int = 0
-    backlog_max: int = 0
-
-
-_FLUSH = object()  # marker in the item queue
-
-
 class Recorder(can.Listener):
     """Writes one session to one MCAP file (see the module docstring).
 
@@ -129,6 +92,9 @@ class Recorder(can.Listener):
             carry simulated time: every ``log_time`` is then anchored to the wall-clock time
             the recording started (``log_time = bus time + offset``, metadata ``clock``,
             :mod:`rig.recording.format`). None: the bus clock is the wall clock (offset 0).
+        process: encode and write in a writer process (:mod:`rig.recording.writer_process`)
+            instead of this process's writer thread: the same file, byte for byte but for the
+            times in it; for a session whose own process is busy (the accelerated rig).
     """
 
     def __init__(
@@ -143,10 +109,11 @@ class Recorder(can.Listener):
         chunk_size: int = 2 * 1024 * 1024,
         force: bool = False,
         simulated_start_s: float | None = None,
+        process: bool = False,
     ) -> None:
         self.path = Path(path)
         self._started_ns = time.time_ns()
-        self._simulated = simulated_start_s is not None
+        simulated = simulated_start_s is not None
         self._offset_ns = (
             0 if simulated_start_s is None
             else self._started_ns - int(round(float(simulated_start_s) * 1e9))
@@ -154,21 +121,31 @@ class Recorder(can.Listener):
         self.flush_interval_s = float(flush_interval_s)
         self.stats = RecorderStats()
         self._frames: collections.deque[can.Message] = collections.deque()
-        self._dtype = frame_dtype()
         self._items: collections.deque[tuple[Any, ...]] = collections.deque()
-        self._encoders: dict[tuple[str, type], SampleEncoder] = {}
         self._sample_queues: dict[str, collections.deque[Any]] = {}
-        self._device_channels: dict[str, int] = {}
-        self._last_time_s = 0.0
+        self._last_frame_s = 0.0
         self._failure: BaseException | None = None
         self._closed = False
         self._close_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = False
+        meta = {name: dict(values) for name, values in (metadata or {}).items()}
+        meta.setdefault("software", software_metadata())
+        meta[CLOCK_METADATA] = clock_metadata(self._offset_ns, simulated, self._started_ns)
+        #: the metadata records written at the start (the live view shows the session's)
+        self.metadata: dict[str, dict[str, Any]] = meta
         files = self._attachment_items(attachments)  # read before the output is created
         self._file = open_locked(self.path, force=force)
+        self._sink: Any
         try:
-            self._start(metadata, files, chunk_size)
+            if process:
+                from rig.recording.writer_process import WriterProcess
+
+                self._sink = WriterProcess(self._file, self._offset_ns, self.stats, meta,
+                                           files, chunk_size, self._started_ns)
+            else:
+                self._sink = SessionFileWriter(self._file, self._offset_ns, self.stats)
+                self._sink.start(meta, files, chunk_size, self._started_ns)
         except BaseException as err:
             self._file.close()
             self.path.unlink(missing_ok=True)  # ours, and not even started
@@ -182,45 +159,6 @@ class Recorder(can.Listener):
         )
         self._thread.start()
         _open_recorders.add(self)
-
-    def _start(self, metadata: Any, files: list[tuple[str, bytes]], chunk_size: int) -> None:
-        from mcap.writer import CompressionType, IndexType, Writer
-
-        # All the MCAP indexes, message indexes included (16 bytes a message, uncompressed,
-        # about a third of the file): readers then seek to one channel's messages (the raw
-        # frames for replay and analysis) without walking the decoded samples.
-        self._writer = Writer(
-            self._file,
-            chunk_size=chunk_size,
-            compression=CompressionType.ZSTD,
-            index_types=IndexType.ALL,
-        )
-        self._writer.start(profile="", library="aberdeen-rig recorder")
-        appender = _ChunkAppender(self._writer)
-        self._append = appender.add
-        self._add_many = appender.add_many
-        meta = {name: dict(values) for name, values in (metadata or {}).items()}
-        meta.setdefault("software", software_metadata())
-        meta[CLOCK_METADATA] = clock_metadata(self._offset_ns, self._simulated, self._started_ns)
-        #: the metadata records written at the start (the live view shows the session's)
-        self.metadata: dict[str, dict[str, Any]] = meta
-        for name, values in meta.items():
-            self._writer.add_metadata(name, {str(k): _metadata_value(v) for k, v in values.items()})
-        for name, data in files:  # at the recording's start, on the recording clock
-            media = _MEDIA_TYPES.get(Path(name).suffix.lower(), "application/octet-stream")
-            self._writer.add_attachment(self._started_ns, self._started_ns, name, media, data)
-        raw_schema = self._writer.register_schema(
-            RAW_SCHEMA_NAME, RAW_SCHEMA_ENCODING, RAW_SCHEMA.encode()
-        )
-        self._raw_channel = self._writer.register_channel(
-            RAW_TOPIC,
-            RAW_MESSAGE_ENCODING,
-            raw_schema,
-            {"schema_version": RAW_SCHEMA_VERSION},
-        )
-        self._events_channel = self._json_channel(EVENTS_TOPIC, EVENT_SCHEMA_NAME, EVENT_SCHEMA)
-        self._steps_channel = self._json_channel(STEPS_TOPIC, STEP_SCHEMA_NAME, STEP_SCHEMA)
-        self._writer.flush()
 
     @staticmethod
     def _attachment_items(attachments: Any) -> list[tuple[str, bytes]]:
@@ -243,12 +181,6 @@ class Recorder(can.Listener):
                     f"{source}: cannot attach to the recording ({err.strerror})"
                 ) from err
         return out
-
-    def _json_channel(self, topic: str, schema_name: str, schema: Mapping[str, Any]) -> int:
-        schema_id = self._writer.register_schema(
-            schema_name, JSON_SCHEMA_ENCODING, json.dumps(schema).encode()
-        )
-        return self._writer.register_channel(topic, JSON_ENCODING, schema_id)
 
     # -- producers (any thread) -------------------------------------------------------------
     def on_message_received(self, msg: can.Message) -> None:
@@ -368,14 +300,15 @@ class Recorder(can.Listener):
     def _run(self) -> None:
         last_flush = time.monotonic()
         flushed_data_s = None  # recording time (frame timestamps) at the last flush
+        sink = self._sink
         try:
             while True:
                 self._wake.wait(0.05)
                 self._wake.clear()
                 stopping = self._stop
-                self._drain()
+                drain = self._take()
                 now = time.monotonic()
-                data_s = self._last_time_s
+                data_s = self._last_frame_s
                 if flushed_data_s is None:
                     flushed_data_s = data_s
                 # at least every flush_interval_s of wall time, and of recording time (an
@@ -384,12 +317,13 @@ class Recorder(can.Listener):
                     now - last_flush >= self.flush_interval_s
                     or data_s - flushed_data_s >= self.flush_interval_s
                 ):
-                    self._writer.flush()
-                    self.stats.flushes += 1
+                    drain[2].append(("f", None))
                     last_flush, flushed_data_s = now, data_s
+                sink.write(drain, _flushed)
                 if stopping:
-                    self._drain()
-                    self._finish()
+                    sink.write(self._take(), _flushed)
+                    sink.finish(listener_errors=self.stats.listener_errors,
+                                backlog_max=self.stats.backlog_max)
                     return
         except BaseException as err:
             self._failure = err
@@ -397,227 +331,42 @@ class Recorder(can.Listener):
             # info, not error: the failure is raised to the owner (flush, event, close) and a
             # command reports it in one line
             log.info("recorder %s: writer thread stopped: %s", self.path, err)
+            for item in self._items:  # no flush() waits in vain
+                if item[0] == "f":
+                    item[1].set()
             try:
-                self._file.close()
+                getattr(sink, "abort", self._file.close)()
             except OSError:
                 pass
 
-    def _finish(self) -> None:
-        stats = dataclasses.asdict(self.stats)
-        stats["finished_utc"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        self._writer.add_metadata("recorder", {k: str(v) for k, v in stats.items()})
-        self._writer.finish()
-        self._file.close()
-
-    def _drain(self) -> None:
-        backlog = len(self._frames)
+    def _take(self) -> Drain:
+        """Everything queued now: frames, each device's samples, then the items (counted
+        first, so a flush request covers every frame and sample queued before it)."""
+        items = self._items
+        n_items = len(items)
+        frames = self._frames
+        backlog = len(frames)
         if backlog > self.stats.backlog_max:
             self.stats.backlog_max = backlog
-        self._write_frames(backlog)
-        self._write_samples()
-        items = self._items
-        for _ in range(len(items)):
-            item = items.popleft()
-            tag = item[0]
-            if tag == "e":
-                self._write_event(item[1], item[2], item[3])
-            elif tag == "r":
-                self._write_json(self._steps_channel, item[1], self._result_time_ns(item[1]))
-                self.stats.steps += 1
-            elif tag == "m":
-                self._writer.add_metadata(
-                    item[1], {str(k): _metadata_value(v) for k, v in item[2].items()}
-                )
-            elif tag == "f":
-                self._write_frames(len(self._frames))
-                self._write_samples()
-                self._writer.flush()
-                self.stats.flushes += 1
-                item[1].set()
-
-    def _write_frames(self, count: int) -> None:
-        """The first ``count`` queued items (frames, or frame batches of the columnar path)
-        as ``/can/raw`` messages of up to FRAMES_PER_BATCH records each."""
-        if count <= 0:
-            return
-        frames = self._frames
-        items = [frames.popleft() for _ in range(count)]
-        if all(type(item) is not FrameBatch for item in items):
-            self._write_records(self._pack_messages(items))
-            return
-        batches: list[FrameBatch] = [item for item in items  # type: ignore[misc]
-                                     if type(item) is FrameBatch]
-        packed = self._batch_records(batches).tobytes()  # every batch in one numpy fill
-        pieces: list[bytes] = []
-        messages: list[can.Message] = []
-        offset = end = 0
-        for item in items:  # the batches' records and the messages' in arrival order
-            if type(item) is FrameBatch:
-                if messages:
-                    pieces.append(packed[offset:end])
-                    pieces.append(self._pack_messages(messages))
-                    messages = []
-                    offset = end
-                end += len(item) * FRAME_SIZE  # type: ignore[arg-type]
-            else:
-                messages.append(item)
-        pieces.append(packed[offset:end])
-        if messages:
-            pieces.append(self._pack_messages(messages))
-        self._write_records(b"".join(pieces))
-
-    def _batch_records(self, batches: list[FrameBatch]) -> Any:
-        """Frame batches as records of :data:`FRAME_STRUCT` (received 11-bit data frames):
-        one numpy fill per column for all of them."""
-        import numpy as np
-
-        columns = [np.concatenate(c) for c in zip(*batches)] if len(batches) > 1 \
-            else list(batches[0])
-        timestamp, arbitration_id, dlc, data = columns
-        records = np.empty(timestamp.shape[0], dtype=self._dtype)
-        records["timestamp"] = timestamp
-        records["arbitration_id"] = arbitration_id
-        records["flags"] = FRAME_FLAGS["is_rx"]
-        records["dlc"] = dlc
-        records["data"] = data
-        return records
-
-    def _pack_messages(self, messages: list[can.Message]) -> bytes:
-        """``can.Message`` objects as records of :data:`FRAME_STRUCT` (CAN FD frames longer
-        than 8 bytes are counted unsupported and left out)."""
-        pack_into = FRAME_STRUCT.pack_into
-        fd_flag = FRAME_FLAGS["is_fd"]
-        buf = bytearray(len(messages) * FRAME_SIZE)
-        offset = 0
-        for m in messages:
-            data = m.data
-            if len(data) > 8:
-                self.stats.unsupported_frames += 1
-                continue
-            flags = (
-                m.is_extended_id
-                | (m.is_remote_frame << 1)
-                | (m.is_error_frame << 2)
-                | (m.is_rx << 6)
-            )
-            if m.is_fd:
-                flags |= fd_flag | (m.bitrate_switch << 4) | (m.error_state_indicator << 5)
-            pack_into(buf, offset, m.timestamp, m.arbitration_id, flags, m.dlc, data)
-            offset += FRAME_SIZE
-        return bytes(buf[:offset]) if offset < len(buf) else bytes(buf)
-
-    def _write_records(self, records: bytes) -> None:
-        """Packed frame records, FRAMES_PER_BATCH to a ``/can/raw`` message (CDR,
-        :func:`encode_batch`)."""
-        import numpy as np
-
-        frames = np.frombuffer(records, dtype=self._dtype)
-        timestamps = frames["timestamp"]
-        add = self._append
-        for start in range(0, len(frames), FRAMES_PER_BATCH):
-            batch = frames[start : start + FRAMES_PER_BATCH]
-            first = float(timestamps[start])
-            last = float(timestamps[start + len(batch) - 1])
-            self._last_time_s = last
-            self.stats.frames += len(batch)
-            self.stats.frame_batches += 1
-            log_ns, publish_ns = self._batch_times_ns(first, last)
-            add(self._raw_channel, log_ns, encode_batch(batch), publish_ns,
-                self.stats.frame_batches)
-
-    def _log_ns(self, t_s: float) -> int:
-        """A bus-clock time as a recording-clock ``log_time`` (the file's one clock)."""
-        return log_time_ns(t_s, self._offset_ns)
-
-    def _batch_times_ns(self, first_s: float, last_s: float) -> tuple[int, int]:
-        """``(log_time, publish_time)`` of a raw batch: its last frame's time (when the batch
-        was complete) and its first frame's, so publish_time is never after log_time."""
-        log_ns, publish_ns = self._log_ns(last_s), self._log_ns(first_s)
-        return log_ns, min(publish_ns, log_ns)
-
-    def _encoder(self, device: str, sample: Any) -> tuple[int, SampleEncoder]:
-        key = (device, type(sample))
-        encoder = self._encoders.get(key)
-        if encoder is None:
-            encoder = SampleEncoder(device, sample)
-            self._encoders[key] = encoder
-            if device not in self._device_channels:
-                self._device_channels[device] = self._json_channel(
-                    DEVICE_TOPIC_PREFIX + device, encoder.schema_name, encoder.schema
-                )
-        return self._device_channels[device], encoder
-
-    def _write_samples(self) -> None:
-        """Everything queued in the per-device sample queues (one loop per device)."""
-        add_many = self._add_many
+        popleft = frames.popleft
+        taken = [popleft() for _ in range(backlog)]
+        if taken:
+            last = taken[-1]
+            self._last_frame_s = (float(last.timestamp[-1]) if type(last) is FrameBatch
+                                  else float(last.timestamp))
+        samples: dict[str, list[Any]] = {}
         for device, queue in list(self._sample_queues.items()):
             n = len(queue)
-            if not n:
-                continue
-            popleft = queue.popleft
-            samples = [popleft() for _ in range(n)]
-            if SampleBatch in set(map(type, samples)):
-                samples = _expand_batches(samples)
-                n = len(samples)
-                if not n:
-                    continue
-            last_ns = self._log_ns(self._last_time_s)
-            for run in _runs_of_one_type(samples):
-                channel, encoder = self._encoder(device, run[0])
-                datas, times = encoder.encode_many(run)
-                add_many(channel, self._sample_log_times(times, last_ns), datas)
-            self.stats.samples += n
-
-    def _sample_log_times(self, times: list[Any], default_ns: int) -> list[int]:
-        """The ``log_time`` of each sample: its ``rx_time_s`` (else ``t_s``) on the recording
-        clock, ``default_ns`` (the latest frame's) for a sample without a time."""
-        offset = self._offset_ns
-        return [
-            default_ns if t is None else (int(t * 1e9 + 0.5) if t > 0 else 0) + offset
-            for t in times
-        ]
-
-    def _write_event(self, kind: str, t_s: float | None, fields: Mapping[str, Any]) -> None:
-        when = self._last_time_s if t_s is None else float(t_s)
-        event = {"kind": str(kind), "t_s": when}
-        event.update({k: v for k, v in fields.items() if k not in event})
-        self._write_json(self._events_channel, event, self._log_ns(when))
-        self.stats.events += 1
-
-    def _result_time_ns(self, result: Mapping[str, Any]) -> int:
-        end = result.get("window_end_s")
-        if isinstance(end, (int, float)) and math.isfinite(end):
-            return self._log_ns(end)
-        return self._log_ns(self._last_time_s)
-
-    def _write_json(self, channel: int, value: Mapping[str, Any], t_ns: int) -> None:
-        self._append(channel, t_ns, encode_json(value), t_ns)
+            if n:
+                pop = queue.popleft
+                samples[device] = [pop() for _ in range(n)]
+        return taken, samples, [items.popleft() for _ in range(n_items)]
 
 
-def _expand_batches(items: list[Any]) -> list[Any]:
-    """Queued samples with every ``SampleBatch`` replaced by its samples, in order."""
-    out: list[Any] = []
-    for item in items:
-        if type(item) is SampleBatch:
-            out.extend(item.samples())
-        else:
-            out.append(item)
-    return out
-
-
-def _runs_of_one_type(samples: list[Any]) -> list[list[Any]]:
-    """``samples`` cut into consecutive runs of one class (usually one run)."""
-    types = list(map(type, samples))
-    if types.count(types[0]) == len(types):
-        return [samples]
-    runs: list[list[Any]] = []
-    start = 0
-    for i in range(1, len(samples)):
-        if types[i] is not types[start]:
-            runs.append(samples[start:i])
-            start = i
-    runs.append(samples[start:])
-    return runs
+def _flushed(done: Any) -> None:
+    """A flush request (its event; None for the periodic flush) is done."""
+    if done is not None:
+        done.set()
 
 
 def record_session(
