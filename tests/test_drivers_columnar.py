@@ -156,9 +156,10 @@ def _session_recording(path: Any, rig_config: Any, how: str) -> dict[str, Any]:
     with Session("sim", config=rig_config, seed=7) as s:
         if how == "bus":  # the per-frame path: the frames go over the virtual bus
             s.sim.column_sink = None
-        elif how == "columns":  # every 5 ms chunk decoded with numpy, samples as batches
+        elif how.startswith("columns"):  # every 5 ms chunk decoded with numpy, samples as batches
             s.drivers.vector_min_frames = 1
-        recorder = record_session(s, path)
+        # "...-process": written by the writer process (rig run's), not the writer thread
+        recorder = record_session(s, path, process=how.endswith("-process"))
         s.motor.enable()
         s.motor.set_speed_rpm(20.0)
         s.sleep(1.5)
@@ -172,10 +173,11 @@ def test_the_columnar_session_records_what_the_bus_path_records(tmp_path: Any,
                                                                  rig_config: Any) -> None:
     from rig.recording.reader import open_recording
 
+    hows = ("rows", "columns", "rows-process", "columns-process")
     health = {how: _session_recording(tmp_path / f"{how}.mcap", rig_config, how)
-              for how in ("bus", "rows", "columns")}
-    assert health["bus"] == health["rows"] == health["columns"]
-    for how in ("rows", "columns"):
+              for how in ("bus", *hows)}
+    assert all(health[how] == health["bus"] for how in hows)
+    for how in hows:
         with open_recording(tmp_path / "bus.mcap") as bus, \
                 open_recording(tmp_path / f"{how}.mcap") as col:
             a, b = bus.frame_array(), col.frame_array()

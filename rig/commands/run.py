@@ -491,6 +491,7 @@ def _open_recorder(
         session_fields={"session_id": session_id, "resumed_from": resumed_from or "",
                         "faults": options.faults, "seed": options.seed},
         attachments={"protocol.yaml": protocol_bytes},
+        process=True,  # the encoding off the session's GIL (rig.recording.writer_process)
     )
 
 

@@ -129,6 +129,8 @@ class Recorder(can.Listener):
         self._close_lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = False
+        self._pipelined = bool(process)  # flush(): see there
+        self._pending_flush: threading.Event | None = None
         meta = {name: dict(values) for name, values in (metadata or {}).items()}
         meta.setdefault("software", software_metadata())
         meta[CLOCK_METADATA] = clock_metadata(self._offset_ns, simulated, self._started_ns)
@@ -241,12 +243,20 @@ class Recorder(can.Listener):
     def flush(self, timeout_s: float = 10.0) -> None:
         """Write everything queued so far and close the chunk (call at step boundaries).
 
-        Blocks until the writer thread has done it, at most ``timeout_s``.
+        Blocks until the writer thread has done it, at most ``timeout_s``. With a writer
+        process the flushes are pipelined: this one is queued and the call waits for the
+        previous one to be on disk (what was queued is already the process's, which finishes
+        the file even if this process dies), so a step boundary does not wait for the encoding.
         """
         self._check_alive()
-        done = threading.Event()
+        done: threading.Event | None = threading.Event()
         self._items.append(("f", done))
         self._wake.set()
+        if self._pipelined:
+            done, self._pending_flush = self._pending_flush, done
+            if done is None:
+                return
+        assert done is not None
         if not done.wait(timeout_s):
             self._check_alive()
             raise RecordingError(

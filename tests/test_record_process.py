@@ -1,0 +1,128 @@
+"""The recorder's writer process (``Recorder(..., process=True)``, what ``rig run`` uses): the
+file contract of the thread holds there too. (That it records what the thread records is in
+tests/test_drivers_columnar.py, beside the columnar and bus paths.)"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from rig.errors import RecordingError
+from rig.recording.reader import open_recording
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _frames(n: int, start_s: float = 0.0) -> list[can.Message]:
+    return [can.Message(timestamp=start_s + i * 1e-3, arbitration_id=0x100 + i % 7,
+                        is_extended_id=False, data=bytes([(i + k) % 256 for k in range(8)]),
+                        is_rx=True)
+            for i in range(n)]
+
+
+def test_frames_events_and_a_flush_reach_the_file(tmp_path: Path) -> None:
+    from rig.recording.writer import Recorder
+
+    path = tmp_path / "p.mcap"
+    sent = _frames(3000)
+    with Recorder(path, process=True, metadata={"session": {"operator": "ada"}}) as rec:
+        for m in sent[:1500]:
+            rec.on_message_received(m)
+        rec.event("step_done", 1.0, step_id=3)
+        rec.flush()
+        rec.flush()  # pipelined: the first is on disk once the second returns
+        assert rec.stats.frames == 1500 and rec.stats.flushes >= 1
+        for m in sent[1500:]:
+            rec.on_message_received(m)
+    assert rec.stats.frames == 3000 and rec.stats.events == 1
+    with open_recording(path) as reader:
+        back = list(reader.frames())
+        events = [m for _, m in reader.messages("/events")]
+        meta = reader.metadata()
+    assert [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in back] == \
+        [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in sent]
+    assert events == [{"kind": "step_done", "t_s": 1.0, "step_id": 3}]
+    assert meta["session"]["operator"] == "ada" and meta["recorder"]["frames"] == "3000"
+
+
+def test_the_writer_process_holds_the_lock(tmp_path: Path) -> None:
+    from rig.output import OutputError, open_locked
+    from rig.recording.writer import Recorder
+
+    path = tmp_path / "locked.mcap"
+    rec = Recorder(path, process=True)
+    try:
+        rec.on_message_received(_frames(1)[0])
+        rec.flush()  # the process has the file by now (the recorder's own copy is closed)
+        with pytest.raises(OutputError, match="locked by"):
+            open_locked(path, force=True)
+    finally:
+        rec.close()
+    open_locked(path, force=True).close()  # free once finished
+
+
+def test_a_failing_disk_in_the_process_is_one_line_naming_rig_recover(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """/dev/full: every write of the process fails with ENOSPC."""
+    import rig.recording.writer as writer
+
+    monkeypatch.setattr(writer, "open_locked", lambda path, force=False: open("/dev/full", "wb"))
+    path = tmp_path / "full.mcap"
+    rec = writer.Recorder(path, process=True)
+    with pytest.raises(RecordingError) as caught:
+        for k in range(50):  # the start fits the file's buffer; frames overflow it
+            for m in _frames(2000, start_s=k * 2.0):
+                rec.on_message_received(m)
+            rec.flush()
+            time.sleep(0.05)
+    line = str(caught.value)
+    assert "\n" not in line and "No space left on device" in line, line
+    assert f"rig recover {path}" in line and "it stopped after" in line
+    with pytest.raises(RecordingError, match="No space left on device"):
+        rec.close()
+
+
+CHILD = r"""
+import os, signal, sys
+import can
+from rig.recording.writer import Recorder
+rec = Recorder(sys.argv[1], process=True)
+for i in range(5000):
+    rec.on_message_received(can.Message(timestamp=i * 1e-3, arbitration_id=0x101,
+                                        is_extended_id=False, data=bytes(8)))
+rec.flush()
+rec.flush()
+print("flushed", flush=True)
+os.kill(os.getpid(), signal.SIGKILL)
+"""
+
+
+def test_the_process_finishes_the_file_when_the_session_is_killed(tmp_path: Path) -> None:
+    path = tmp_path / "orphan.mcap"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), *sys.path]))
+    done = subprocess.run([sys.executable, "-c", CHILD, str(path)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == -signal.SIGKILL and "flushed" in done.stdout, done.stderr
+    deadline = time.monotonic() + 60
+    summary: Any = None
+    while time.monotonic() < deadline:  # the writer process finishes on its own
+        try:
+            with open_recording(path) as reader:
+                summary = reader.summary()
+                frames = reader.frame_count()
+                recorder = reader.metadata().get("recorder")
+            if recorder is not None:
+                break
+        except Exception:
+            pass
+        time.sleep(0.2)
+    assert summary is not None and recorder is not None, "the file was not finished"
+    assert frames == 5000 and recorder["frames"] == "5000"
