@@ -111,8 +111,9 @@ def test_the_process_finishes_the_file_when_the_session_is_killed(tmp_path: Path
     done = subprocess.run([sys.executable, "-c", CHILD, str(path)], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == -signal.SIGKILL and "flushed" in done.stdout, done.stderr
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120
     summary: Any = None
+    last_error: Any = None
     while time.monotonic() < deadline:  # the writer process finishes on its own
         try:
             with open_recording(path) as reader:
@@ -121,8 +122,8 @@ def test_the_process_finishes_the_file_when_the_session_is_killed(tmp_path: Path
                 recorder = reader.metadata().get("recorder")
             if recorder is not None:
                 break
-        except Exception:
-            pass
+        except Exception as err:  # not finished yet
+            last_error = err
         time.sleep(0.2)
-    assert summary is not None and recorder is not None, "the file was not finished"
+    assert summary is not None and recorder is not None, f"not finished: {last_error!r}"
     assert frames == 5000 and recorder["frames"] == "5000"

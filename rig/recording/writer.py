@@ -95,6 +95,10 @@ class Recorder(can.Listener):
         process: encode and write in a writer process (:mod:`rig.recording.writer_process`)
             instead of this process's writer thread: the same file, byte for byte but for the
             times in it; for a session whose own process is busy (the accelerated rig).
+        decode: with ``process``, ``{"dbc": PATH, "rig": rig.yaml mapping}``: the writer
+            process decodes the frames itself with the same drivers (:func:`record_session`
+            does this for an accelerated session whose drivers have seen no frame yet), so
+            the session's drivers need not hand their samples over.
     """
 
     def __init__(
@@ -110,6 +114,7 @@ class Recorder(can.Listener):
         force: bool = False,
         simulated_start_s: float | None = None,
         process: bool = False,
+        decode: Mapping[str, Any] | None = None,
     ) -> None:
         self.path = Path(path)
         self._started_ns = time.time_ns()
@@ -144,7 +149,7 @@ class Recorder(can.Listener):
                 from rig.recording.writer_process import WriterProcess
 
                 self._sink = WriterProcess(self._file, self._offset_ns, self.stats, meta,
-                                           files, chunk_size, self._started_ns)
+                                           files, chunk_size, self._started_ns, decode)
             else:
                 self._sink = SessionFileWriter(self._file, self._offset_ns, self.stats)
                 self._sink.start(meta, files, chunk_size, self._started_ns)
@@ -437,11 +442,29 @@ def record_session(
             files.setdefault(Path(extra).name, extra)
     if mode == "accelerated":  # frames carry simulated time: anchor it to the wall clock
         recorder_kwargs.setdefault("simulated_start_s", session.now())
+        if recorder_kwargs.get("process") and _decodable(session):
+            recorder_kwargs.setdefault(
+                "decode", {"dbc": str(config.dbc_path), "rig": dict(config.raw)})
     recorder = Recorder(path, metadata=metadata, attachments=files, **recorder_kwargs)
     try:
         session.add_listener(recorder)
-        recorder.subscribe_drivers(dict(session.drivers.drivers))
+        if not recorder_kwargs.get("decode"):
+            recorder.subscribe_drivers(dict(session.drivers.drivers))
     except BaseException:
         recorder.close()
         raise
     return recorder
+
+
+def _decodable(session: Any) -> bool:
+    """True if a writer process decoding the frames itself gets the session's samples: the
+    drivers were built from the config's DBC and have seen no frame yet (so both sets of
+    drivers start from the same first frame; frames flow only when the accelerated clock
+    steps)."""
+    drivers = session.drivers
+    try:
+        same_db = session.db is session.config.load_dbc()
+    except Exception:
+        return False
+    return same_db and drivers.health.received == 0 and all(
+        d.health.received == 0 for d in drivers.drivers.values())

@@ -33,7 +33,9 @@ from pathlib import Path
 from typing import IO, Any
 
 import can
+import numpy as np
 
+from drivers import FrameBatch
 from rig.errors import RecordingError
 from rig.recording.file_writer import (
     Drain,
@@ -42,6 +44,7 @@ from rig.recording.file_writer import (
     _runs_of_one_type,
     pack_messages,
 )
+from rig.recording.format import frame_dtype
 
 #: the counters the writer process keeps (the others are the producers')
 _PROCESS_STATS = ("frames", "frame_batches", "samples", "events", "steps", "flushes")
@@ -57,7 +60,8 @@ class WriterProcess:
 
     def __init__(self, file: IO[bytes], offset_ns: int, stats: RecorderStats,
                  metadata: Mapping[str, Mapping[str, Any]], files: Iterable[tuple[str, bytes]],
-                 chunk_size: int, started_ns: int) -> None:
+                 chunk_size: int, started_ns: int,
+                 decode: Mapping[str, Any] | None = None) -> None:
         self.stats = stats
         self.failure: BaseException | None = None
         self._tokens: dict[int, Any] = {}
@@ -79,7 +83,7 @@ class WriterProcess:
             theirs.close()
         file.close()  # the process holds the file (and its lock) from here
         self._send(("start", offset_ns, {k: dict(v) for k, v in metadata.items()},
-                    list(files), chunk_size, started_ns))
+                    list(files), chunk_size, started_ns, dict(decode) if decode else None))
         # not waited for: the process imports while the session starts; a failure of the
         # start (disk full) is the recorder's failure like any later one
         self._reader = threading.Thread(target=self._read, name="recorder replies",
@@ -132,19 +136,29 @@ class WriterProcess:
 
     # -- what crosses the pipe ----------------------------------------------------------------
     def _frames(self, items: list[Any]) -> list[Any]:
-        """``can.Message`` runs packed as records (FrameBatch and bytes pass as they are)."""
+        """Runs of ``can.Message`` packed as records, runs of :class:`FrameBatch` joined into
+        one (a pickled array costs as much as a few thousand frames' bytes)."""
         out: list[Any] = []
-        run: list[can.Message] = []
+        messages: list[can.Message] = []
+        batches: list[FrameBatch] = []
         for item in items:
-            if isinstance(item, can.Message):
-                run.append(item)
+            if type(item) is FrameBatch:
+                if messages:
+                    out.append(pack_messages(messages, self.stats))
+                    messages = []
+                batches.append(item)
                 continue
-            if run:
-                out.append(pack_messages(run, self.stats))
-                run = []
-            out.append(item)
-        if run:
-            out.append(pack_messages(run, self.stats))
+            if batches:
+                out.append(_joined(batches))
+                batches = []
+            if isinstance(item, can.Message):
+                messages.append(item)
+            else:
+                out.append(item)
+        if messages:
+            out.append(pack_messages(messages, self.stats))
+        if batches:
+            out.append(_joined(batches))
         return out
 
     def _samples(self, samples: list[Any]) -> list[tuple[Any, ...]]:
@@ -226,7 +240,46 @@ def _row_getter(cls: type) -> Callable[[Any], Any] | None:
     return getter
 
 
+def _joined(batches: list[FrameBatch]) -> FrameBatch:
+    if len(batches) == 1:
+        return batches[0]
+    return FrameBatch(*(np.concatenate(column) for column in zip(*batches)))
+
+
 # -- the process --------------------------------------------------------------------------------
+class _Decoder:
+    """The session's drivers once more (:meth:`drivers.DriverSet.from_config` on the same DBC
+    and rig.yaml mapping), fed every received frame the recorder gets, in order: their
+    samples are the session's (its drivers saw no frame before the recorder; tested)."""
+
+    def __init__(self, spec: Mapping[str, Any]) -> None:
+        from drivers import DriverSet
+        from rig.config.rig import load_dbc
+
+        self.drivers = DriverSet.from_config(None, load_dbc(spec["dbc"]), spec["rig"])
+        self.queues: dict[str, list[Any]] = {}
+        for device, driver in self.drivers.drivers.items():
+            queue = self.queues.setdefault(device, [])
+            driver.subscribe(queue.append, on_batch=queue.append)
+        self._dtype = frame_dtype()
+
+    def decode(self, frames: list[Any], samples: dict[str, list[Any]]) -> None:
+        """Decode ``frames`` (FrameBatch or packed records); their samples go to ``samples``."""
+        from rig.recording.format import array_to_messages
+
+        for item in frames:
+            if type(item) is FrameBatch:
+                self.drivers.on_frame_batch(item)
+                continue
+            for msg in array_to_messages(np.frombuffer(item, dtype=self._dtype)):
+                if msg.is_rx:  # a frame this host sent never reached its drivers
+                    self.drivers.on_message_received(msg)
+        for device, queue in self.queues.items():
+            if queue:
+                samples.setdefault(device, []).extend(queue)
+                queue.clear()
+
+
 def _rebuild(samples: list[tuple[Any, ...]]) -> list[Any]:
     out: list[Any] = []
     for packed in samples:
@@ -249,9 +302,10 @@ def serve(file_fd: int, conn: Connection) -> int:
     file = os.fdopen(file_fd, "wb")
     try:
         message = pickle.loads(conn.recv_bytes())
-        _, offset_ns, metadata, files, chunk_size, started_ns = message
+        _, offset_ns, metadata, files, chunk_size, started_ns, decode = message
         writer = SessionFileWriter(file, offset_ns, stats)
         writer.start(metadata, files, chunk_size, started_ns)
+        decoder = _Decoder(decode) if decode else None
         conn.send_bytes(pickle.dumps(("started",)))
 
         def flushed(token: Any) -> None:
@@ -266,9 +320,11 @@ def serve(file_fd: int, conn: Connection) -> int:
             if message[0] == "stop":
                 final = message[1]
                 break
-            _, frames, samples, items = message
-            writer.write((frames, {d: _rebuild(s) for d, s in samples.items()}, items),
-                         flushed)
+            _, frames, packed, items = message
+            samples = {d: _rebuild(s) for d, s in packed.items()}
+            if decoder is not None:
+                decoder.decode(frames, samples)
+            writer.write((frames, samples, items), flushed)
         writer.finish(**final)
         _reply(conn, ("done", _stats(stats)))
         return 0
