@@ -7,8 +7,10 @@ Runs the protocol (default: the full default protocol, config/protocols/tob.yaml
 .rrd live view unless --no-live) and prints simulated duration, wall time and their ratio
 (the issue asks for >= 20x real time on a 2-core machine), plus frames per wall second, and
 the CPU time of the process (all threads) and of the main thread (simulated rig, bus, drivers,
-plan; the recorder and live view write from their own threads) with their ratios: on a machine
-shared with other work the wall time says little, the load average is printed beside it.
+plan; the recorder and live view write from their own threads) with their ratios, and the CPU
+time of the recorder's writer process (``rig run`` encodes and writes the recording there): on
+a machine shared with other work the wall time says little, the load average is printed beside
+it.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import tempfile
 import time
@@ -39,12 +42,14 @@ def main() -> int:
         wall0 = time.perf_counter()
         cpu0 = time.process_time()
         main0 = time.thread_time()
+        children0 = _children_cpu_s()
         outcome = run_tob(TobRunOptions(protocol=args.protocol, out=str(out), quiet=True,
                                         live=False if args.no_live else None,
                                         keyboard=False))
         wall = time.perf_counter() - wall0
         cpu = time.process_time() - cpu0  # every thread of this process (recorder included)
         main_cpu = time.thread_time() - main0  # the runner's thread: sim, bus, drivers, plan
+        writer_cpu = _children_cpu_s() - children0  # the recorder's writer process (ended)
         with open_recording(outcome.recording) as rec:
             frames = rec.frame_count()
         size = outcome.recording.stat().st_size
@@ -61,6 +66,7 @@ def main() -> int:
             "cpu_s": round(cpu, 1),
             "ratio_cpu": round(sim_s / cpu, 1),
             "main_thread_cpu_s": round(main_cpu, 1),
+            "writer_process_cpu_s": round(writer_cpu, 1),
             "ratio_main_thread_cpu": round(sim_s / main_cpu, 1),
             "load_average_1min": round(os.getloadavg()[0], 1),
             "frames": frames,
@@ -73,6 +79,11 @@ def main() -> int:
         if not ok:
             print("bench_tob: below the target (finished and >= 20x real time)", file=sys.stderr)
         return 0 if ok else 1
+
+
+def _children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 if __name__ == "__main__":

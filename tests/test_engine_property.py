@@ -109,7 +109,10 @@ def test_trip_policy_holds_under_random_faults(protocol: Path, tmp_path_factory:
     try:
         outcome = run_tob(TobRunOptions(protocol=str(protocol), out=str(out_dir), live=False,
                                         keyboard=False, quiet=True, seed=seed,
-                                        before_run=inject))
+                                        before_run=inject,
+                                        # the recorder in a thread: a writer process starts
+                                        # in about 1 s, 200 times (tests/test_record_process.py)
+                                        writer_process=False))
         why = json.dumps(schedule)
         if os.environ.get("ENGINE_PROPERTY_LOG"):
             print("\nSTATUS", outcome.status, outcome.summary.steps, outcome.reason[:90])

@@ -187,6 +187,10 @@ class TobRunOptions:
     view: Any = None
     #: test hook: called with the runner's RigHandle and session before the plan starts
     before_run: Callable[[Any, Any], None] | None = None
+    #: the recorder encodes and writes in a process of its own (rig.recording.writer_process,
+    #: off this process's GIL); False: in a thread here, which starts about 1 s sooner (many
+    #: short runs, as the engine's property test)
+    writer_process: bool = True
 
 
 @dataclass
@@ -491,7 +495,7 @@ def _open_recorder(
         session_fields={"session_id": session_id, "resumed_from": resumed_from or "",
                         "faults": options.faults, "seed": options.seed},
         attachments={"protocol.yaml": protocol_bytes},
-        process=True,  # the encoding off the session's GIL (rig.recording.writer_process)
+        process=options.writer_process,
     )
 
 
