@@ -315,8 +315,8 @@ def serve(file_fd: int, conn: Connection) -> int:
         while True:
             try:
                 message = pickle.loads(conn.recv_bytes())
-            except EOFError:  # the session's process is gone: finish with what came
-                break
+            except (EOFError, OSError):  # the session's process is gone (perhaps in the
+                break  # middle of a message): finish with what came whole
             if message[0] == "stop":
                 final = message[1]
                 break
