@@ -249,14 +249,18 @@ def _joined(batches: list[FrameBatch]) -> FrameBatch:
 # -- the process --------------------------------------------------------------------------------
 class _Decoder:
     """The session's drivers once more (:meth:`drivers.DriverSet.from_config` on the same DBC
-    and rig.yaml mapping), fed every received frame the recorder gets, in order: their
-    samples are the session's (its drivers saw no frame before the recorder; tested)."""
+    and rig.yaml mapping), fed every frame the recorder gets but the host's own (the DBC's
+    HOST frames, which the session's drivers never receive), in order: their samples are the
+    session's (its drivers saw no frame before the recorder; tested)."""
 
     def __init__(self, spec: Mapping[str, Any]) -> None:
         from drivers import DriverSet
         from rig.config.rig import load_dbc
+        from rig.recording.to_bus import actuator_ids
 
-        self.drivers = DriverSet.from_config(None, load_dbc(spec["dbc"]), spec["rig"])
+        db = load_dbc(spec["dbc"])
+        self.drivers = DriverSet.from_config(None, db, spec["rig"])
+        self._host_ids = actuator_ids(db)
         self.queues: dict[str, list[Any]] = {}
         for device, driver in self.drivers.drivers.items():
             queue = self.queues.setdefault(device, [])
@@ -272,7 +276,7 @@ class _Decoder:
                 self.drivers.on_frame_batch(item)
                 continue
             for msg in array_to_messages(np.frombuffer(item, dtype=self._dtype)):
-                if msg.is_rx:  # a frame this host sent never reached its drivers
+                if msg.is_extended_id or msg.arbitration_id not in self._host_ids:
                     self.drivers.on_message_received(msg)
         for device, queue in self.queues.items():
             if queue:
