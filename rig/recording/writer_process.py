@@ -271,13 +271,21 @@ class _Decoder:
         """Decode ``frames`` (FrameBatch or packed records); their samples go to ``samples``."""
         from rig.recording.format import array_to_messages
 
-        for item in frames:
+        batches: list[FrameBatch] = []  # joined across the host's frames between them (the
+        for item in frames:  # MOTOR_CMD every 20 ms): ~1 s batches, the drivers' numpy path
             if type(item) is FrameBatch:
-                self.drivers.on_frame_batch(item)
+                batches.append(item)
                 continue
-            for msg in array_to_messages(np.frombuffer(item, dtype=self._dtype)):
-                if msg.is_extended_id or msg.arbitration_id not in self._host_ids:
+            received = [msg for msg in array_to_messages(np.frombuffer(item, dtype=self._dtype))
+                        if msg.is_extended_id or msg.arbitration_id not in self._host_ids]
+            if received:
+                if batches:
+                    self.drivers.on_frame_batch(_joined(batches))
+                    batches = []
+                for msg in received:
                     self.drivers.on_message_received(msg)
+        if batches:
+            self.drivers.on_frame_batch(_joined(batches))
         for device, queue in self.queues.items():
             if queue:
                 samples.setdefault(device, []).extend(queue)
