@@ -17,7 +17,7 @@
 plant: aberdeen-ddrig-sim
 
 time:
-  substep_s: 0.00025          # plant integration step (semi-implicit Euler); 4 substeps per 1 ms tick (numerics)
+  substep_s: 0.00025          # plant integration step (sim.model's RK4 with located switches, the model's own step); 4 substeps per 1 ms tick (numerics)
   tick_s: 0.001               # sample grid of every device (all DBC cycle times are multiples of it; config/aberdeen.dbc)
 
 motor:                        # speed-controlled drive (PI speed loop on the top speed)
@@ -64,7 +64,7 @@ rock:                         # bit-rock law of Detournay & Defourny / Richard e
                                            # (zero mean: the steady characteristic below is unchanged)
 
 # The bit-rock law's cutting-face friction term (sim.model._kernel_bitrock, where it is
-# documented) and the stick window. What gives the seed's Fig. 5 (Sec. 3.2) on this plant:
+# documented). Stick is the model's set-valued law with located switches (no stick window). What gives the seed's Fig. 5 (Sec. 3.2) on this plant:
 #   - TOB grows with WOB: EMERGES from the law (seed Eqs 1-3): under a dead weight W the wear
 #     flats carry Wcontact = min(W, Wf_max), the cutters Wc = W - Wcontact = xi eps a d, and
 #     T = a^2 eps d / 2 + mu gamma a Wcontact / 2 + Tcf grows with W;
@@ -83,7 +83,6 @@ torque_characteristic:
   stribeck_speed_rad_s: 1.0         # w_s; ASSUMPTION
   stribeck_exponent: 1.0            # delta; ASSUMPTION
   viscous_coefficient_s_per_rad: 0.08   # c_v; ASSUMPTION
-  stick_speed_rad_s: 0.001          # Karnopp window (numerics): |w| below it and torque within the static value -> stuck
 
 spindle:
   initial_position_m: 0.030         # ASSUMPTION; LVDT position at start (travel 0-220 mm: seed Sec. 3.1)

@@ -8,7 +8,7 @@ a long run's fractions carry a sampling error (block averages: about 0.7 % stick
 bounce at T = 40000, twice that at T = 10000), larger than the 2 % a single pair of runs at
 dt and dt/2 is asked to meet unless T is several 1e5. So the 2 % test at point 3 compares
 the two steps on the same segments of one trajectory (80 x 25 time units: the step's effect
-alone, measured 0.01 %), and a T = 20000 pair checks the long-run statistics agree within
+alone, measured 0.01 %), and a T = 25000 pair checks the long-run statistics agree within
 their sampling error.
 """
 
@@ -209,10 +209,10 @@ def _block_error(flags: np.ndarray, blocks: int = 20) -> float:
 
 def test_long_run_fractions_agree_within_their_sampling_error_at_point_3(
         model: ModelParams) -> None:
-    """Unpaired long runs (T = 20000) at dt and dt/2: the fractions agree within three
-    standard errors of their difference (block averages; at T = 20000 about 1 % in stick and
+    """Unpaired long runs (T = 25000) at dt and dt/2: the fractions agree within three
+    standard errors of their difference (block averages; at T = 25000 about 1 % in stick and
     2 % in bounce per run, so a 2 % bound on one pair would test the chaos, not the step)."""
-    runs = [simulate(model, *VIOLENT, 20000.0, dt=dt, perturb=0.01, sample_dt=0.05)
+    runs = [simulate(model, *VIOLENT, 25000.0, dt=dt, perturb=0.01, sample_dt=0.05)
             for dt in (0.005, 0.0025)]
     for name in ("stick", "bounce"):
         a, b = (getattr(r, name) for r in runs)

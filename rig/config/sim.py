@@ -123,7 +123,6 @@ class _TorqueCharacteristic(ConfigModel):
     stribeck_speed_rad_s: Positive
     stribeck_exponent: Positive
     viscous_coefficient_s_per_rad: NonNegative
-    stick_speed_rad_s: Positive
 
 
 class _Spindle(ConfigModel):

@@ -5,8 +5,10 @@
 Everything here works on plain arrays; ``sim.model.simulate`` owns the Python API and the
 documentation of the scheme. Layouts:
 
-* ``y``   float64[6]: x, x', phi, phi', top angle, top axial position (dimensionless).
-* ``par`` float64[NPAR]: see the ``P_*`` indices (model constants and the current inputs).
+* ``y``   float64[NY]: x, x', phi, phi', top angle, top axial position, top speed (in the
+  configuration's units: dimensionless for the paper's model, SI for the rig).
+* ``par`` float64[NPAR]: see the ``P_*`` indices (the coefficients of the one set of
+  equations of motion, written out in ``_kernel_layout``, and the current inputs).
 * ``prof_v``, ``prof_s`` float64[N]: bottom-hole profile on a uniform rock-angle grid
   (spacing h = 2 pi / N): the deepest axial position cut at each grid angle and the slope
   d(position)/d(angle) there (cubic Hermite interpolation in angle).
@@ -28,6 +30,7 @@ import math
 
 from numba import njit
 
+from sim.model import _kernel_bitrock as bitrock
 from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the callers
     AX_DOWN,
     AX_FREE,
@@ -36,6 +39,8 @@ from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the calle
     AX_UP,
     D_CONTACT,
     D_DEPTH,
+    D_FCUT,
+    D_FF,
     D_G_AX,
     D_G_AX2,
     D_G_CONTACT,
@@ -52,23 +57,41 @@ from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the calle
     NMODE,
     NPAR,
     NSTATS,
+    NY,
     O_BLADES,
     O_MODE,
     O_PAR,
     O_STATS,
     O_WORK,
     O_Y,
-    P_BETA,
+    P_CA,
+    P_CB,
+    P_CF,
+    P_CF_CV,
+    P_CF_DELTA,
+    P_CF_DMU,
+    P_CF_WS,
+    P_CTQ,
+    P_CW,
     P_H,
     P_INV_H,
-    P_KAPPA,
+    P_INV_INERTIA,
+    P_INV_MASS,
+    P_INV_TOP_INERTIA,
+    P_KA,
+    P_KT,
     P_LOAD,
+    P_MASS,
     P_PSI,
+    P_T_BIT,
+    P_T_TOP,
     P_TF,
+    P_TOP_DAMP,
+    P_TOP_MODE,
     P_TOP_SPEED,
     P_TOP_V,
+    P_V_REF,
     P_WF,
-    P_ZETA,
     ROT_BWD,
     ROT_FWD,
     ROT_STUCK,
@@ -80,7 +103,11 @@ from sim.model._kernel_layout import (  # noqa: F401 - re-exported for the calle
     S_LAST_MIN,
     S_STICK,
     S_SWITCHES,
+    TOP_DRIVEN,
+    TOP_PRESCRIBED,
+    TOP_RIGID,
     WORK,
+    WORK_DIAG,
     packed_size,
 )
 
@@ -116,13 +143,34 @@ def blade_depths(x, phi, theta, kidx, old_v, old_s, prof_v, prof_s, h, out):
                                    1.0 / h)
 
 
+_face_friction = njit(cache=True, inline="always", error_model="numpy")(
+    bitrock.cutting_face_friction)
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def axial_load(y, par):
+    """The axial force on the bit but the rock's: W - Ka (x - x_top) - Ca (x' - v_ref)."""
+    return par[P_LOAD] - par[P_KA] * (y[0] - y[5]) - par[P_CA] * (y[1] - par[P_V_REF])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def string_torque(y, par):
+    """The torque on the bit but the rock's: Kt (top - phi) + Cw (top' - phi') - Cb phi' +
+    T_bit (the top's speed is the prescribed one or the state's)."""
+    top_w = par[P_TOP_SPEED] if par[P_TOP_MODE] == TOP_PRESCRIBED else y[6]
+    return (par[P_KT] * (y[4] - y[2]) + par[P_CW] * (top_w - y[3]) - par[P_CB] * y[3]
+            + par[P_T_BIT])
+
+
 @njit(cache=True, error_model="numpy")
 def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, dy, diag):
     """Right-hand side in a given switch mode (``rot``, ``ax``, ``con``: see the layout).
 
-    The mode, not the signs of the state, selects the branch of every switch, so that the
-    right-hand side is smooth within a mode (a smooth extension past a switch, which the
-    stepper locates as the root of a switching function, written into ``diag[D_G_*]``).
+    The one set of equations of motion of every plant (``_kernel_layout``: the paper's
+    dimensionless model and the rig's SI configuration are parameter sets of it). The mode,
+    not the signs of the state, selects the branch of every switch, so that the right-hand
+    side is smooth within a mode (a smooth extension past a switch, which the stepper locates
+    as the root of a switching function, written into ``diag[D_G_*]``).
     """
     x = y[0]
     xd = y[1]
@@ -138,37 +186,42 @@ def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, dy, dia
             gmax = d
         if d > 0.0:
             dc += d
-    beta = par[P_BETA]
     wfp = par[P_WF]
-    f_app = par[P_LOAD] - beta * beta * (x - y[5]) - 2.0 * par[P_ZETA] * beta * xd
-    t_app = (y[4] - phi) - 2.0 * par[P_KAPPA] * phid
+    f_app = axial_load(y, par)
+    t_app = string_torque(y, par)
     g_ax = 1.0
     g_ax2 = 1.0
     t_cut = 0.0
+    t_cf = 0.0
     ff = 0.0
+    fc = 0.0
     if con == 0:
         # off bottom: the rock exerts nothing
         dc = 0.0
-        xdd = f_app
+        xdd = f_app * par[P_INV_MASS]
         g_con = -gmax
     else:
         g_con = gmax
         if rot == ROT_FWD:
             # cutting: the rock resists with psi*d axially and d in torque
-            f_cut = f_app - par[P_PSI] * dc
+            fc = par[P_PSI] * dc
+            f_cut = f_app - fc
             if ax == AX_DOWN:
                 ff = wfp
-                xdd = f_cut - wfp
+                xdd = (f_cut - wfp) * par[P_INV_MASS]
                 g_ax = xd
             elif ax == AX_UP:
-                xdd = f_cut
+                xdd = f_cut * par[P_INV_MASS]
                 g_ax = -xd
             else:  # AX_HOLD: set-valued wear-flat friction at x' = 0
                 ff = min(max(f_cut, 0.0), wfp)
                 xdd = 0.0
                 g_ax = f_cut
                 g_ax2 = wfp - f_cut
-            t_cut = dc
+            t_cut = par[P_CTQ] * dc
+            if par[P_CF] != 0.0:  # the named cutting-face friction term (_kernel_bitrock)
+                t_cf = par[P_CF] * fc * _face_friction(phid, par[P_CF_DMU], par[P_CF_WS],
+                                                       par[P_CF_DELTA], par[P_CF_CV])
         else:
             # no cutting without forward rotation, and no penetration: the rock takes any
             # downward load
@@ -177,7 +230,7 @@ def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, dy, dia
                 xdd = 0.0
                 g_ax = f_app
             else:  # AX_UP
-                xdd = f_app
+                xdd = f_app * par[P_INV_MASS]
                 g_ax = -xd
     if wfp > 0.0:
         t_fr = par[P_TF] * ff / wfp
@@ -185,33 +238,50 @@ def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, dy, dia
         t_fr = 0.0
     g_rot2 = 1.0
     if rot == ROT_FWD:
-        phidd = t_app - t_cut - t_fr
-        tob = t_cut + t_fr
+        phidd = (t_app - t_cut - t_fr - t_cf) * par[P_INV_INERTIA]
+        tob = t_cut + t_fr + t_cf
         g_rot = phid
     elif rot == ROT_BWD:
-        phidd = t_app + t_fr
+        phidd = (t_app + t_fr) * par[P_INV_INERTIA]
         tob = -t_fr
         g_rot = -phid
-    else:  # stuck: the torque on bit is whatever holds the bit, within [-t_fr, d + t_fr]
+    else:  # stuck: the torque on bit is whatever holds the bit, within [-t_fr, t_static]
         phidd = 0.0
         tob = t_app
-        g_rot = dc + t_fr - t_app
+        t_static = par[P_CTQ] * dc
+        if par[P_CF] != 0.0:
+            t_static += par[P_CF] * par[P_PSI] * dc * _face_friction(
+                0.0, par[P_CF_DMU], par[P_CF_WS], par[P_CF_DELTA], par[P_CF_CV])
+        g_rot = t_static + t_fr - t_app
         g_rot2 = t_app + t_fr
     dy[0] = xd
     dy[1] = xdd
     dy[2] = phid
     dy[3] = phidd
-    dy[4] = par[P_TOP_SPEED]
     dy[5] = par[P_TOP_V]
+    mode = par[P_TOP_MODE]
+    if mode == TOP_PRESCRIBED:
+        dy[4] = par[P_TOP_SPEED]
+        dy[6] = 0.0
+    elif mode == TOP_DRIVEN:
+        top_w = y[6]
+        dy[4] = top_w
+        dy[6] = (par[P_T_TOP] - par[P_TOP_DAMP] * top_w - par[P_KT] * (y[4] - phi)
+                 - par[P_CW] * (top_w - phid)) * par[P_INV_TOP_INERTIA]
+    else:  # rigid: the top is the bit
+        dy[4] = phid
+        dy[6] = phidd
     diag[D_DEPTH] = dc
     diag[D_CONTACT] = 1.0 if con != 0 else 0.0
-    diag[D_WOB] = f_app - xdd
+    diag[D_WOB] = f_app - xdd * par[P_MASS]
     diag[D_TOB] = tob
     diag[D_G_ROT] = g_rot
     diag[D_G_ROT2] = g_rot2
     diag[D_G_CONTACT] = g_con
     diag[D_G_AX] = g_ax
     diag[D_G_AX2] = g_ax2
+    diag[D_FCUT] = fc
+    diag[D_FF] = ff
 
 
 @njit(cache=True, error_model="numpy")
@@ -253,6 +323,12 @@ def update_profile(phi_a, phi_b, dphi_a, dphi_b, x_a, x_b, dx_a, dx_b,
             old_v[j] = prof_v[gi]
             old_s[j] = prof_s[gi]
             if xc > prof_v[gi]:
+                # monotone slope (Fritsch-Carlson, against the previous grid point): a blade
+                # that crosses a grid point while sinking at almost no rotation leaves a
+                # steep step, whose raw slope x'/phi' would make the cubic overshoot
+                sec = (xc - prof_v[(g - 1) & mask]) * inv_h
+                if abs(slope) > 3.0 * abs(sec):
+                    slope = 3.0 * sec
                 prof_v[gi] = xc
                 prof_s[gi] = slope
             k = g
@@ -271,8 +347,7 @@ def _axial_mode(y, par, rot, con, ax, event, dc):
     """
     if con == 0:
         return AX_FREE
-    beta = par[P_BETA]
-    f_app = par[P_LOAD] - beta * beta * (y[0] - y[5]) - 2.0 * par[P_ZETA] * beta * y[1]
+    f_app = axial_load(y, par)
     if rot == ROT_FWD:
         wfp = par[P_WF]
         if event == D_G_AX2 and ax == AX_HOLD:
@@ -331,6 +406,8 @@ def resolve(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, eve
         else:
             rot = ROT_STUCK  # phi' reached 0: stick if the static range holds (below)
             y[3] = 0.0
+            if par[P_TOP_MODE] == TOP_RIGID:
+                y[6] = 0.0  # the top is the bit
     elif event == D_G_ROT2:
         rot = ROT_BWD  # break-away backward
     dc = 0.0
@@ -364,7 +441,7 @@ def _hermite(y0, f0, y1, f1, hs, s, out):
     b0 = (s3 - 2.0 * s2 + s) * hs
     a1 = 3.0 * s2 - 2.0 * s3
     b1 = (s3 - s2) * hs
-    for q in range(6):
+    for q in range(NY):
         out[q] = a0 * y0[q] + b0 * f0[q] + a1 * y1[q] + b1 * f1[q]
 
 
@@ -372,16 +449,16 @@ def _hermite(y0, f0, y1, f1, hs, s, out):
 def _rk4(y0, k1, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, hs,
          k2, k3, k4, ys, y1, diag):
     """One classical RK4 step of length hs in a fixed mode (k1 = f(y0) given) into y1."""
-    for q in range(6):
+    for q in range(NY):
         ys[q] = y0[q] + 0.5 * hs * k1[q]
     rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k2, diag)
-    for q in range(6):
+    for q in range(NY):
         ys[q] = y0[q] + 0.5 * hs * k2[q]
     rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k3, diag)
-    for q in range(6):
+    for q in range(NY):
         ys[q] = y0[q] + hs * k3[q]
     rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k4, diag)
-    for q in range(6):
+    for q in range(NY):
         y1[q] = y0[q] + hs / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
 
 
@@ -433,18 +510,18 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt,
     < ``first_end`` and >= ``last_start``, the number of switches located and of steps that
     reached ``MAX_EVENTS`` of them.
     """
-    k1 = work[0:6]
-    k2 = work[6:12]
-    k3 = work[12:18]
-    k4 = work[18:24]
-    ys = work[24:30]
-    y0 = work[30:36]
-    f1 = work[36:42]
-    yi = work[42:48]
-    fs = work[48:54]
-    diag = work[54:54 + NDIAG]
-    diag2 = work[54 + NDIAG:54 + 2 * NDIAG]
-    g_end = work[54 + 2 * NDIAG:54 + 2 * NDIAG + NG]
+    k1 = work[0:NY]
+    k2 = work[NY:2 * NY]
+    k3 = work[2 * NY:3 * NY]
+    k4 = work[3 * NY:4 * NY]
+    ys = work[4 * NY:5 * NY]
+    y0 = work[5 * NY:6 * NY]
+    f1 = work[6 * NY:7 * NY]
+    yi = work[7 * NY:8 * NY]
+    fs = work[8 * NY:9 * NY]
+    diag = work[WORK_DIAG:WORK_DIAG + NDIAG]  # (the rig reads it after a step)
+    diag2 = work[WORK_DIAG + NDIAG:WORK_DIAG + 2 * NDIAG]
+    g_end = work[WORK_DIAG + 2 * NDIAG:WORK_DIAG + 2 * NDIAG + NG]
     written = 0
     h = par[P_H]
     if mode[M_VALID] == 0.0:
@@ -492,7 +569,7 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt,
         rem = dt
         events = 0
         while True:
-            for q in range(6):
+            for q in range(NY):
                 y0[q] = y[q]
             _rk4(y0, k1, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, rem,
                  k2, k3, k4, ys, y, diag2)
@@ -553,7 +630,10 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt,
                                 if side == 1:
                                     gb *= 0.5
                                 side = 1
-                            if b - a < 1e-13 or gc == 0.0:
+                            if gc == 0.0:  # c is the root (was taken as a, then b returned)
+                                b = c
+                                break
+                            if b - a < 1e-13:
                                 break
                         s_root = b
                     if s_root < s_ev:
@@ -568,7 +648,7 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt,
                         stats[S_STICK] += rem / dt
                     if con == 0:
                         stats[S_BOUNCE] += rem / dt
-                for q in range(6):
+                for q in range(NY):
                     k1[q] = f1[q]
                 for q in range(NDIAG):  # (no root was searched: diag2 is the end state's)
                     diag[q] = diag2[q]
@@ -581,7 +661,7 @@ def run_steps(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, mode, work, dt,
                 update_profile(y0[2], y[2], hs * k1[2], hs * y[3], y0[0], y[0], hs * k1[0],
                                hs * y[1], theta, kidx, old_v, old_s, prof_v, prof_s, h)
             else:
-                for q in range(6):
+                for q in range(NY):
                     y[q] = y0[q]
             if sample_every > 0:
                 if rot == ROT_STUCK:
@@ -615,7 +695,7 @@ def run_packed(buf, ib, dt, nsteps, sample_every, samples, first_end, last_start
     n = ib[0]
     npts = ib[1]
     ob = O_BLADES
-    return run_steps(buf[O_Y:O_Y + 6], buf[O_PAR:O_PAR + NPAR], buf[ob:ob + n], ib[2:2 + n],
+    return run_steps(buf[O_Y:O_Y + NY], buf[O_PAR:O_PAR + NPAR], buf[ob:ob + n], ib[2:2 + n],
                      buf[ob + n:ob + 2 * n], buf[ob + 2 * n:ob + 3 * n],
                      buf[ob + 3 * n:ob + 3 * n + npts], buf[ob + 3 * n + npts:ob + 3 * n + 2 * npts],
                      buf[O_MODE:O_MODE + NMODE], buf[O_WORK:O_WORK + WORK], dt, nsteps,

@@ -26,7 +26,7 @@ from pathlib import Path
 from types import ModuleType
 
 _HERE = Path(__file__).resolve().parent
-_SOURCES = ("_kernel.py", "_kernel_layout.py", "_kernel_aot.py")
+_SOURCES = ("_kernel.py", "_kernel_layout.py", "_kernel_bitrock.py", "_kernel_aot.py")
 
 SIGNATURES = {
     "run_packed": "i8(f8[::1], i8[::1], f8, i8, i8, f8[:, ::1], i8, i8)",

@@ -53,7 +53,13 @@ def cutting_face_friction(speed: float, dmu: float, w_s: float, delta: float,
     return dmu * math.exp(-x) + c_v * aw
 
 
+def cutting_face_lever(a: float, gamma: float) -> float:
+    """Tcf per cutting force and per unit mu_cf: gamma a / 2, m."""
+    return gamma * a / 2.0
+
+
 def cutting_face_torque(w_cut: float, speed: float, a: float, gamma: float, dmu: float,
                         w_s: float, delta: float, c_v: float) -> float:
     """Tcf = gamma a Wc / 2 * mu_cf(w), N m (module docstring)."""
-    return gamma * a * w_cut / 2.0 * cutting_face_friction(speed, dmu, w_s, delta, c_v)
+    return cutting_face_lever(a, gamma) * w_cut * cutting_face_friction(speed, dmu, w_s, delta,
+                                                                         c_v)

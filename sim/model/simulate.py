@@ -114,6 +114,7 @@ import numpy as np
 
 from sim.model import _kernel_bitrock as bitrock
 from sim.model.params import ModelParams
+from sim.model.plant import PlantConfiguration
 
 DEFAULT_DT = 0.005
 #: the largest step accepted: a tenth of the torsional time unit (coarser steps resolve
@@ -225,7 +226,7 @@ class DrillStringSimulator:
         self._ib[0], self._ib[1] = n, npts
         ob = k.O_BLADES
         # views into the packed state (shared memory)
-        self._y = self._buf[k.O_Y:k.O_Y + 6]
+        self._y = self._buf[k.O_Y:k.O_Y + k.NY]
         self._par = self._buf[k.O_PAR:k.O_PAR + k.NPAR]
         self._stats = self._buf[k.O_STATS:k.O_STATS + k.NSTATS]
         self._theta = self._buf[ob:ob + n]
@@ -240,12 +241,7 @@ class DrillStringSimulator:
             self._theta[j] = self._theta[j - 1] - model.blade_angles_rad[j]
         self._h = 2.0 * math.pi / npts
         par = self._par
-        par[k.P_BETA] = model.beta
-        par[k.P_PSI] = model.psi
-        par[k.P_ZETA] = model.zeta
-        par[k.P_KAPPA] = model.kappa
-        par[k.P_WF] = model.wear_flat_force
-        par[k.P_TF] = model.wear_flat_torque
+        PlantConfiguration.paper(model).fill(par)
         par[k.P_H] = self._h
         par[k.P_INV_H] = 1.0 / self._h
         v0 = self.v * self.omega0
@@ -263,7 +259,7 @@ class DrillStringSimulator:
                          self._prof_v, self._prof_s, self._h)
         rel, dx, dxd, dphi, dphid, dtop = _perturbation(perturb)
         self._y[:] = (x_s + dx, v0 + dxd, phi_s + dphi, self.omega0 * (1.0 + rel) + dphid,
-                      dtop, 0.0)
+                      dtop, 0.0, self.omega0)
         self._reseat_blades()
         self._steps = 0
         self._odd_time = 0.0

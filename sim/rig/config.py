@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sim.model import _kernel_bitrock as bitrock
+from sim.model.plant import PlantConfiguration
 
 GRAVITY_M_PER_S2 = 9.80665
 RPM_TO_RAD_S = 2.0 * math.pi / 60.0
@@ -116,7 +117,6 @@ class PlantParams:
     stribeck_speed: float
     stribeck_exponent: float
     viscous_coefficient: float
-    stick_speed: float
     spindle_initial_m: float
     lat_cx: float
     lat_cy: float
@@ -189,7 +189,6 @@ class PlantParams:
             stribeck_speed=float(tc["stribeck_speed_rad_s"]),
             stribeck_exponent=float(tc["stribeck_exponent"]),
             viscous_coefficient=float(tc["viscous_coefficient_s_per_rad"]),
-            stick_speed=float(tc["stick_speed_rad_s"]),
             spindle_initial_m=float(raw["spindle"]["initial_position_m"]),
             lat_cx=float(lat["centre_x_m"]),
             lat_cy=float(lat["centre_y_m"]),
@@ -214,6 +213,36 @@ class PlantParams:
             noise_motor_rpm=float(sen["motor"]["speed_noise_rpm"]),
             noise_motor_Nm=float(sen["motor"]["torque_noise_Nm"]),
             initial_stack=int(raw["initial_stack"]),
+        )
+
+    def plant_configuration(self) -> PlantConfiguration:
+        """This rig as a configuration of the one plant (``sim.model.plant``).
+
+        Dead weight and no axial spring (the spindle follows the string), contact damping
+        about the mean rate of penetration, the motor an inertia driven by the drive's torque
+        (flexible shaft: stiffness and damping of the twist rate between it and the BHA;
+        rigid: motor, pipe and BHA one inertia with the motor's viscous loss), and the named
+        cutting-face friction term. The axial mass and the BHA's inertia depend on the disk
+        stack: ``sim.rig.kernel`` sets them (and the drive torque) as inputs every substep.
+        """
+        a = self.bit_radius_m
+        wf = self.wear_flat_capacity_N
+        flexible = self.flexible
+        return PlantConfiguration(
+            mass=1.0, axial_stiffness=0.0, axial_damping=self.contact_damping, bit_inertia=1.0,
+            torsional_stiffness=self.shaft_stiffness if flexible else 0.0,
+            twist_damping=self.shaft_damping if flexible else 0.0,
+            bit_damping=0.0 if flexible else self.motor_viscous,
+            top="driven" if flexible else "rigid",
+            top_inertia=self.motor_inertia + self.pipe_inertia,
+            top_damping=self.motor_viscous if flexible else 0.0,
+            cutting_force_per_depth=bitrock.cutting_force(1.0, a, self.eps_Pa, self.xi),
+            cutting_torque_per_depth=bitrock.cutting_torque(1.0, a, self.eps_Pa),
+            wear_flat_force=wf,
+            wear_flat_torque=bitrock.wear_flat_torque(wf, a, self.mu, self.gamma),
+            face_friction_per_force=bitrock.cutting_face_lever(a, self.gamma),
+            face_dmu=self.stribeck_dmu, face_speed=self.stribeck_speed,
+            face_exponent=self.stribeck_exponent, face_viscous=self.viscous_coefficient,
         )
 
     def steady_tob_Nm(self, wob_N: float, speed_rad_s: float) -> float:

@@ -45,6 +45,15 @@ from numba import njit
 
 from sim.model import _kernel as model_kernel
 from sim.model import _kernel_bitrock as bitrock
+from sim.model import _kernel_layout as layout
+from sim.rig.config import PlantParams
+
+# sim.model's parameter and diag indices this kernel sets and reads
+MP_H, MP_LOAD, MP_MASS, MP_INV_MASS = layout.P_H, layout.P_LOAD, layout.P_MASS, layout.P_INV_MASS
+MP_INV_INERTIA, MP_T_BIT, MP_T_TOP = layout.P_INV_INERTIA, layout.P_T_BIT, layout.P_T_TOP
+MP_V_REF, MP_CTQ, MP_CA = layout.P_V_REF, layout.P_CTQ, layout.P_CA
+MD_DEPTH, MD_FCUT, MD_FF = layout.D_DEPTH, layout.D_FCUT, layout.D_FF
+MD_WOB, MD_TOB, MW_DIAG = layout.D_WOB, layout.D_TOB, layout.WORK_DIAG
 
 
 def _drop_stale_cache() -> None:
@@ -96,13 +105,13 @@ N_Q = 10
 (
     P_H, P_SPT, P_JM, P_WMAX, P_TMAX, P_AMAX, P_QSDEC, P_KP, P_KI, P_WDOG, P_CV_M, P_FLEX,
     P_JPIPE, P_KSH, P_CSH, P_A, P_EPS, P_XI, P_WFCAP, P_MU, P_GAMMA, P_CDAMP, P_TLP, P_DMU,
-    P_WS, P_DELTA, P_CVISC, P_WSTICK, P_P0, P_CX, P_CY, P_ECC, P_WN, P_ZETA_L, P_CLEAR, P_COMPL,
+    P_WS, P_DELTA, P_CVISC, P_P0, P_CX, P_CY, P_ECC, P_WN, P_ZETA_L, P_CLEAR, P_COMPL,
     P_TLOAD, P_N_FX, P_N_FY, P_N_FZ, P_N_MZ, P_DR_FX, P_DR_FY, P_DR_FZ, P_DR_MZ, P_N_ENC,
     P_N_EDDY, P_N_LVDT, P_N_LOAD, P_N_MRPM, P_N_MNM, P_S_FX, P_S_FY, P_S_FZ, P_S_MZ, P_SAT,
     P_CPR_TOP, P_CPR_BOT, P_LV_G, P_LV_O, P_EX_G, P_EX_O, P_EY_G, P_EY_O, P_LC_G, P_LC_O, P_HGRID, P_HET_A,
     P_HET_TAU,
-) = range(69)
-N_P = 69
+) = range(68)
+N_P = 68
 
 # ---- command columns C, fault columns F (per device row) -------------------------------------
 C_T, C_TARGET_RPM, C_ENABLE, C_QS, C_RESET, C_ACCEL_RPM_S, C_HB = range(7)
@@ -132,32 +141,7 @@ def _ramp(value: float, target: float, rate: float, h: float) -> float:
 
 
 # the bit-rock law: sim.model's one implementation, compiled into this kernel
-_cutting_force = njit(cache=True)(bitrock.cutting_force)
 _cutting_torque = njit(cache=True)(bitrock.cutting_torque)
-_wear_flat_torque = njit(cache=True)(bitrock.wear_flat_torque)
-_face_friction = njit(cache=True)(bitrock.cutting_face_friction)
-
-
-@njit(cache=True)
-def _face_torque(w_cut: float, w: float, P: np.ndarray) -> float:
-    """The law's cutting-face friction term (velocity-weakening plus viscous, per ``w_cut``)."""
-    return float(P[P_GAMMA] * P[P_A] * w_cut / 2.0
-                 * _face_friction(w, P[P_DMU], P[P_WS], P[P_DELTA], P[P_CVISC]))
-
-
-@njit(cache=True)
-def _blade_cut(U: float, theta_b: float, geo: tuple, hg: float) -> tuple[float, bool]:  # type: ignore[type-arg]
-    """Depth of cut (sum of the positive blade depths) and whether the bit touches the rock."""
-    theta, kidx, old_v, old_s, prof_v, prof_s, depths = geo
-    model_kernel.blade_depths(U, theta_b, theta, kidx, old_v, old_s, prof_v, prof_s, hg, depths)
-    d = 0.0
-    touching = False
-    for j in range(depths.shape[0]):
-        if depths[j] > 0.0:
-            d += depths[j]
-        if depths[j] >= -1e-12:
-            touching = True
-    return d, touching
 
 
 @njit(cache=True)
@@ -247,112 +231,89 @@ def _motor_torque(S: np.ndarray, Q: np.ndarray, P: np.ndarray, h: float) -> floa
 
 
 @njit(cache=True)
-def _bit_step(
-    S: np.ndarray, Q: np.ndarray, P: np.ndarray, geo: tuple,  # type: ignore[type-arg]
-    drive: float, J: float, spike: float, h: float,
-) -> float:
-    """Axial step and bit torque for a driving torque ``drive`` on a bit DOF of inertia ``J``.
-
-    Returns the new bit speed; sets the axial state, S_WC, S_WCONT, S_FZ, S_TOB, S_D.
-    """
-    a = P[P_A]
-    w = S[S_W_B]
-    U = S[S_U]
-    rotating = w > P[P_WSTICK]
-    d, touching = _blade_cut(U, S[S_TH_B], geo, P[P_HGRID])
-    S[S_D] = d
-    strength = 1.0 + P[P_HET_A] * S[S_HET]  # rock heterogeneity: the cutting torque fluctuates
-    strength = max(strength, 0.2)
-    # ---- axial: dead weight against cutting, wear-flat contact (set-valued) and damping
-    wc = _cutting_force(d, a, P[P_EPS], P[P_XI]) if rotating else 0.0
-    wdead = S[S_WDEAD]
-    mass = S[S_MASS]
-    damp = P[P_CDAMP] * (S[S_V] - S[S_VLP])
-    v_free = S[S_V] + h * (wdead - wc - damp) / mass
-    cap = P[P_WFCAP] if rotating else 1e30
-    if v_free <= 0.0 or not touching:
-        wcont = 0.0
-        v_new = v_free
-    else:
-        need = mass * v_free / h
-        if need <= cap:
-            wcont = need
-            v_new = 0.0
-        else:
-            wcont = cap
-            v_new = v_free - h * cap / mass
-    S[S_V] = v_new
-    S[S_U] = U + v_new * h
-    S[S_VLP] += (v_new - S[S_VLP]) * h / P[P_TLP]
-    S[S_WC] = wc
-    S[S_WCONT] = wcont
-    S[S_FZ] = wc + wcont + damp
-    # ---- torque on bit (Karnopp stick around w = 0)
-    cut_t = _cutting_torque(d, a, strength * P[P_EPS])
-    fric_t = _wear_flat_torque(wcont, a, P[P_MU], P[P_GAMMA])
-    if abs(w) < P[P_WSTICK]:
-        wc_pot = _cutting_force(d, a, P[P_EPS], P[P_XI])
-        wc_pot = min(wc_pot, wdead)
-        t_static = (
-            cut_t
-            + _wear_flat_torque(wdead - wc_pot, a, P[P_MU], P[P_GAMMA])
-            + _face_torque(wc_pot, 0.0, P)
-        )
-        if abs(drive) <= t_static:
-            S[S_TOB] = drive
-            return 0.0
-        tob = t_static if drive > 0.0 else -t_static
-        S[S_TOB] = tob
-        return float(w + h * (drive - tob) / J)
-    mag = cut_t + fric_t + _face_torque(wc, w, P) + spike
-    tob = mag if w > 0.0 else -mag
-    S[S_TOB] = tob
-    w_new = w + h * (drive - tob) / J
-    if w_new * w < 0.0:
-        w_new = 0.0
-    return float(w_new)
-
-
-@njit(cache=True)
 def _plant_step(
     S: np.ndarray, Q: np.ndarray, P: np.ndarray, geo: tuple,  # type: ignore[type-arg]
     tau: float, spike: float, h: float,
 ) -> None:
+    """One substep of the plant: ``sim.model``'s step function on the rig's configuration.
+
+    Sets this substep's inputs (dead weight and mass of the stack, the BHA's inertia, the
+    drive's torque, the mean rate of penetration the contact damping acts about, the rock's
+    strength now, the torque spike), takes one step of ``sim.model._kernel.run_steps`` (RK4
+    with located stick, contact and wear-flat switches, the blades cutting the profile) and
+    mirrors the state and the forces into ``S``.
+    """
     S[S_TAU] = tau
-    th_a, u_a = S[S_TH_B], S[S_U]
+    y, par, mode, work, stats, samples = geo[7], geo[8], geo[9], geo[10], geo[11], geo[12]
+    par[MP_LOAD] = S[S_WDEAD]
+    par[MP_MASS] = S[S_MASS]
+    par[MP_INV_MASS] = 1.0 / S[S_MASS]
     if P[P_FLEX] == 0.0:
-        J = P[P_JM] + P[P_JPIPE] + S[S_JBHA]
-        drive = tau - P[P_CV_M] * S[S_W_M]
-        w_new = _bit_step(S, Q, P, geo, drive, J, spike, h)
-        S[S_W_M] = w_new
-        S[S_W_B] = w_new
-        S[S_TH_M] += w_new * h
-        S[S_TH_B] = S[S_TH_M]
+        par[MP_INV_INERTIA] = 1.0 / (P[P_JM] + P[P_JPIPE] + S[S_JBHA])
+        par[MP_T_BIT] = tau - spike
     else:
-        twist = S[S_TH_M] - S[S_TH_B]
-        spring = P[P_KSH] * twist + P[P_CSH] * (S[S_W_M] - S[S_W_B])
-        jm = P[P_JM] + P[P_JPIPE]
-        S[S_W_M] += h * (tau - P[P_CV_M] * S[S_W_M] - spring) / jm
-        S[S_TH_M] += S[S_W_M] * h
-        w_new = _bit_step(S, Q, P, geo, spring, S[S_JBHA], spike, h)
-        S[S_W_B] = w_new
-        S[S_TH_B] += w_new * h
-    # the blades cut what they passed during the step (the model's bottom-hole profile)
-    theta, kidx, old_v, old_s, prof_v, prof_s, _ = geo
-    th_b, u_b = S[S_TH_B], S[S_U]
-    model_kernel.update_profile(th_a, th_b, th_b - th_a, th_b - th_a, u_a, u_b, u_b - u_a,
-                                u_b - u_a, theta, kidx, old_v, old_s, prof_v, prof_s, P[P_HGRID])
+        par[MP_INV_INERTIA] = 1.0 / S[S_JBHA]
+        par[MP_T_TOP] = tau
+        par[MP_T_BIT] = -spike
+    par[MP_V_REF] = S[S_VLP]
+    strength = 1.0 + P[P_HET_A] * S[S_HET]  # rock heterogeneity: the cutting torque fluctuates
+    strength = max(strength, 0.2)
+    par[MP_CTQ] = _cutting_torque(1.0, P[P_A], strength * P[P_EPS])
+    model_kernel.run_steps(y, par, geo[0], geo[1], geo[2], geo[3], geo[4], geo[5], mode, work,
+                           h, 1, 0, samples, stats, 0, 0)
+    S[S_U] = y[0]
+    S[S_V] = y[1]
+    S[S_TH_B] = y[2]
+    S[S_W_B] = y[3]
+    S[S_TH_M] = y[4]
+    S[S_W_M] = y[6]
+    S[S_D] = work[MW_DIAG + MD_DEPTH]
+    S[S_WC] = work[MW_DIAG + MD_FCUT]
+    S[S_WCONT] = work[MW_DIAG + MD_FF]
+    # the dynamometer carries the rock's force and the contact damping
+    S[S_FZ] = work[MW_DIAG + MD_WOB] + par[MP_CA] * (y[1] - S[S_VLP])
+    S[S_TOB] = work[MW_DIAG + MD_TOB] + spike
+    S[S_VLP] += (y[1] - S[S_VLP]) * h / P[P_TLP]
     S[S_LOADF] += (S[S_FZ] - S[S_LOADF]) * h / P[P_TLOAD]
+
+
+def plant_arrays(params: PlantParams) -> tuple:  # type: ignore[type-arg]
+    """The plant's arrays, ``geo`` of :func:`run_chunk`: ``sim.model._kernel``'s bottom-hole
+    profile (theta, kidx, old_v, old_s, prof_v, prof_s; flat at the bit), the blade depths,
+    and its step's state y, parameters (the rig's configuration,
+    :meth:`PlantParams.plant_configuration`), mode, work space, statistics and samples.
+    Blade 0 is at angle 0, blade j trails blade j-1 by ``blade_spacing[j]`` (blade 0 trails
+    the last by ``blade_spacing[0]``)."""
+    spacing = params.blade_spacing_rad
+    n = len(spacing)
+    theta = np.zeros(n)
+    for j in range(1, n):
+        theta[j] = theta[j - 1] - spacing[j]
+    cells = params.profile_cells
+    hgrid = 2.0 * math.pi / cells
+    geo = (theta, np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n), np.zeros(cells),
+           np.zeros(cells), np.zeros(n), np.zeros(layout.NY), np.zeros(layout.NPAR),
+           np.zeros(layout.NMODE), np.zeros(layout.WORK), np.zeros(layout.NSTATS),
+           np.zeros((0, 9)))
+    par = geo[8]
+    params.plant_configuration().fill(par)
+    par[MP_H] = hgrid
+    par[layout.P_INV_H] = 1.0 / hgrid
+    model_kernel.steady_profile(0.0, 0.0, 0.0, theta, geo[1], geo[2], geo[3], geo[4], geo[5],
+                                hgrid)
+    return geo
 
 
 @njit(cache=True)
 def _lateral_forces(S: np.ndarray, P: np.ndarray, geo: tuple) -> None:  # type: ignore[type-arg]
     """Lateral bit force: the tangential blade forces, which uneven blades do not cancel."""
-    theta = geo[0]
-    depths = geo[6]
+    theta, kidx, old_v, old_s, prof_v, prof_s, depths = (geo[0], geo[1], geo[2], geo[3],
+                                                         geo[4], geo[5], geo[6])
     fx = 0.0
     fy = 0.0
-    if S[S_W_B] > P[P_WSTICK]:
+    if S[S_W_B] > 0.0:
+        model_kernel.blade_depths(S[S_U], S[S_TH_B], theta, kidx, old_v, old_s, prof_v, prof_s,
+                                  P[P_HGRID], depths)
         n = theta.shape[0]
         for j in range(n):
             dj = max(0.0, depths[j])

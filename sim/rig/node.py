@@ -29,7 +29,6 @@ import numpy as np
 from can.interfaces.virtual import VirtualBus
 
 from sim.errors import ConfigError
-from sim.model import _kernel as model_kernel
 from sim.rig import kernel as K
 from sim.rig.codec import build_layouts, layout_tables, value_table
 from sim.rig.config import GRAVITY_M_PER_S2, PlantParams, RigCalibration
@@ -238,7 +237,6 @@ class SimulatedRig:
         P[K.P_WS] = p.stribeck_speed
         P[K.P_DELTA] = p.stribeck_exponent
         P[K.P_CVISC] = p.viscous_coefficient
-        P[K.P_WSTICK] = p.stick_speed
         P[K.P_P0] = p.spindle_initial_m
         P[K.P_CX] = p.lat_cx
         P[K.P_CY] = p.lat_cy
@@ -267,28 +265,11 @@ class SimulatedRig:
         P[K.P_EY_G], P[K.P_EY_O] = c.eddy_y_gain_m_per_V, c.eddy_y_offset_m
         P[K.P_LC_G], P[K.P_LC_O] = c.load_gain_N_per_mV, c.load_offset_N
         self._P = P
-        # bottom-hole profile of the model (sim.model._kernel layout): blade 0 at angle 0, blade j
-        # trailing blade j-1 by blade_spacing[j] (blade 0 trails the last by blade_spacing[0])
-        spacing = p.blade_spacing_rad
-        theta = np.zeros(len(spacing))
-        for j in range(1, len(spacing)):
-            theta[j] = theta[j - 1] - spacing[j]
-        n_blades = len(spacing)
-        self._geo = (
-            theta,
-            np.zeros(n_blades, dtype=np.int64),
-            np.zeros(n_blades),
-            np.zeros(n_blades),
-            np.zeros(p.profile_cells),
-            np.zeros(p.profile_cells),
-            np.zeros(n_blades),
-        )
+        # the plant: sim.model's profile and step state in the rig's configuration
+        self._geo = K.plant_arrays(p)
         P[K.P_HGRID] = 2.0 * math.pi / p.profile_cells
         P[K.P_HET_A] = p.heterogeneity
         P[K.P_HET_TAU] = p.heterogeneity_time_s
-        theta_, kidx, old_v, old_s, prof_v, prof_s, _ = self._geo
-        model_kernel.steady_profile(0.0, 0.0, 0.0, theta_, kidx, old_v, old_s, prof_v, prof_s,
-                                    P[K.P_HGRID])
         self._counters = np.zeros(K.N_MESSAGES, dtype=np.int64)
         self._boot = np.ones(K.N_DEVICES, dtype=np.int64)  # the first heartbeat is a boot-up
         self._held = np.zeros((K.N_MESSAGES, 8))
