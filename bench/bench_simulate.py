@@ -168,7 +168,7 @@ def rig_simulate_cmd(duration: float, dt: float, out: str) -> list[str]:
     rig = str(Path(sys.executable).with_name("rig"))
     return [rig, "simulate", "--omega0", str(OMEGA0), "--v", str(V), "--duration", str(duration),
             "--dt", str(dt), "--twist", str(TWIST), "--sample-dt", str(SAMPLE_DT),
-            "--out", out, "--json"]
+            "--out", out, "--force", "--json"]
 
 
 def child_cmd(args: list[str]) -> list[str]:

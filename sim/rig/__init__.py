@@ -24,9 +24,26 @@ packing), :mod:`~sim.rig.faults` (fault injection), :mod:`~sim.rig.frames` (chea
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from sim.rig.config import PlantParams, RigCalibration
 from sim.rig.faults import FAULT_NAMES, Fault, faults_from_config, parse_fault_spec
-from sim.rig.node import PlantState, RealtimeReport, SimulatedRig
+
+if TYPE_CHECKING:
+    from sim.rig.node import PlantState, RealtimeReport, SimulatedRig
+
+_NODE_NAMES = ("PlantState", "RealtimeReport", "SimulatedRig")
+
+
+def __getattr__(name: str) -> Any:
+    """The node's names, imported on first use: the node compiles (numba) and imports
+    python-can, which a reader of the fault or plant configuration (``rig simulate``'s
+    config loading) does not need."""
+    if name in _NODE_NAMES:
+        from sim.rig import node
+
+        return getattr(node, name)
+    raise AttributeError(f"module 'sim.rig' has no attribute {name!r}")
 
 __all__ = [
     "FAULT_NAMES",
