@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from rig.analysis.steps import RAD_S_PER_RPM, StepAnalysis
+from rig.analysis.tob_formfree import form_free_characteristic
 from rig.analysis.tob_models import TobFit
 
 
@@ -44,9 +45,14 @@ def tob_curves_figure(groups: Mapping[str, Sequence[Mapping[str, Any]]],
             grid = np.linspace(0.0, np.nanmax(rpm) * 1.05, 300)
             ax.plot(grid, fit.predict(grid * RAD_S_PER_RPM, wob, constants), "-", color=colour,
                     lw=1.2)
+        char = form_free_characteristic(rpm * RAD_S_PER_RPM, tob)
+        if char is not None and len(char.speed_rad_s) > 1:
+            grid = np.linspace(char.speed_rad_s[0], char.speed_rad_s[-1], 300)
+            ax.plot(grid / RAD_S_PER_RPM, char.curve(grid), "--", color=colour, lw=0.9)
     ax.set_xlabel("bottom speed (rpm)")
     ax.set_ylabel("TOB (N m)")
-    ax.set_title("TOB characteristic: means per step (bars: std) and fitted model")
+    ax.set_title("TOB characteristic: means per step (bars: std), fitted model (solid), "
+                 "form-free (dashed)", fontsize=9)
     ax.grid(alpha=0.3)
     if keys:
         ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))

@@ -27,6 +27,7 @@ from rig.analysis.steps import (
     windows_from_events,
     windows_from_results,
 )
+from rig.analysis.tob_formfree import form_free_characteristic
 from rig.analysis.tob_models import TobFit, fit_tob_model
 from rig.config.analysis import AnalysisConfig, load_analysis_config
 from rig.config.paths import CONFIG_DIR as REPO_CONFIG
@@ -226,6 +227,21 @@ def _point_ok(s: Mapping[str, Any], speed_key: str) -> bool:
         not s.get("tripped")
 
 
+def _form_free(w: np.ndarray, t: np.ndarray, wob: np.ndarray, fit: TobFit | None,
+               settings: Any) -> dict[str, Any] | None:
+    """The group's characteristic without an assumed form (``tob_formfree``), and how far the
+    named model's fit lies from its per-speed means."""
+    char = form_free_characteristic(w, t)
+    if char is None:
+        return None
+    out = char.to_dict()
+    if fit is not None and fit.success:
+        level = float(np.nanmean(wob)) if np.isfinite(wob).any() else 0.0
+        pred = fit.predict(char.speed_rad_s, level, settings.constants)
+        out["fit_max_deviation_Nm"] = float(np.max(np.abs(pred - np.array(char.tob_mean_Nm))))
+    return out
+
+
 def fit_groups(steps: Sequence[Mapping[str, Any]], config: AnalysisConfig
                ) -> tuple[dict[str, dict[str, Any]], dict[str, TobFit | None]]:
     """Fit the configured TOB model to each WOB group (bottom or top speed in rad/s)."""
@@ -265,6 +281,7 @@ def fit_groups(steps: Sequence[Mapping[str, Any]], config: AnalysisConfig
             entry.update(fit.to_dict())
             entry["fallback"] = chosen is not settings
             fits[key] = fit
+        entry["form_free"] = _form_free(w, t, wob, fits.get(key), chosen)
         out[key] = entry
     return out, fits
 
@@ -400,6 +417,15 @@ def summary_lines(report: AnalysisReport) -> Iterable[str]:
                   f"rmse={_num_text(f['rmse_Nm'])} N m): {params}"
         else:
             yield f"fit {key}: none ({f.get('message')})"
+        ff = f.get("form_free")
+        if ff:
+            dev = ff.get("fit_max_deviation_Nm")
+            yield (f"form-free {key} (per-speed means, PCHIP): {ff['shape']}, minimum "
+                   f"{_num_text(ff['minimum_Nm'])} N m at "
+                   f"{_num_text(ff['minimum_speed_rad_s'] * 60 / (2 * math.pi))} rpm, fall "
+                   f"{_num_text(ff['fall_Nm'])}, rise {_num_text(ff['rise_Nm'])} N m"
+                   + (f"; fit off the means by <= {_num_text(dev)} N m" if dev is not None
+                      else ""))
     yield (f"regenerative check ({reg['n_blades']} blades from {reg['n_blades_source']}): "
            f"max index {_fmt(reg['max_index'], 0, 1).strip()} dB, threshold "
            f"{reg['threshold_dB']} dB (or the noise level of the step's estimate, false alarm "
