@@ -100,7 +100,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             for rpm in SPEEDS_RPM) + " |")
     lines += [
         "",
-        "What makes the regimes (this plant, not the paper's model): a speed-controlled motor",
+        "What makes the regimes (the rig's configuration of the one plant, README \"The",
+        "simulated rig: what it integrates\": `sim.model`'s equations and step, dead weight, the",
+        "motor as a driven top, the named term on): a speed-controlled motor",
         "turns the top, the shaft twists, the BHA (with its disks) turns the bit against the",
         "bit-rock law (`sim.model._kernel_bitrock`). Above the wear-flat capacity (1.10 kN) the",
         "law's cutting-face friction term makes the torque fall with speed up to about 17 rpm",

@@ -15,7 +15,11 @@ Scheme (what MODEL.md calls "what is hard")
   time step by cubic Hermite interpolation of (phi, x) in time, but only if that is deeper
   than what is there: the profile remembers the deepest cut, and a blade that has lifted off
   (d_j < 0) cuts nothing. Backward rotation writes nothing. While the bit sticks the profile
-  is frozen.
+  is frozen. The slope written is limited as Fritsch and Carlson limit a monotone cubic:
+  at most 3 times the secant from the previous grid point, so that a grid point crossed
+  while the bit sinks at almost no rotation (slope x'/phi' without bound) leaves a step, not
+  a cubic that overshoots into a spurious deep surface (it did, on the rig: a depth of cut of
+  0.2 m); in smooth drilling the limit never acts.
 * Cutting off when the depth of cut is negative: the forces use sum_j max(d_j, 0); a bit with
   no blade below the surface is off bottom (bit-bounce) and feels no rock force at all.
 * Set-valued (Karnopp-type) stick, as a switch mode of a hybrid system. The integrator
@@ -60,9 +64,12 @@ Scheme (what MODEL.md calls "what is hard")
 Compiled code: the kernel is numba (``sim.model._kernel``, ``cache=True``); the batch and
 stepping entry points are also built ahead of time once (``sim.model._kernel_aot``, about
 20 s on the first run) so that a short process does not pay numba's import and dispatch.
-Both builds give the same numbers bit for bit. ``sim.rig`` calls ``_kernel.update_profile``,
+Both builds give the same numbers bit for bit. ``sim.rig`` calls ``_kernel.run_steps``,
 ``_kernel.blade_depths`` and ``_kernel.steady_profile`` from its own jit code: their
-signatures are a contract.
+signatures are a contract. The kernel's equations are general (``_kernel_layout``: mass,
+inertia, a prescribed, driven or rigid top, twist damping, the named cutting-face term);
+this module fills them with the paper's configuration (``sim.model.plant``), the rig with
+its own: one plant.
 
 Two drivers: :func:`simulate` (batch, run to a time, returns a :class:`SimulationResult`) and
 :class:`DrillStringSimulator` (explicit state, ``advance(dt, top_speed=..., hook_load=...)``

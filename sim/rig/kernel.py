@@ -1,37 +1,36 @@
 """The compiled hot path of the simulated rig: plant, sensor models and frame packing.
 
-One call of :func:`run_chunk` advances the plant by a number of substeps (0.25 ms each),
-applying the motor commands received for that interval at their timestamps, and at every
-1 ms tick packs the frames due at that tick into a byte buffer, using the layout tables built
-from the DBC (:mod:`sim.rig.codec`). Python then only wraps the bytes into ``can.Message``
-objects and sends them. The state lives in plain arrays owned by :class:`sim.rig.SimulatedRig`
-(indices below), so the kernel is a pure function of its arguments and deterministic.
+One call of :func:`run_chunk` advances the plant by a number of substeps (``time.substep_s``,
+0.5 ms), applying the motor commands received for that interval at their timestamps, and at
+every 1 ms tick packs the frames due at that tick into a byte buffer, using the layout tables
+built from the DBC (:mod:`sim.rig.codec`). Python then only wraps the bytes into
+``can.Message`` objects and sends them. The state lives in plain arrays owned by
+:class:`sim.rig.SimulatedRig` (indices below), so the kernel is a pure function of its
+arguments and deterministic.
 
-Plant (one DOF rigid train or two DOF flexible shaft; one axial DOF; a kinematic lateral
-orbit), integrated with semi-implicit Euler and set-valued (Karnopp-type) stick:
+The plant is ``sim.model``'s (one plant): its equations of motion (``sim.model._kernel.rhs``)
+and its step function (``run_steps``: RK4 with located stick, contact and wear-flat switches,
+the blades cutting the bottom-hole profile) in the rig's configuration
+(``PlantParams.plant_configuration``: dead weight and no axial spring, contact damping about
+the mean rate of penetration, the motor as the top, rigid or behind the flexible shaft, the
+bit-rock law of ``sim.model._kernel_bitrock`` with its named cutting-face friction term). Its
+arrays (profile, state, parameters, mode, work space) are the tuple ``geo`` of
+:func:`plant_arrays`; ``S`` mirrors the state for the sensors. What is the rig's own, around
+the shared step (:func:`_plant_step`):
 
 - motor drive: ramp setpoint following the target at the acceleration limit, PI speed loop,
   torque limit with anti-windup, states DISABLED/READY/RUNNING/QUICK_STOP/FAULT, host
-  heartbeat watchdog;
-- bit-rock interaction: the model's bottom-hole profile in angle (``sim.model._kernel``:
-  ``update_profile`` lets each blade cut the grid points it passed, keeping the deepest cut;
-  ``blade_depths`` gives each blade's depth below the surface its predecessor left), held in
-  the tuple ``geo = (theta, kidx, old_v, old_s, prof_v, prof_s, depths)`` (layout documented
-  there); ``d = sum max(d_j, 0)``; the bit-rock law of ``sim.model._kernel_bitrock`` (one
-  implementation, compiled in here): cutting force and torque ``Wc = xi eps a d``,
-  ``Tc = a^2 eps d / 2`` (only while rotating forward), wear-flat friction
-  ``mu gamma a Wf / 2`` with the contact force Wf set-valued in ``[0, sigma a l]`` while
-  rotating (unbounded when not: no penetration without rotation), and the law's named
-  cutting-face friction term (velocity-weakening plus viscous, an assumption documented
-  there); a zero-mean fluctuation of the cutting torque (rock heterogeneity); axial contact
-  damping about the mean rate of penetration;
+  heartbeat watchdog; its torque is the plant's input, held over a substep;
+- the inputs of each substep: the stack's dead weight, mass and inertia, the rock's
+  heterogeneity (a zero-mean fluctuation of the cutting torque coefficient), the torque-spike
+  fault (an external torque on the bit), the mean rate of penetration;
 - sensors at every tick: lateral whirl orbit, charge-amplifier drift and saturation, white
   noise (one standard normal per tick and channel, drawn by the node), stuck/noise-burst
   faults, quantisation and clamping to the DBC ranges when packing.
 
-Numba's on-disk cache keys this file only, but the model's profile functions are compiled
-into :func:`run_chunk`: :func:`_drop_stale_cache` therefore removes this module's cached
-kernels when ``sim/model/_kernel*.py`` changed since they were built.
+Numba's on-disk cache keys this file only, but the model's kernel is compiled into
+:func:`run_chunk`: :func:`_drop_stale_cache` therefore removes this module's cached kernels
+when ``sim/model/_kernel*.py`` changed since they were built.
 """
 
 from __future__ import annotations
