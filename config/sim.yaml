@@ -17,7 +17,7 @@
 plant: aberdeen-ddrig-sim
 
 time:
-  substep_s: 0.0005           # plant integration step (sim.model's RK4 step with located switches; numerics): halving it moved the mean TOB by < 1e-5 (relative) in steady drilling, 1 % in flexible-shaft stick-slip (issue-14 note)
+  substep_s: 0.0005           # plant integration step (sim.model's RK4 step with located switches; numerics): halving it moved the mean TOB by < 1e-5 (relative) in steady drilling, 1.1 % in flexible-shaft stick-slip over 4 s (issue-14 note)
   tick_s: 0.001               # sample grid of every device (all DBC cycle times are multiples of it; config/aberdeen.dbc)
 
 motor:                        # speed-controlled drive (PI speed loop on the top speed)
