@@ -8,7 +8,10 @@ form (``DrillStringSimulator``) and in SI units, configured the way the rig is c
 same start scaled to SI. Through stick-slip and bit-bounce the two trajectories, scaled back,
 must agree to rounding, switch for switch. A wrong scaling of any term of the generalised
 equations (a mass or inertia not divided, a damping on the wrong speed, a force or torque
-coefficient of the law) separates them within a few steps.
+coefficient of the law) separates them within a few steps. The same run through the rig's
+own substep (``sim.rig.kernel._plant_step``, which sets the inputs from the stack and the
+drive before the shared step), with the motor made stiff (a prescribed top speed), must give
+the model's trajectory too: an input set wrongly (an inertia off by 0.1 %) fails it.
 """
 
 from __future__ import annotations
@@ -145,3 +148,44 @@ def test_the_rigs_stick_slip_keeps_the_models_invariants() -> None:
     assert np.array_equal(axial[held], axial[held - 1])
     steady = PlantParams.from_config(raw).steady_depth_of_cut_m(wob)
     assert depth.max() < 1.5 * steady
+
+
+def test_the_rigs_plant_step_with_a_stiff_motor_reproduces_the_model(phys: PhysicalParams
+                                                                      ) -> None:
+    """The rig's own substep (``sim.rig.kernel._plant_step``: the inputs it sets from the
+    stack and the drive, then the shared step) with the paper's parameters in SI units and the
+    motor made stiff (the top turning at the prescribed speed), no heterogeneity and the
+    contact damping about a zero mean rate: the model's trajectory, step for step."""
+    from sim.rig import kernel as K
+
+    model = phys.dimensionless()
+    dt, steps = 0.005, 6000  # T = 30 from a 30 % kick at point 3: stick-slip and bounce
+    sim = DrillStringSimulator(model, *VIOLENT, dt=dt, perturb=0.3)
+    si, si_ib = _si_copy(sim, phys)
+    ref = np.zeros((steps + 1, len(SAMPLE_COLUMNS)))
+    _kernel().run_packed(sim._buf, sim._ib, dt, steps + 1, 1, ref, 0, 0)
+    n, npts, ob = int(si_ib[0]), int(si_ib[1]), k.O_BLADES
+    geo = (si[ob:ob + n], si_ib[2:2 + n], si[ob + n:ob + 2 * n], si[ob + 2 * n:ob + 3 * n],
+           si[ob + 3 * n:ob + 3 * n + npts], si[ob + 3 * n + npts:ob + 3 * n + 2 * npts],
+           np.zeros(n), si[k.O_Y:k.O_Y + k.NY], si[k.O_PAR:k.O_PAR + k.NPAR],
+           si[k.O_MODE:k.O_MODE + k.NMODE], si[k.O_WORK:k.O_WORK + k.WORK],
+           si[k.O_STATS:k.O_STATS + k.NSTATS], np.zeros((0, len(SAMPLE_COLUMNS))))
+    S, Q, P = np.zeros(K.N_S), np.zeros(K.N_Q, dtype=np.int64), np.zeros(K.N_P)
+    S[K.S_WDEAD] = geo[8][k.P_LOAD]
+    S[K.S_MASS], S[K.S_JBHA] = phys.M, phys.I
+    P[K.P_FLEX] = 1.0  # the bit's inertia is the stack's (here: the paper's I)
+    P[K.P_A], P[K.P_EPS] = phys.a, phys.eps
+    P[K.P_TLP], P[K.P_TLOAD] = 1e300, 1.0  # the damping's reference speed stays 0
+    y, mode = geo[7], geo[9]
+    L, wt = phys.L, phys.omega_t
+    got = np.zeros((steps, 5))
+    for i in range(steps):
+        K._plant_step(S, Q, P, geo, 0.0, 0.0, dt / wt)
+        got[i] = (y[0] / L, y[1] / (L * wt), y[2], y[3] / wt, mode[k.M_ROT] == k.ROT_STUCK)
+    want = ref[1:]
+    assert want[:, 5].mean() > 0.1 and want[:, 6].any()
+    assert np.array_equal(got[:, 4], want[:, 5])
+    for col, name in enumerate(("x", "xd", "phi", "phid")):
+        span = float(np.abs(want[:, col]).max())
+        assert np.abs(got[:, col] - want[:, col]).max() < 1e-8 * span, name
+    assert S[K.S_W_B] == y[3] and S[K.S_U] == y[0]  # the rig's sensors see this state
