@@ -154,12 +154,17 @@ def axial_load(y, par):
 
 
 @njit(cache=True, inline="always", error_model="numpy")
-def string_torque(y, par):
-    """The torque on the bit but the rock's: Kt (top - phi) + Cw (top' - phi') - Cb phi' +
-    T_bit (the top's speed is the prescribed one or the state's)."""
+def shaft_torque(y, par):
+    """The torque the string (shaft) between the top and the bit transmits:
+    Kt (top - phi) + Cw (top' - phi'), the top's speed the prescribed one or the state's."""
     top_w = par[P_TOP_SPEED] if par[P_TOP_MODE] == TOP_PRESCRIBED else y[6]
-    return (par[P_KT] * (y[4] - y[2]) + par[P_CW] * (top_w - y[3]) - par[P_CB] * y[3]
-            + par[P_T_BIT])
+    return par[P_KT] * (y[4] - y[2]) + par[P_CW] * (top_w - y[3])
+
+
+@njit(cache=True, inline="always", error_model="numpy")
+def string_torque(y, par):
+    """The torque on the bit but the rock's: the shaft's, - Cb phi' + T_bit."""
+    return shaft_torque(y, par) - par[P_CB] * y[3] + par[P_T_BIT]
 
 
 @njit(cache=True, error_model="numpy")
@@ -266,8 +271,8 @@ def rhs(y, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, dy, dia
     elif mode == TOP_DRIVEN:
         top_w = y[6]
         dy[4] = top_w
-        dy[6] = (par[P_T_TOP] - par[P_TOP_DAMP] * top_w - par[P_KT] * (y[4] - phi)
-                 - par[P_CW] * (top_w - phid)) * par[P_INV_TOP_INERTIA]
+        dy[6] = (par[P_T_TOP] - par[P_TOP_DAMP] * top_w - shaft_torque(y, par)) * par[
+            P_INV_TOP_INERTIA]
     else:  # rigid: the top is the bit
         dy[4] = phid
         dy[6] = phidd
