@@ -45,6 +45,7 @@ from numba import njit
 from sim.model import _kernel as model_kernel
 from sim.model import _kernel_bitrock as bitrock
 from sim.model import _kernel_layout as layout
+from sim.model.simulate import SAMPLE_COLUMNS
 from sim.rig.config import PlantParams
 
 # sim.model's parameter and diag indices this kernel sets and reads
@@ -293,7 +294,7 @@ def plant_arrays(params: PlantParams) -> tuple:  # type: ignore[type-arg]
     geo = (theta, np.zeros(n, dtype=np.int64), np.zeros(n), np.zeros(n), np.zeros(cells),
            np.zeros(cells), np.zeros(n), np.zeros(layout.NY), np.zeros(layout.NPAR),
            np.zeros(layout.NMODE), np.zeros(layout.WORK), np.zeros(layout.NSTATS),
-           np.zeros((0, 9)))
+           np.zeros((0, len(SAMPLE_COLUMNS))))  # (no samples: sample_every = 0)
     par = geo[8]
     params.plant_configuration().fill(par)
     par[MP_H] = hgrid
