@@ -15,7 +15,11 @@ Scheme (what MODEL.md calls "what is hard")
   time step by cubic Hermite interpolation of (phi, x) in time, but only if that is deeper
   than what is there: the profile remembers the deepest cut, and a blade that has lifted off
   (d_j < 0) cuts nothing. Backward rotation writes nothing. While the bit sticks the profile
-  is frozen.
+  is frozen. The slope written is limited as Fritsch and Carlson limit a monotone cubic:
+  at most 3 times the secant from the previous grid point, so that a grid point crossed
+  while the bit sinks at almost no rotation (slope x'/phi' without bound) leaves a step, not
+  a cubic that overshoots into a spurious deep surface (it did, on the rig: a depth of cut of
+  0.2 m); in smooth drilling the limit never acts.
 * Cutting off when the depth of cut is negative: the forces use sum_j max(d_j, 0); a bit with
   no blade below the surface is off bottom (bit-bounce) and feels no rock force at all.
 * Set-valued (Karnopp-type) stick, as a switch mode of a hybrid system. The integrator
@@ -60,9 +64,12 @@ Scheme (what MODEL.md calls "what is hard")
 Compiled code: the kernel is numba (``sim.model._kernel``, ``cache=True``); the batch and
 stepping entry points are also built ahead of time once (``sim.model._kernel_aot``, about
 20 s on the first run) so that a short process does not pay numba's import and dispatch.
-Both builds give the same numbers bit for bit. ``sim.rig`` calls ``_kernel.update_profile``,
+Both builds give the same numbers bit for bit. ``sim.rig`` calls ``_kernel.run_steps``,
 ``_kernel.blade_depths`` and ``_kernel.steady_profile`` from its own jit code: their
-signatures are a contract.
+signatures are a contract. The kernel's equations are general (``_kernel_layout``: mass,
+inertia, a prescribed, driven or rigid top, twist damping, the named cutting-face term);
+this module fills them with the paper's configuration (``sim.model.plant``), the rig with
+its own: one plant.
 
 Two drivers: :func:`simulate` (batch, run to a time, returns a :class:`SimulationResult`) and
 :class:`DrillStringSimulator` (explicit state, ``advance(dt, top_speed=..., hook_load=...)``
@@ -114,6 +121,7 @@ import numpy as np
 
 from sim.model import _kernel_bitrock as bitrock
 from sim.model.params import ModelParams
+from sim.model.plant import PlantConfiguration
 
 DEFAULT_DT = 0.005
 #: the largest step accepted: a tenth of the torsional time unit (coarser steps resolve
@@ -225,7 +233,7 @@ class DrillStringSimulator:
         self._ib[0], self._ib[1] = n, npts
         ob = k.O_BLADES
         # views into the packed state (shared memory)
-        self._y = self._buf[k.O_Y:k.O_Y + 6]
+        self._y = self._buf[k.O_Y:k.O_Y + k.NY]
         self._par = self._buf[k.O_PAR:k.O_PAR + k.NPAR]
         self._stats = self._buf[k.O_STATS:k.O_STATS + k.NSTATS]
         self._theta = self._buf[ob:ob + n]
@@ -240,12 +248,7 @@ class DrillStringSimulator:
             self._theta[j] = self._theta[j - 1] - model.blade_angles_rad[j]
         self._h = 2.0 * math.pi / npts
         par = self._par
-        par[k.P_BETA] = model.beta
-        par[k.P_PSI] = model.psi
-        par[k.P_ZETA] = model.zeta
-        par[k.P_KAPPA] = model.kappa
-        par[k.P_WF] = model.wear_flat_force
-        par[k.P_TF] = model.wear_flat_torque
+        PlantConfiguration.paper(model).fill(par)
         par[k.P_H] = self._h
         par[k.P_INV_H] = 1.0 / self._h
         v0 = self.v * self.omega0
@@ -263,7 +266,7 @@ class DrillStringSimulator:
                          self._prof_v, self._prof_s, self._h)
         rel, dx, dxd, dphi, dphid, dtop = _perturbation(perturb)
         self._y[:] = (x_s + dx, v0 + dxd, phi_s + dphi, self.omega0 * (1.0 + rel) + dphid,
-                      dtop, 0.0)
+                      dtop, 0.0, self.omega0)
         self._reseat_blades()
         self._steps = 0
         self._odd_time = 0.0
