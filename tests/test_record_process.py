@@ -127,3 +127,41 @@ def test_the_process_finishes_the_file_when_the_session_is_killed(tmp_path: Path
         time.sleep(0.2)
     assert summary is not None and recorder is not None, f"not finished: {last_error!r}"
     assert frames == 5000 and recorder["frames"] == "5000"
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_only_an_accelerated_session_records_through_a_process(tmp_path: Path,
+                                                              realtime: bool) -> None:
+    """``record_session(..., process=True)`` (what ``rig run`` asks for) starts a writer
+    process for the accelerated rig only; a real-time session keeps the writer thread (in the
+    TCG guest a writer process held a real-time run's flush past its timeout). Judged on the
+    processes that exist while recording and on the file read back."""
+    from rig.recording.writer import record_session
+    from rig.session.core import Session
+
+    path = tmp_path / f"rt{int(realtime)}.mcap"
+    with Session("sim", realtime=realtime, seed=1) as session:
+        recorder = record_session(session, path, process=True)
+        session.sleep(0.3)
+        writers = _children_running("rig.recording.writer_process")
+        recorder.close()
+    assert len(writers) == (0 if realtime else 1)
+    with open_recording(path) as reader:
+        frames = list(reader.frames())
+        meta = reader.metadata()
+    assert len(frames) > 500  # ~3,870 frames per simulated second
+    assert meta["session"]["mode"] == ("realtime" if realtime else "accelerated")
+
+
+def _children_running(text: str) -> list[int]:
+    """This process's children whose command line holds ``text`` (from /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            ppid = int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            cmdline = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == os.getpid() and text in cmdline:
+            found.append(int(stat.parent.name))
+    return found

@@ -187,9 +187,10 @@ class TobRunOptions:
     view: Any = None
     #: test hook: called with the runner's RigHandle and session before the plan starts
     before_run: Callable[[Any, Any], None] | None = None
-    #: the recorder encodes and writes in a process of its own (rig.recording.writer_process,
-    #: off this process's GIL); False: in a thread here, which starts about 1 s sooner (many
-    #: short runs, as the engine's property test)
+    #: in an accelerated session the recorder encodes and writes in a process of its own
+    #: (rig.recording.writer_process, off this process's GIL; a real-time session always
+    #: records in a thread: record_session); False: in a thread here, which starts about 1 s
+    #: sooner (many short runs, as the engine's property test)
     writer_process: bool = True
 
 

@@ -440,6 +440,11 @@ def record_session(
     else:
         for extra in attachments:
             files.setdefault(Path(extra).name, extra)
+    if mode != "accelerated":
+        # real time: the thread keeps up with a bus's rates, and a process pays only where the
+        # session's own process is CPU-bound (the accelerated rig); on a slow host (the TCG
+        # guest) a writer process held a step-boundary flush past its 10 s timeout
+        recorder_kwargs["process"] = False
     if mode == "accelerated":  # frames carry simulated time: anchor it to the wall clock
         recorder_kwargs.setdefault("simulated_start_s", session.now())
         if recorder_kwargs.get("process") and _decodable(session):
