@@ -450,19 +450,24 @@ def _hermite(y0, f0, y1, f1, hs, s, out):
         out[q] = a0 * y0[q] + b0 * f0[q] + a1 * y1[q] + b1 * f1[q]
 
 
+#: ``rhs`` inlined into the RK4 stages (one call site): the hot loop of every run
+_rhs_inline = njit(cache=True, inline="always", error_model="numpy")(rhs.py_func)
+
+
 @njit(cache=True, error_model="numpy")
 def _rk4(y0, k1, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, hs,
          k2, k3, k4, ys, y1, diag):
     """One classical RK4 step of length hs in a fixed mode (k1 = f(y0) given) into y1."""
-    for q in range(NY):
-        ys[q] = y0[q] + 0.5 * hs * k1[q]
-    rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k2, diag)
-    for q in range(NY):
-        ys[q] = y0[q] + 0.5 * hs * k2[q]
-    rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k3, diag)
-    for q in range(NY):
-        ys[q] = y0[q] + hs * k3[q]
-    rhs(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, k4, diag)
+    for stage in range(3):
+        if stage == 0:
+            src, dst, c = k1, k2, 0.5 * hs
+        elif stage == 1:
+            src, dst, c = k2, k3, 0.5 * hs
+        else:
+            src, dst, c = k3, k4, hs
+        for q in range(NY):
+            ys[q] = y0[q] + c * src[q]
+        _rhs_inline(ys, par, theta, kidx, old_v, old_s, prof_v, prof_s, rot, ax, con, dst, diag)
     for q in range(NY):
         y1[q] = y0[q] + hs / 6.0 * (k1[q] + 2.0 * k2[q] + 2.0 * k3[q] + k4[q])
 
