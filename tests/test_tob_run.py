@@ -55,6 +55,19 @@ def quick(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     return doc
 
 
+def test_the_printed_summary_names_every_file_written(quick: dict[str, Any],
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """What ``rig run tob`` prints (without --json) names each file the run wrote, the live
+    view's .rrd included (it is written beside the recording when there is no display)."""
+    from rig.commands.run import _print_summary
+
+    _print_summary({k: v for k, v in quick.items() if not k.startswith("_")})
+    printed = capsys.readouterr().err
+    for key in ("recording", "results_csv", "plot", "rrd"):
+        assert quick[key] and str(quick[key]) in printed, key
+    assert f"rerun {quick['rrd']}" in printed
+
+
 def test_summary_and_files(quick: dict[str, Any]) -> None:
     for key in ("session", "recording", "results_csv", "results_json", "plot", "steps",
                 "settled", "tripped", "duration_sim_s", "wall_s"):

@@ -155,6 +155,7 @@ def _print_summary(doc: dict[str, Any]) -> None:
         f"{doc['duration_sim_s']:.0f} s simulated in {doc['wall_s']:.1f} s wall\n"
         f"  recording {doc['recording']}\n  results   {doc['results_csv']}\n"
         f"  plot      {doc['plot']}\n"
+        + (f"  live view {doc['rrd']}  (open with: rerun {doc['rrd']})\n" if doc.get("rrd") else "")
     )
 
 
