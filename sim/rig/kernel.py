@@ -101,17 +101,17 @@ N_S = 31
 Q_SUB, Q_STATE, Q_FAULT, Q_ENABLE, Q_QS, Q_RESET, Q_HB, Q_ARMED, Q_FAULT_REQ, Q_BRAKING = range(10)
 N_Q = 10
 
-# ---- parameters P ---------------------------------------------------------------------------
+# ---- parameters P (the rig's own: motor drive, sensors, rock, lateral orbit; the plant's
+# coefficients are the model's, set by PlantParams.plant_configuration) ----------------
 (
-    P_H, P_SPT, P_JM, P_WMAX, P_TMAX, P_AMAX, P_QSDEC, P_KP, P_KI, P_WDOG, P_CV_M, P_FLEX,
-    P_JPIPE, P_KSH, P_CSH, P_A, P_EPS, P_XI, P_WFCAP, P_MU, P_GAMMA, P_CDAMP, P_TLP, P_DMU,
-    P_WS, P_DELTA, P_CVISC, P_P0, P_CX, P_CY, P_ECC, P_WN, P_ZETA_L, P_CLEAR, P_COMPL,
+    P_H, P_SPT, P_JM, P_WMAX, P_TMAX, P_AMAX, P_QSDEC, P_KP, P_KI, P_WDOG, P_FLEX, P_JPIPE,
+    P_A, P_EPS, P_MU, P_TLP, P_P0, P_CX, P_CY, P_ECC, P_WN, P_ZETA_L, P_CLEAR, P_COMPL,
     P_TLOAD, P_N_FX, P_N_FY, P_N_FZ, P_N_MZ, P_DR_FX, P_DR_FY, P_DR_FZ, P_DR_MZ, P_N_ENC,
     P_N_EDDY, P_N_LVDT, P_N_LOAD, P_N_MRPM, P_N_MNM, P_S_FX, P_S_FY, P_S_FZ, P_S_MZ, P_SAT,
-    P_CPR_TOP, P_CPR_BOT, P_LV_G, P_LV_O, P_EX_G, P_EX_O, P_EY_G, P_EY_O, P_LC_G, P_LC_O, P_HGRID, P_HET_A,
-    P_HET_TAU,
-) = range(68)
-N_P = 68
+    P_CPR_TOP, P_CPR_BOT, P_LV_G, P_LV_O, P_EX_G, P_EX_O, P_EY_G, P_EY_O, P_LC_G, P_LC_O,
+    P_HGRID, P_HET_A, P_HET_TAU,
+) = range(57)
+N_P = 57
 
 # ---- command columns C, fault columns F (per device row) -------------------------------------
 C_T, C_TARGET_RPM, C_ENABLE, C_QS, C_RESET, C_ACCEL_RPM_S, C_HB = range(7)
