@@ -428,3 +428,29 @@ def test_a_step_too_coarse_to_resolve_anything_is_one_line(capsys):
     assert main(["simulate", "--omega0", "1", "--v", "0.5", "--duration", "10", "--dt", "1"]) == 2
     err = capsys.readouterr().err
     assert "--dt" in err and "expected a step in (0, 0.1]" in err and len(err.splitlines()) == 1
+
+
+def test_rig_simulate_starts_without_the_rig_session_stack(tmp_path: Path) -> None:
+    """``rig simulate`` is a short process whose start-up counts (the jitcdde comparison is of
+    whole processes): loading the model must not pull in numba, python-can, the simulated
+    rig or the sim.yaml config models (about 50 ms of imports before this was checked)."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "run.csv"
+    script = (
+        "import sys\n"
+        "from rig.cli import main\n"
+        f"code = main(['simulate', '--omega0', '7.336', '--v', '0.6417', '--duration', '20',"
+        f" '--out', {str(out)!r}, '--json'])\n"
+        "heavy = sorted(m for m in ('numba', 'can', 'sim.rig', 'rig.config.sim', 'rig.session')"
+        " if m in sys.modules)\n"
+        "print('HEAVY', ','.join(heavy))\n"
+        "sys.exit(code)\n"
+    )
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=120, cwd=Path(__file__).resolve().parents[1])
+    assert run.returncode == 0, run.stderr
+    heavy = [line for line in run.stdout.splitlines() if line.startswith("HEAVY")]
+    assert heavy == ["HEAVY "], run.stdout
+    assert out.read_text().startswith("tau,x,xd,phi,phid")

@@ -21,6 +21,7 @@ from typing import Annotated, Any, TypeVar, get_args, get_origin
 
 import yaml
 from pydantic import (
+    AfterValidator,
     AllowInfNan,
     BaseModel,
     BeforeValidator,
@@ -33,6 +34,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from rig.errors import ConfigError, Found
+from sim.errors import ConfigError as SimConfigError
 
 T = TypeVar("T")
 KeyPath = tuple[str | int, ...]
@@ -43,9 +45,9 @@ def _integral(value: Any) -> Any:
 
 
 #: Options of every config model: unknown keys are errors, values are read-only.
-STRICT = ConfigDict(extra="forbid", frozen=True)
+STRICT = ConfigDict(extra="forbid", frozen=True, defer_build=True)
 #: The same for pydantic dataclasses (frozen is the decorator's argument there).
-DATACLASS = ConfigDict(extra="forbid")
+DATACLASS = ConfigDict(extra="forbid", defer_build=True)
 Number = Annotated[float, Strict(), AllowInfNan(False)]  # an int or a float, finite, no bool
 Positive = Annotated[Number, Field(gt=0)]
 NonNegative = Annotated[Number, Field(ge=0)]
@@ -65,6 +67,21 @@ def fail(expected: str, found: object, *path: str | int) -> PydanticCustomError:
     """The error a validator raises: ``path`` is relative to the value being validated."""
     return PydanticCustomError("config", "{expected}", {"expected": expected, "found": found,
                                                         "path": path})
+
+
+def sim_rule(check: Any) -> Any:
+    """Run a rule of ``sim`` on a value; its error becomes this model's (path kept)."""
+
+    def run(value: Any) -> Any:
+        try:
+            check(value)
+        except SimConfigError as err:
+            parts = err.key.replace("[", ".[").split(".")
+            path = [int(p[1:-1]) if p.startswith("[") else p for p in parts[1:] if p]
+            raise fail(err.expected, err.found, *path) from None
+        return value
+
+    return AfterValidator(run)
 
 
 # ----------------------------------------------------------------------------- YAML

@@ -20,9 +20,9 @@ from rig.config.loader import (
     Positive,
     fail,
     load,
+    sim_rule,
 )
 from rig.config.paths import DEFAULT_MODEL
-from rig.config.sim import sim_rule
 from sim.model.params import PhysicalParams, validate_blade_angles_deg
 
 V = TypeVar("V")

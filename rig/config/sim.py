@@ -23,27 +23,12 @@ from rig.config.loader import (
     Positive,
     fail,
     read_yaml,
+    sim_rule,
     validate,
 )
 from rig.config.paths import DEFAULT_SIM_CONFIG
-from sim.errors import ConfigError as SimConfigError
 from sim.model.params import validate_blade_angles_deg
 from sim.rig.faults import Fault, faults_from_config
-
-
-def sim_rule(check: Any) -> Any:
-    """Run a rule of ``sim`` on a value; its error becomes this model's (path kept)."""
-
-    def run(value: Any) -> Any:
-        try:
-            check(value)
-        except SimConfigError as err:
-            parts = err.key.replace("[", ".[").split(".")
-            path = [int(p[1:-1]) if p.startswith("[") else p for p in parts[1:] if p]
-            raise fail(err.expected, err.found, *path) from None
-        return value
-
-    return AfterValidator(run)
 
 
 def _power_of_two(value: int) -> int:

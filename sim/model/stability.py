@@ -341,7 +341,7 @@ def _lagrange_row(nodes: int, xi: float) -> np.ndarray:
     if hit.any():
         return hit.astype(float)
     q = w / diff
-    return np.asarray(q / q.sum())
+    return np.asarray(q / q.sum(), dtype=float)
 
 
 @lru_cache(maxsize=256)
@@ -393,7 +393,8 @@ def generator_matrix(model_params: Any, omega0: float, v: float, nodes: int) -> 
     model = LinearModel.from_params(model_params)
     _check_point(omega0, v)
     c0, cv, cw = _generator_parts(model, int(nodes))
-    return c0 + v * cv + omega0 * cw
+    matrix: np.ndarray = c0 + v * cv + omega0 * cw
+    return matrix
 
 
 def default_nodes(model_params: Any, omega0: float) -> int:
@@ -407,7 +408,9 @@ def chart_nodes(model_params: Any, omega0: Any) -> np.ndarray:
     """Few nodes per chart point (enough for the rightmost roots before the polish)."""
     model = LinearModel.from_params(model_params)
     tau_max = model.max_angle / np.asarray(omega0, dtype=float)
-    return np.clip(np.ceil(4.0 + 0.6 * FREQUENCY_SCALE * tau_max), 6, MAX_NODES).astype(int)
+    nodes: np.ndarray = np.clip(np.ceil(4.0 + 0.6 * FREQUENCY_SCALE * tau_max), 6,
+                                MAX_NODES).astype(int)
+    return nodes
 
 
 def _check_point(omega0: float, v: float) -> None:
