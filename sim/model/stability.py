@@ -339,7 +339,7 @@ def _lagrange_row(nodes: int, xi: float) -> np.ndarray:
     diff = xi - x
     hit = np.abs(diff) < 1e-14
     if hit.any():
-        return hit.astype(float)
+        return np.asarray(hit, dtype=float)
     q = w / diff
     return np.asarray(q / q.sum(), dtype=float)
 
