@@ -45,7 +45,7 @@ class Route:
     """How a driver handles one frame id: expected length, decoder, hook, sample clock."""
 
     __slots__ = ("batch_decode", "batch_hook", "clock", "codec", "decode", "hook", "kind",
-                 "length")
+                 "length", "range_flag", "signals")
 
     def __init__(
         self,
@@ -54,8 +54,13 @@ class Route:
         hook: Callable[[Route, tuple[Any, ...], can.Message], None],
         clock: SampleClock | None,
         kind: str,
+        signals: Sequence[str] = (),
+        range_flag: bool = True,
     ) -> None:
         self.codec = codec
+        #: the signals ``decode`` returns, in order (then the range flag if ``range_flag``)
+        self.signals = tuple(signals)
+        self.range_flag = range_flag
         self.length = codec.length
         self.decode = decode
         self.hook = hook
@@ -113,7 +118,8 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self.name: str = str(self.config.get("name", self.device))
         self.codec = Codec.for_database(db)
         self.health = DriverHealth()
-        self.latest: SampleT | None = None
+        self._latest: SampleT | None = None
+        self._latest_batch: SampleBatch[SampleT] | None = None  # latest = its last sample
         self.calibration: dict[str, Any] = dict(self.config.get("calibration") or {})
         self.limits: dict[str, Any] = dict(self.config.get("limits") or {})
         self.stale_periods = int(self.config.get("stale_periods", 5))
@@ -166,7 +172,7 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         clock = None
         if kind == "data":
             clock = SampleClock(codec.period_s or 0.01)
-        route = Route(codec, decode, hook, clock, kind)
+        route = Route(codec, decode, hook, clock, kind, names, range_flag)
         if batch_hook is not None:
             route.batch_decode = codec.batch_decoder(names, range_flag=range_flag)
             route.batch_hook = batch_hook
@@ -177,6 +183,20 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self.health.heartbeats += 1
         self.node_state = values[0]
         self.last_heartbeat_rx_s = msg.timestamp
+
+    # ----- the compiled chunk decoder (drivers.chunks) ---------------------------------
+    def _chunk_rule(self, route: Route) -> tuple[int, tuple[float, ...], Any] | None:
+        """The compiled rule of ``route``'s frames: ``(kind, constants, sample class)`` (kinds
+        and what they compute: :mod:`drivers.chunks`), or None: always per frame."""
+        from drivers.chunks import K_HB
+
+        return (K_HB, (), None) if route.kind == "heartbeat" else None
+
+    def _chunk_take(self, route: Route, state: Any) -> None:
+        """Hook: this route's device state into the compiled loop's ``state`` row."""
+
+    def _chunk_release(self, route: Route, state: list[float]) -> None:
+        """Hook: the device state back from the compiled loop's row (see :meth:`_chunk_take`)."""
 
     def _batch_heartbeat(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
         self.health.heartbeats += len(frames)
@@ -325,10 +345,24 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
 
         return unsubscribe
 
+    @property
+    def latest(self) -> SampleT | None:
+        """The last sample published (None before the first)."""
+        batch = self._latest_batch
+        if batch is not None:  # made when asked for: most batches are never looked at
+            self._latest = batch.sample(-1)
+            self._latest_batch = None
+        return self._latest
+
+    @latest.setter
+    def latest(self, sample: SampleT | None) -> None:
+        self._latest = sample
+        self._latest_batch = None
+
     def _publish_batch(self, batch: SampleBatch[SampleT]) -> None:
         """Publish the samples of ``batch`` (at least one): batch subscribers get it whole,
         the others sample by sample."""
-        self.latest = batch.sample(-1)
+        self._latest_batch = batch
         samples: list[SampleT] | None = None
         for callback, on_batch in self._batch_subscribers:
             try:
@@ -345,7 +379,8 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
                            on_batch or callback, err)
 
     def _publish(self, sample: SampleT) -> None:
-        self.latest = sample
+        self._latest = sample
+        self._latest_batch = None
         for callback in self._subscribers:
             try:
                 callback(sample)

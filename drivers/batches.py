@@ -3,6 +3,7 @@ from them (:class:`SampleBatch`)."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Generic, NamedTuple, TypeVar
 
 import can
@@ -47,24 +48,77 @@ class SampleBatch(Generic[SampleT]):
     """Consecutive samples of one driver as columns: ``batch["t_s"]`` is a numpy array.
 
     ``sample_type`` is the sample dataclass; its fields are the column names, in order.
+    Built from a dict of columns, or (:meth:`from_rows`, the compiled chunk decoder's form)
+    from one float and one integer matrix with a column per row; the dict is then made only
+    if asked for.
     """
 
-    __slots__ = ("columns", "sample_type")
+    __slots__ = ("_columns", "_lists", "_rows", "sample_type")
 
     def __init__(self, sample_type: type[SampleT], columns: dict[str, Any]) -> None:
         self.sample_type = sample_type
-        self.columns = columns
+        self._columns: dict[str, Any] | None = columns
+        self._rows: tuple[Any, Any, Mapping[str, tuple[str, int]]] | None = None
+        self._lists: dict[str, list[Any]] | None = None
+
+    @classmethod
+    def from_rows(cls, sample_type: type[SampleT], floats: Any, ints: Any,
+                  layout: Mapping[str, tuple[str, int]]) -> SampleBatch[SampleT]:
+        """Columns as rows of ``floats`` (float64) and ``ints`` (int64), ``(n_columns, n)``:
+        ``layout`` maps each field, in field order, to ``("f" | "i" | "b", row)`` ("b": an
+        integer row published as bool)."""
+        batch = cls.__new__(cls)
+        batch.sample_type = sample_type
+        batch._columns = None
+        batch._rows = (floats, ints, layout)
+        batch._lists = None
+        return batch
+
+    def lists(self) -> dict[str, list[Any]]:
+        """Every column as a list of Python numbers (as the per-frame samples hold them), by
+        field name in field order; made once per batch."""
+        lists = self._lists
+        if lists is None:
+            if self._rows is not None:
+                floats, ints, layout = self._rows
+                fl, il = floats.tolist(), ints.tolist()
+                lists = {name: fl[row] if src == "f" else il[row] if src == "i"
+                         else list(map(bool, il[row])) for name, (src, row) in layout.items()}
+            else:
+                lists = {name: c.tolist() for name, c in self.columns.items()}
+            self._lists = lists
+        return lists
+
+    @property
+    def columns(self) -> dict[str, Any]:
+        """Every column by field name, in field order."""
+        if self._columns is None:
+            assert self._rows is not None
+            self._columns = {name: self[name] for name in self._rows[2]}
+        return self._columns
 
     def __len__(self) -> int:
+        if self._rows is not None:
+            return int(self._rows[0].shape[1])
         return int(self.columns["t_s"].shape[0])
 
     def __getitem__(self, name: str) -> Any:
-        return self.columns[name]
+        if self._columns is not None:
+            return self._columns[name]
+        assert self._rows is not None
+        floats, ints, layout = self._rows
+        src, row = layout[name]
+        return floats[row] if src == "f" else ints[row] if src == "i" else ints[row] != 0
 
     def samples(self) -> list[SampleT]:
         """The samples as ``sample_type`` objects (Python numbers, as the per-frame path)."""
-        return list(map(self.sample_type, *(c.tolist() for c in self.columns.values())))
+        return list(map(self.sample_type, *self.lists().values()))
 
     def sample(self, i: int) -> SampleT:
         """Sample ``i`` as a ``sample_type`` object."""
+        if self._rows is not None and self._columns is None:
+            floats, ints, layout = self._rows
+            fl, il = floats[:, i].tolist(), ints[:, i].tolist()
+            return self.sample_type(*(fl[row] if src == "f" else il[row] if src == "i"
+                                      else bool(il[row]) for src, row in layout.values()))
         return self.sample_type(*(c[i].item() for c in self.columns.values()))

@@ -17,6 +17,7 @@ import numpy as np
 
 from drivers.base import DeviceDriver, Route, config_number
 from drivers.batches import FrameBatch, SampleBatch
+from drivers.chunks import K_EDDY, K_ENC, K_FXY, K_FZMZ, K_LOAD, K_LVDT
 
 TWO_PI = 2.0 * math.pi
 RPM_PER_RAD_S = 60.0 / TWO_PI
@@ -133,6 +134,25 @@ class DynamometerDriver(DeviceDriver[DynamometerSample]):
         self._batch_fxy_rows: tuple[Any, ...] | None = None
 
     _wants_positions = True
+
+    def _chunk_rule(self, route: Route) -> tuple[int, tuple[float, ...], Any] | None:
+        if route.codec.name == self.frames[0]:
+            return (K_FXY, (self._fx_pC_per_N, self._fy_pC_per_N, self._lateral_max_N,
+                            self._range_pC), None)
+        if route.codec.name == self.frames[1]:
+            return (K_FZMZ, (self._fz_pC_per_N, self._mz_pC_per_Nm, self._fz_min_N,
+                             self._fz_max_N, self._range_pC), DynamometerSample)
+        return super()._chunk_rule(route)
+
+    def _chunk_take(self, route: Route, state: Any) -> None:
+        if route.codec.name == self.frames[1]:
+            pending = self._pending_fxy
+            state[:6] = (0.0,) * 6 if pending is None else (1.0, *pending)
+
+    def _chunk_release(self, route: Route, state: list[float]) -> None:
+        if route.codec.name == self.frames[1]:
+            self._pending_fxy = None if not state[0] else (
+                int(state[1]), state[2], state[3], bool(state[4]), bool(state[5]))
 
     def _end_batch(self) -> None:
         self._settle_fxy()
@@ -261,6 +281,21 @@ class EncoderDriver(DeviceDriver[EncoderSample]):
         self._last_count: int | None = None
         self._total_counts = 0
 
+    def _chunk_rule(self, route: Route) -> tuple[int, tuple[float, ...], Any] | None:
+        if route.kind == "data":
+            return (K_ENC, (self._rad_per_count,), EncoderSample)
+        return super()._chunk_rule(route)
+
+    def _chunk_take(self, route: Route, state: Any) -> None:
+        if route.kind == "data":
+            last = self._last_count
+            state[:2] = (NAN if last is None else last, self._total_counts)
+
+    def _chunk_release(self, route: Route, state: list[float]) -> None:
+        if route.kind == "data":
+            self._last_count = None if math.isnan(state[0]) else int(state[0])
+            self._total_counts = int(state[1])
+
     def _batch_encoder(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
         timed = self._timed_batch(route, values, frames, 3)
         if timed is None:
@@ -327,6 +362,11 @@ class EddyProbeDriver(DeviceDriver[EddyProbeSample]):
         self._route(frame, ("XVoltage", "YVoltage", "_Status", "_Counter"), self._decode_eddy,
                     batch_hook=self._batch_eddy)
 
+    def _chunk_rule(self, route: Route) -> tuple[int, tuple[float, ...], Any] | None:
+        if route.kind == "data":
+            return (K_EDDY, (self._xg, self._xo, self._yg, self._yo), EddyProbeSample)
+        return super()._chunk_rule(route)
+
     def _batch_eddy(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
         timed = self._timed_batch(route, values, frames, 3)
         if timed is None:
@@ -373,6 +413,11 @@ class LvdtDriver(DeviceDriver[LvdtSample]):
         self._route(frame, ("_Voltage", "_Status", "_Counter"), self._decode_lvdt,
                     batch_hook=self._batch_lvdt)
 
+    def _chunk_rule(self, route: Route) -> tuple[int, tuple[float, ...], Any] | None:
+        if route.kind == "data":
+            return (K_LVDT, (self._gain, self._offset, self._min_m, self._max_m), LvdtSample)
+        return super()._chunk_rule(route)
+
     def _batch_lvdt(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
         timed = self._timed_batch(route, values, frames, 2)
         if timed is None:
@@ -412,6 +457,11 @@ class LoadCellDriver(DeviceDriver[LoadCellSample]):
         (frame,) = self.frames
         self._route(frame, ("_Signal", "_Status", "_Counter"), self._decode_load,
                     batch_hook=self._batch_load)
+
+    def _chunk_rule(self, route: Route) -> tuple[int, tuple[float, ...], Any] | None:
+        if route.kind == "data":
+            return (K_LOAD, (self._gain, self._offset), LoadCellSample)
+        return super()._chunk_rule(route)
 
     def _batch_load(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
         timed = self._timed_batch(route, values, frames, 2)

@@ -12,6 +12,7 @@ import numpy as np
 
 from drivers.base import DeviceDriver, Route
 from drivers.batches import FrameBatch
+from drivers.chunks import ChunkDecoder
 from drivers.devices import (
     BottomEncoderDriver,
     DynamometerDriver,
@@ -105,6 +106,7 @@ class DriverSet(can.Listener):
                 self._routes[frame_id] = (driver, route)
         self._logged: set[str] = set()
         self._closed = False
+        self._chunks: ChunkDecoder | None = None
 
     @classmethod
     def from_config(cls, bus: can.BusABC | None, db: Any,
@@ -158,6 +160,8 @@ class DriverSet(can.Listener):
 
     # ----- listener -------------------------------------------------------------------
     def on_message_received(self, msg: can.Message) -> None:
+        if self._chunks is not None and self._chunks.owns_state:
+            self._chunks.release()
         health = self.health
         health.received += 1
         try:
@@ -201,13 +205,43 @@ class DriverSet(can.Listener):
         if n == 0:
             return
         if n >= self.vector_min_frames:
+            self._release_chunks()
             self._on_columns(frames)
+        elif self.compiled_chunks:
+            self._on_chunk(frames)
         else:
             self._on_rows(frames)
 
     #: the smallest batch decoded with numpy (measured: below ~200 frames the per-frame
     #: decoders are faster)
     vector_min_frames = 256
+    #: smaller batches: one compiled call per batch (:mod:`drivers.chunks`), the frames it
+    #: does not take per frame; False: every frame per frame
+    compiled_chunks = True
+
+    def _on_chunk(self, frames: FrameBatch) -> None:
+        """A small batch through the compiled chunk decoder, the rest per frame."""
+        chunks = self._chunks
+        if chunks is None:
+            chunks = self._chunks = ChunkDecoder(self._routes)
+        try:
+            done = chunks.run(frames)
+        except Exception as err:  # nothing was handled: all of it per frame, from now on
+            chunks.drop()
+            self.compiled_chunks = False
+            self._note("chunk_decoder", "compiled chunk decoding failed (per frame from now "
+                       "on): %r", err)
+            self._on_rows(frames)
+            return
+        self.health.received += done
+        chunks.deliver(done)
+        if done < len(frames):
+            chunks.release()
+            self._on_rows(frames.take(slice(done, len(frames))))
+
+    def _release_chunks(self) -> None:
+        if self._chunks is not None:
+            self._chunks.release()
 
     def _on_rows(self, frames: FrameBatch) -> None:
         """Frame by frame: the same work as :meth:`on_message_received` per frame."""
@@ -274,6 +308,7 @@ class DriverSet(can.Listener):
         if self._closed:
             return
         self._closed = True
+        self._release_chunks()
         errors = []
         for driver in self.drivers.values():
             try:

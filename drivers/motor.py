@@ -32,6 +32,7 @@ import can
 
 from drivers.base import DeviceDriver, Route, config_number
 from drivers.batches import FrameBatch, SampleBatch
+from drivers.chunks import K_MOTOR
 from drivers.codec import value_table
 from drivers.devices import RPM_PER_RAD_S
 from drivers.errors import DriverError, LimitError, SendError
@@ -161,6 +162,11 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         self._flag(oor, False, status)
         self._publish(MotorStatusSample(t_s, msg.timestamp, counter, rpm / RPM_PER_RAD_S,
                                         torque, state, status, fault))
+
+    def _chunk_rule(self, route: Route) -> tuple[int, tuple[float, ...], Any] | None:
+        if route.hook == self._decode_status:
+            return (K_MOTOR, (RPM_PER_RAD_S,), MotorStatusSample)
+        return super()._chunk_rule(route)
 
     def _batch_status(self, route: Route, values: tuple[Any, ...], frames: FrameBatch) -> None:
         timed = self._timed_batch(route, values, frames, 5)

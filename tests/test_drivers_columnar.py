@@ -6,12 +6,15 @@ from __future__ import annotations
 import dataclasses
 import math
 import random
+from pathlib import Path
 from typing import Any
 
 import can
 import cantools
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from drivers import DriverSet, FrameBatch
 from drivers.codec import Codec
@@ -118,7 +121,7 @@ def _same_samples(a: list[Any], b: list[Any]) -> None:
             assert vx == vy or (vx != vx and vy != vy), (x, y)  # NaN matches NaN
 
 
-@pytest.mark.parametrize("how", ["rows", "columns"])
+@pytest.mark.parametrize("how", ["rows", "columns", "compiled"])
 def test_frame_batches_give_the_same_samples_and_health_as_messages(
         how: str, db: Any, rig_raw: dict[str, Any]) -> None:
     batches = _damaged(_sim_frames(db, rig_raw, 1.0))
@@ -128,7 +131,8 @@ def test_frame_batches_give_the_same_samples_and_health_as_messages(
     for b in batches:
         for msg in b.messages():
             reference.on_message_received(msg)
-    if how == "rows":
+    if how in ("rows", "compiled"):
+        columnar.compiled_chunks = how == "compiled"
         for b in batches:
             columnar.on_frame_batch(b)
     else:  # numpy per id: batches of 50 ms, every batch above the threshold
@@ -142,6 +146,12 @@ def test_frame_batches_give_the_same_samples_and_health_as_messages(
         assert reference[name].health.as_dict() == columnar[name].health.as_dict(), name
     assert reference.health == columnar.health
     assert columnar.accounted() == columnar.health.received
+    if how == "compiled":  # the compiled loop took nearly all, and handed the trouble back
+        chunks = columnar._chunks
+        assert chunks is not None and chunks.frames_compiled > 0.9 * columnar.health.received
+        assert 5 <= chunks.handed_back <= 40
+    else:
+        assert columnar._chunks is None
     dyn = ref_seen["dynamometer"]
     assert any(math.isnan(s.fx_N) for s in dyn) and reference["dynamometer"].health.lost
     assert reference["top_encoder"].health.lost and reference["dynamometer"].health.duplicates
@@ -187,3 +197,153 @@ def test_the_columnar_session_records_what_the_bus_path_records(tmp_path: Any,
                 assert [(t - bus.log_time_offset_ns(), m) for t, m in bus.messages(topic)] == \
                     [(t - col.log_time_offset_ns(), m) for t, m in col.messages(topic)], \
                     (how, topic)
+
+
+# ------------------------------------------------------------ the compiled chunk decoder
+_STREAM: dict[str, list[FrameBatch]] = {}
+
+
+def _stream(db: Any, rig_raw: dict[str, Any]) -> list[FrameBatch]:
+    if "frames" not in _STREAM:
+        _STREAM["frames"] = _sim_frames(db, rig_raw, 1.0)
+    return _STREAM["frames"]
+
+
+def _mutated(batches: list[FrameBatch], edits: list[tuple[int, int, int, int]],
+             ids: list[int], codec: Codec) -> list[FrameBatch]:
+    """``batches`` with ``edits`` (chunk, operation, id, value) applied (each to the first
+    frame of that id in the chunk)."""
+    out = [FrameBatch(b.timestamp.copy(), b.arbitration_id.copy(), b.dlc.copy(), b.data.copy())
+           for b in batches]
+    for chunk, op, frame, value in edits:
+        b = out[chunk % len(out)]
+        n = len(b)
+        if n == 0:
+            continue
+        same = np.flatnonzero(b.arbitration_id == ids[frame % len(ids)])
+        j = int(same[0]) if same.size else frame % n  # a frame of the chosen id
+        if op == 0:  # lose a frame
+            out[chunk % len(out)] = b.take(np.array([k for k in range(n) if k != j], dtype=int))
+        elif op == 1:  # a frame twice
+            out[chunk % len(out)] = b.take(np.insert(np.arange(n), j, j))
+        elif op == 2:  # two frames swapped (out of order)
+            order = np.arange(n)
+            order[j], order[(j + 1) % n] = order[(j + 1) % n], order[j]
+            out[chunk % len(out)] = b.take(order)
+        elif op == 3:  # one signal: a status, a counter, a saturation bit, a value
+            message = codec.for_frame(int(b.arbitration_id[j]))
+            layouts = [x for x in (message.signals.values() if message else ())
+                       if not x.big_endian]
+            if layouts:
+                sig = layouts[value % len(layouts)]
+                raw = (0, 1, 2, 3, 4, 5, 15, sig.raw_max, sig.raw_min, value)[value // 7 % 10]
+                word = int.from_bytes(bytes(b.data[j]), "little")
+                word &= ~(sig.mask << sig.shift)
+                word |= (raw & sig.mask) << sig.shift
+                b.data[j] = np.frombuffer(word.to_bytes(8, "little"), dtype=np.uint8)
+        elif op == 4:  # a wrong length
+            b.dlc[j] = value % 9
+        elif op == 5:  # another id (known or not)
+            b.arbitration_id[j] = ids[value % len(ids)]
+        else:  # a receive-time jump (a silence of the node)
+            b.timestamp[j:] += (value % 2000) * 1e-3
+            for later in out[chunk % len(out) + 1:]:
+                later.timestamp[:] += (value % 2000) * 1e-3
+    return out
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(edits=st.lists(st.tuples(st.integers(0, 199), st.integers(0, 6), st.integers(0, 20),
+                                st.integers(0, 4000)), max_size=12))
+def test_the_compiled_chunk_decoder_is_the_per_frame_path(edits: list[tuple[int, int, int, int]],
+                                                          db: Any,
+                                                          rig_raw: dict[str, Any]) -> None:
+    """Adversarial: a simulated stream with random losses, repeats, reorderings, corrupted
+    bytes (statuses, counters, saturation bits, values out of range), wrong lengths, foreign
+    ids and silences, through the compiled decoder (one call per 5 ms chunk) and as
+    ``can.Message`` objects one at a time: the same samples, bit for bit, and the same counts."""
+    ids = sorted({int(i) for b in _stream(db, rig_raw) for i in b.arbitration_id}) + [0x555, 0x7FF]
+    batches = _mutated(_stream(db, rig_raw), edits, ids, Codec(db))
+    reference = DriverSet.from_config(None, db, rig_raw)
+    compiled = DriverSet.from_config(None, db, rig_raw)
+    ref_seen, comp_seen = _record(reference), _record(compiled)
+    for b in batches:
+        for msg in b.messages():
+            reference.on_message_received(msg)
+        compiled.on_frame_batch(b)
+    compiled.close()
+    for name in reference.drivers:
+        _same_samples(ref_seen[name], comp_seen[name])
+        assert reference[name].health.as_dict() == compiled[name].health.as_dict(), name
+        assert reference[name].last_rx_s == compiled[name].last_rx_s, name
+        assert reference[name].node_state == compiled[name].node_state, name
+        latest = [reference[name].latest, compiled[name].latest]
+        assert (latest[0] is None) == (latest[1] is None), name
+        if latest[0] is not None:
+            _same_samples(latest[:1], latest[1:])
+    assert reference.health == compiled.health
+    chunks = compiled._chunks
+    assert chunks is not None and chunks.frames_compiled > 0.5 * compiled.health.received
+
+
+@pytest.mark.parametrize("ranges", ["rig", "narrowed"])
+def test_every_signal_at_its_telling_values_through_the_compiled_decoder(
+        ranges: str, db: Any, rig_raw: dict[str, Any]) -> None:
+    """Systematic: every signal of every frame the simulated rig sends set, in one chunk each,
+    to 0, 1, 3 (SATURATED), 5 (an undefined status), its smallest and largest raw value and
+    7/8 and 1/2 of them (over a force limit but under the amplifier's range): compiled and
+    per-message agree on every sample and count. "narrowed": the rig's DBC with narrower
+    ranges than the bits hold for the LVDT and eddy voltages (the DBC range check)."""
+    if ranges == "narrowed":
+        from rig.config.paths import DEFAULT_DBC
+
+        text = Path(DEFAULT_DBC).read_text()
+        for wide, narrow in (("[0|16.777215]", "[0|12]"), ("[-16.384|16.3835]", "[-10|10]")):
+            assert wide in text
+            text = text.replace(wide, narrow)
+        db = cantools.database.load_string(text, database_format="dbc", strict=True)
+    codec = Codec(db)
+    stream = _stream(db, rig_raw)
+    ids = sorted({int(i) for b in stream for i in b.arbitration_id})
+    cases = [(fid, k, raw) for fid in ids
+             for k, sig in enumerate(codec.for_frame(fid).signals.values())  # type: ignore[union-attr]
+             for raw in (0, 1, 3, 5, sig.raw_min, sig.raw_max, sig.raw_min * 7 // 8,
+                         sig.raw_max * 7 // 8, sig.raw_min // 2, sig.raw_max // 2)]
+    assert len(cases) > 300
+    flagged = applied = 0
+    for start in range(0, len(cases), 80):  # one case every other chunk (the next one clean)
+        edits = []
+        for n, (fid, k, raw) in enumerate(cases[start:start + 80]):
+            message = codec.for_frame(fid)
+            assert message is not None
+            edits.append((20 + 2 * n, fid, list(message.signals.values())[k], raw))
+        batches = [FrameBatch(b.timestamp.copy(), b.arbitration_id.copy(), b.dlc.copy(),
+                              b.data.copy()) for b in stream]
+        for chunk, fid, sig, raw in edits:
+            b = batches[chunk]
+            rows = np.flatnonzero(b.arbitration_id == fid)
+            if not rows.size:  # a 100 Hz frame: in the next chunk
+                b = batches[chunk + 1]
+                rows = np.flatnonzero(b.arbitration_id == fid)
+            if not rows.size:  # a heartbeat (10 Hz): its cases are left to the property test
+                continue
+            applied += 1
+            j = int(rows[0])
+            word = int.from_bytes(bytes(b.data[j]), "little")
+            word = (word & ~(sig.mask << sig.shift)) | ((raw & sig.mask) << sig.shift)
+            b.data[j] = np.frombuffer(word.to_bytes(8, "little"), dtype=np.uint8)
+        reference = DriverSet.from_config(None, db, rig_raw)
+        compiled = DriverSet.from_config(None, db, rig_raw)
+        ref_seen, comp_seen = _record(reference), _record(compiled)
+        for b in batches:
+            for msg in b.messages():
+                reference.on_message_received(msg)
+            compiled.on_frame_batch(b)
+        compiled.close()
+        for name in reference.drivers:
+            _same_samples(ref_seen[name], comp_seen[name])
+            assert reference[name].health.as_dict() == compiled[name].health.as_dict(), name
+        assert reference.health == compiled.health
+        flagged += sum(d.health.out_of_range for d in reference)
+    assert flagged > 10  # the edits did reach the range checks
+    assert applied > 0.7 * len(cases)

@@ -76,7 +76,13 @@ class _SampleLimit(Suspender):
         self._last_over = False  # the latest sample was over the limit
         self._driver: Any = None  # no such device on this rig: never holds
 
+    #: the sample fields :meth:`check_values` takes, in order
+    fields: tuple[str, ...] = ()
+
     def check(self, sample: Any) -> Trip | None:
+        return self.check_values(*(getattr(sample, name) for name in self.fields))
+
+    def check_values(self, *values: Any) -> Trip | None:
         raise NotImplementedError
 
     def attach(self, drivers: Mapping[str, Any], fire: Fire) -> list[Unsubscribe]:
@@ -84,7 +90,7 @@ class _SampleLimit(Suspender):
         self._driver = driver
         if driver is None:
             return []
-        check = self.check
+        check, check_values, fields = self.check, self.check_values, self.fields
 
         def on_sample(sample: Any) -> None:
             trip = check(sample)
@@ -93,7 +99,17 @@ class _SampleLimit(Suspender):
                 self._over = True
                 fire(self._as(trip))
 
-        return [driver.subscribe(on_sample)]
+        def on_batch(batch: Any) -> None:  # every sample of the batch, in order, as above
+            trip = None
+            cols = batch.lists()
+            for values in zip(*[cols[name] for name in fields]):
+                trip = check_values(*values)
+                if trip is not None:
+                    self._over = True
+                    fire(self._as(trip))
+            self._last_over = trip is not None
+
+        return [driver.subscribe(on_sample, on_batch=on_batch)]
 
     def holds(self, now_s: float) -> bool:
         if self._driver is None:
@@ -117,8 +133,10 @@ class ForceTorqueSuspender(_SampleLimit):
         super().__init__(action)
         self.limits = ForceTorqueLimits(limits)
 
-    def check(self, s: Any) -> Trip | None:
-        return self.limits.check_dynamometer(s.t_s, s.fz_N, s.mz_Nm, s.fx_N, s.fy_N)
+    fields = ("t_s", "fz_N", "mz_Nm", "fx_N", "fy_N")
+
+    def check_values(self, *values: Any) -> Trip | None:
+        return self.limits.check_dynamometer(*values)
 
 
 class MotorTorqueSuspender(_SampleLimit):
@@ -131,8 +149,10 @@ class MotorTorqueSuspender(_SampleLimit):
         super().__init__(action)
         self.limits = ForceTorqueLimits(limits)
 
-    def check(self, s: Any) -> Trip | None:
-        return self.limits.check_motor_torque(s.t_s, getattr(s, "torque_Nm", 0.0))
+    fields = ("t_s", "torque_Nm")
+
+    def check_values(self, *values: Any) -> Trip | None:
+        return self.limits.check_motor_torque(*values)
 
 
 class SpindleSuspender(_SampleLimit):
@@ -145,8 +165,10 @@ class SpindleSuspender(_SampleLimit):
         super().__init__(action)
         self.travel = SpindleTravel(limits)
 
-    def check(self, s: Any) -> Trip | None:
-        return self.travel.check(s.t_s, s.position_m)
+    fields = ("t_s", "position_m")
+
+    def check_values(self, *values: Any) -> Trip | None:
+        return self.travel.check(*values)
 
     def on_stopped(self, operator: Any) -> bool:
         return bool(operator.reset_spindle())

@@ -207,16 +207,31 @@ class TobRunner:
             lv_a(s.position_m)
             lv_b(s.rx_time_s)
 
+        def batch_callback(series: _Series, a: str, b: str,
+                           a_scale: float = 1.0) -> Callable[[Any], None]:
+            """The columnar twin of the callbacks above (the same values, in order)."""
+            t, ta, tb = series.t.extend, series.a.extend, series.b.extend
+
+            def on_batch(batch: Any) -> None:
+                cols = batch.lists()
+                t(cols["t_s"])
+                ta([v * a_scale for v in cols[a]] if a_scale != 1.0 else cols[a])
+                tb(cols[b])
+
+            return on_batch
+
         wiring = (
-            ("dynamometer", on_dyn),
-            ("top_encoder", encoder_callback(self.top)),
-            ("bottom_encoder", encoder_callback(self.bottom)),
-            ("lvdt", on_lvdt),
+            ("dynamometer", on_dyn, batch_callback(self.dyn, "mz_Nm", "fz_N")),
+            ("top_encoder", encoder_callback(self.top),
+             batch_callback(self.top, "speed_rad_s", "angle_rad", RAD_S_TO_RPM)),
+            ("bottom_encoder", encoder_callback(self.bottom),
+             batch_callback(self.bottom, "speed_rad_s", "angle_rad", RAD_S_TO_RPM)),
+            ("lvdt", on_lvdt, batch_callback(self.lvdt, "position_m", "rx_time_s")),
         )
-        for name, callback in wiring:
+        for name, callback, on_batch in wiring:
             driver = d.get(name)
             if driver is not None:
-                self._unsubscribe.append(driver.subscribe(callback))
+                self._unsubscribe.append(driver.subscribe(callback, on_batch=on_batch))
 
     def _unsubscribe_all(self) -> None:
         for unsubscribe in self._unsubscribe:

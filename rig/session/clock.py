@@ -29,7 +29,11 @@ from can.interfaces.virtual import VirtualBus
 from drivers import FrameBatch
 
 TickHook = Callable[[float], None]
+#: The wall clock's tick: its sleeps end this often to run the tick hooks.
 CHUNK_S = 0.005
+#: The accelerated clock's chunk: the most simulated time between two looks of the host at
+#: the frames (the interlocks see every sample, at the latest this long after it).
+ACCELERATED_CHUNK_S = 0.010
 
 
 class Clock(Protocol):
@@ -78,11 +82,11 @@ class AcceleratedClock(_Ticking):
         listeners: Sequence[can.Listener],
         pollers: Sequence[Callable[[float], Any]] = (),
         *,
-        chunk_s: float = CHUNK_S,
+        chunk_s: float = ACCELERATED_CHUNK_S,
     ) -> None:
         super().__init__()
-        if not 0 < chunk_s <= CHUNK_S:
-            raise ValueError(f"chunk_s must be in (0, {CHUNK_S}] s, got {chunk_s!r}")
+        if not 0 < chunk_s <= ACCELERATED_CHUNK_S:
+            raise ValueError(f"chunk_s must be in (0, {ACCELERATED_CHUNK_S}] s, got {chunk_s!r}")
         self.sim = sim
         self.bus = bus
         self.listeners = listeners  # live: the session's list (listeners may be added later)
