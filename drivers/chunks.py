@@ -1,6 +1,6 @@
 """The accelerated session's chunks, decoded by one compiled call (:class:`ChunkDecoder`).
 
-The simulated rig hands over every 5 ms chunk (about 20 frames of 14 ids) as arrays
+The simulated rig hands over every chunk (10 ms: about 40 frames of 14 ids) as arrays
 (:class:`drivers.batches.FrameBatch`). Frame by frame in Python that costs a few
 microseconds a frame; numpy per id costs more than it saves on so few frames. Here one call
 of :func:`drivers._chunk_kernel.decode_chunk` decodes the whole chunk, times it and converts

@@ -198,9 +198,11 @@ class DriverSet(can.Listener):
 
         A batch of at least :attr:`vector_min_frames` frames is decoded per id with the
         codecs' batch decoders (:meth:`_on_columns`); a smaller one (the accelerated
-        session's 5 ms chunks hold about 20 frames, too few for numpy to pay) frame by frame
-        with the per-frame decoders, straight from the arrays, without a ``can.Message``
-        (:meth:`_on_rows`). Both give the same samples and health counts (tested)."""
+        session's 10 ms chunks hold about 40 frames, too few for numpy to pay) with one
+        compiled call (:mod:`drivers.chunks`, :meth:`_on_chunk`), or, with
+        :attr:`compiled_chunks` off, frame by frame with the per-frame decoders, straight
+        from the arrays, without a ``can.Message`` (:meth:`_on_rows`). All give the same
+        samples and health counts (tested)."""
         n = len(frames)
         if n == 0:
             return

@@ -183,12 +183,37 @@ def test_the_decimating_callback_buffers_what_sample_buffers(tmp_path: Path) -> 
                  for k in range(300)],
     }
     views = [LiveView(f"v{i}", sink="rrd", rrd_path=tmp_path / f"v{i}.rrd",
-                      send_interval_s=1e9) for i in range(2)]
+                      send_interval_s=1e9) for i in range(3)]
+    import dataclasses
+
+    import numpy as np
+
+    from drivers import SampleBatch
+
     for device, samples in streams.items():
         show = views[0].sample_callback(device)
         for s in samples:
             show(s)
             views[1].sample(device, s)
+        # views[2]: as the columnar path delivers them, batches of 1 to 12 samples and single
+        # samples mixed, through the one decimation of watch()
+        one, many = views[2]._callbacks(device)
+        k = 0
+        while k < len(samples):
+            size = 1 + k % 12
+            part = samples[k:k + size]
+            if size % 3 == 0:
+                for s in part:
+                    one(s)
+            else:
+                kind = type(part[0])
+                many(SampleBatch(kind, {f.name: np.array([getattr(s, f.name) for s in part])
+                                        for f in dataclasses.fields(kind)}))
+            k += size
+    for entity, series in views[1]._series.items():
+        assert series.times == views[2]._series[entity].times, entity
+        assert series.values == views[2]._series[entity].values, entity
+    assert views[1]._orbit.times == views[2]._orbit.times
     direct, gated = views[1], views[0]
     assert direct._series.keys() == gated._series.keys() and len(direct._series) >= 5
     for entity, series in direct._series.items():

@@ -101,7 +101,7 @@ def _run(args: argparse.Namespace, duration: float | None, rrd: Any) -> int:
             if view.url:
                 print(f"live view: {view.web_url}", file=sys.stderr)
             for device, driver in session.drivers.drivers.items():
-                driver.subscribe(view.sample_callback(device))
+                view.watch(driver, device)
         start = time.monotonic()
         interrupted: KeyboardInterrupt | None = None
         try:

@@ -502,7 +502,7 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
 
     if options.view is not None:
         for device, driver in session.drivers.drivers.items():
-            driver.subscribe(options.view.sample_callback(device))
+            options.view.watch(driver, device)
         return options.view, None
     if options.live is False:
         return None, None
@@ -520,7 +520,7 @@ def _open_liveview(options: TobRunOptions, rec_dir: Path, session_id: str,
             view.close()
             return None, None
         for device, driver in session.drivers.drivers.items():
-            driver.subscribe(view.sample_callback(device))
+            view.watch(driver, device)
     except Exception as err:
         logging.getLogger("rig.run").warning("live view failed to start: %s", err)
         return None, None

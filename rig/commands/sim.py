@@ -29,7 +29,7 @@ from typing import Any, TextIO
 from rig.errors import ConfigError, RigError
 from sim.errors import SimError
 
-CHUNK_S = 0.005  # accelerated mode advances the plant in 5 ms chunks, like rig.session.core
+CHUNK_S = 0.005  # accelerated mode advances the plant in 5 ms chunks
 CONTROL_COMMANDS = "stack N, fault SPEC, pause, resume, status, quit"
 
 

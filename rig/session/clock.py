@@ -1,7 +1,7 @@
 """Clocks: who owns time in a session.
 
 - :class:`AcceleratedClock` (bus spec ``sim``): the simulator owns time. ``sleep(dt)``
-  advances in chunks of at most 5 ms of simulated time; per chunk: the pollers (the motor
+  advances in chunks of at most 10 ms of simulated time; per chunk: the pollers (the motor
   driver's ``poll(now)`` sends due MOTOR_CMD frames), ``sim.advance(chunk)``, then the host
   bus is drained synchronously (all waiting frames, no thread) into the listeners, then the tick
   hooks (``on_tick``: the runner's interlocks) run with the new time. Columnar path: a

@@ -55,7 +55,7 @@ class AcceleratedVirtualBus(VirtualBus):
     ``SimulatedRig.advance``) and then reads (the simulator with ``recv(0)``, the clock by
     taking the host queue whole, :meth:`rig.session.clock.AcceleratedClock.drain`); nobody blocks
     in ``recv``. ``recv(0)`` on an empty queue returns None at once (no lock, no
-    ``queue.Empty`` raised and caught): the simulator asks once per 5 ms chunk.
+    ``queue.Empty`` raised and caught): the simulator asks once per clock chunk.
     """
 
     def __init__(self, channel: str, **kwargs: Any) -> None:
@@ -219,7 +219,7 @@ class Session:
         self.clock.sleep(dt_s)
 
     def on_tick(self, callback: TickHook) -> Callable[[], None]:
-        """Run ``callback(now_s)`` after every clock chunk (<= 5 ms); returns a remover."""
+        """Run ``callback(now_s)`` after every clock chunk (<= 10 ms); returns a remover."""
         return self.clock.on_tick(callback)
 
     def set_disk_stack(self, n_disks: int) -> None:

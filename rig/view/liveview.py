@@ -228,11 +228,25 @@ class LiveView:
         A sample earlier than the next one any of the device's series takes (decimation to
         ``display_rate_hz``) is dropped at once, before :meth:`sample` (most of a 1 kHz
         device's samples); the LVDT's all go through (the ROP estimate takes every one)."""
+        return self._callbacks(device)[0]
+
+    def watch(self, driver: Any, device: str) -> Any:
+        """Show ``driver``'s samples as ``device``: :meth:`sample_callback` and its ``on_batch``
+        twin (the same samples shown, in order; of a batch, only the samples the decimation
+        takes are made into sample objects), sharing one decimation. Returns the unsubscribe."""
+        show, show_batch = self._callbacks(device)
+        return driver.subscribe(show, on_batch=show_batch)
+
+    def _callbacks(self, device: str) -> tuple[Any, Any]:
         if device == "lvdt" or not self._min_dt:
             def show(sample: Any) -> None:
                 self.sample(device, sample)
 
-            return show
+            def show_all(batch: Any) -> None:
+                for sample in batch.samples():
+                    self.sample(device, sample)
+
+            return show, show_all
         entities = [entity for entity, _, _ in SERIES.get(device, ())]
         gate = [-math.inf]
 
@@ -250,7 +264,18 @@ class LiveView:
                 if None in series:
                     gate[0] = -math.inf
 
-        return show_decimated
+        def show_batch(batch: Any) -> None:
+            times = batch.lists()["t_s"]
+            if times[-1] < gate[0]:  # none of them (most batches of a 1 kHz device)
+                self._last_t = times[-1]
+                return
+            for i, t in enumerate(times):
+                if t < gate[0]:
+                    self._last_t = t
+                else:
+                    show_decimated(batch.sample(i))
+
+        return show_decimated, show_batch
 
     @staticmethod
     def _append(series: _Series, t: float, value: float) -> None:

@@ -26,13 +26,21 @@ def main() -> int:
     start = time.monotonic()
     config = load_rig_config()
     db = config.load_dbc()
+    from drivers import DriverSet, FrameBatch
+
+    chunks: list[tuple[object, ...]] = []
     with can.Bus(interface="virtual", channel=f"warm-{os.getpid()}", ignore_config=True) as bus:
         sim = SimulatedRig(bus, db, config.raw, load_plant_config(), seed=0)
         sim.set_disk_stack(1)
+        sim.column_sink = chunks.append  # the frames as the accelerated session gets them
         sim.advance(0.05)
         sim.close()
-    print(f"warm_numba: simulated rig kernel ready in {time.monotonic() - start:.1f} s",
-          file=sys.stderr)
+    drivers = DriverSet.from_config(None, db, config.raw)
+    for chunk in chunks:  # the compiled chunk decoder (drivers.chunks)
+        drivers.on_frame_batch(FrameBatch(*chunk))
+    drivers.close()
+    print(f"warm_numba: simulated rig kernel and chunk decoder ready in "
+          f"{time.monotonic() - start:.1f} s", file=sys.stderr)
     return 0
 
 
