@@ -307,6 +307,7 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self._closed = True
         self._close()
         self._subscribers.clear()
+        self._batch_subscribers.clear()
 
     def _close(self) -> None:
         """Hook: release what the subclass holds (periodic tasks)."""

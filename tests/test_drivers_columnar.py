@@ -347,3 +347,21 @@ def test_every_signal_at_its_telling_values_through_the_compiled_decoder(
         flagged += sum(d.health.out_of_range for d in reference)
     assert flagged > 10  # the edits did reach the range checks
     assert applied > 0.7 * len(cases)
+
+
+@pytest.mark.parametrize("how", ["rows", "columns", "compiled"])
+def test_a_closed_driver_set_publishes_nothing_on_any_path(how: str, db: Any,
+                                                            rig_raw: dict[str, Any]) -> None:
+    stream = _stream(db, rig_raw)
+    drivers = DriverSet.from_config(None, db, rig_raw)
+    seen = _record(drivers)
+    drivers.compiled_chunks = how == "compiled"
+    drivers.vector_min_frames = 1 if how == "columns" else 256
+    for b in stream[:20]:
+        drivers.on_frame_batch(b)
+    before = {name: len(s) for name, s in seen.items()}
+    assert sum(before.values()) > 100
+    drivers.close()
+    for b in stream[20:40]:
+        drivers.on_frame_batch(b)
+    assert {name: len(s) for name, s in seen.items()} == before
