@@ -26,14 +26,14 @@ def test_accelerated_sleep_advances_in_chunks_with_hooks(rig_config):
         assert s.mode == "accelerated" and s.now() == 0.0
         ticks = []
         remove = s.on_tick(ticks.append)
-        s.sleep(0.1)
-        assert ticks == pytest.approx([0.005 * k for k in range(1, 21)], abs=1e-12)
+        s.sleep(0.1)  # in chunks of ACCELERATED_CHUNK_S (10 ms)
+        assert ticks == pytest.approx([0.010 * k for k in range(1, 11)], abs=1e-12)
         s.sleep(0.0123)  # not a multiple of the chunk
         assert s.now() == pytest.approx(0.1123, abs=1e-12)
-        assert ticks[-1] == pytest.approx(0.1123, abs=1e-12) and len(ticks) == 23
+        assert ticks[-2:] == pytest.approx([0.11, 0.1123], abs=1e-12) and len(ticks) == 12
         remove()
         s.sleep(0.05)
-        assert len(ticks) == 23
+        assert len(ticks) == 12
         for bad in (-1.0, float("nan"), float("inf")):
             with pytest.raises(ValueError):
                 s.sleep(bad)
@@ -55,8 +55,11 @@ def test_a_tick_hook_that_raises_stops_the_sleep(rig_config):
 
 
 def test_chunk_size_is_bounded():
-    with pytest.raises(ValueError):
-        AcceleratedClock(FakeSimClock(), None, [], chunk_s=0.01)
+    """The interlocks see every sample at most one chunk late: no chunk beyond 10 ms."""
+    for bad in (0.0101, 0.02, 0.0, -0.005):
+        with pytest.raises(ValueError):
+            AcceleratedClock(FakeSimClock(), None, [], chunk_s=bad)
+    assert AcceleratedClock(FakeSimClock(), None, [], chunk_s=0.005)._chunk_ns == 5_000_000
 
 
 class FakeSimClock:
