@@ -107,6 +107,9 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
         }
         #: Nominal MOTOR_CMD period (DBC cycle time).
         self.command_period_s: float = self._cmd_codec.period_s or 0.02
+        self._heartbeat_bits = self._heartbeat_patch()
+        self._encoded_command: MotorCommand | None = None  # what _encoded_word encodes
+        self._encoded_word = 0
         self.command = MotorCommand(accel_rpm_per_s=self.accel_limit_rpm_per_s)
         self.heartbeat_counter = 0
         #: None (nothing sent yet), "realtime", "accelerated" or "suspended"
@@ -265,10 +268,34 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
             s["heartbeat"]: heartbeat,
         })
 
+    def _heartbeat_patch(self) -> tuple[int, int] | None:
+        """``(shift, payload length)`` if a heartbeat ``hb`` (0..255) is encoded as the raw
+        bits ``hb << shift`` of a little-endian integer signal whose range takes every such
+        value: then :meth:`_payload` encodes a command once and puts each heartbeat in."""
+        sig = self._cmd_codec.signal(self._cmd_signals["heartbeat"])
+        if sig.big_endian or not sig.is_integer or sig.signed or sig.raw_max < 0xFF:
+            return None
+        if (sig.minimum is not None and sig.minimum > 0) or \
+                (sig.maximum is not None and sig.maximum < 0xFF):
+            return None
+        return sig.shift, self._cmd_codec.length
+
+    def _payload(self, command: MotorCommand, heartbeat: int) -> bytes:
+        """``encode_command(command, heartbeat)``; the command's other signals are encoded
+        once per command (the frozen object), the heartbeat's bits added per frame."""
+        bits = self._heartbeat_bits
+        if bits is None:
+            return self.encode_command(command, heartbeat)
+        if command is not self._encoded_command:
+            word = int.from_bytes(self.encode_command(command, 0), "little")
+            self._encoded_command, self._encoded_word = command, word
+        shift, length = bits
+        return (self._encoded_word | (heartbeat << shift)).to_bytes(length, "little")
+
     def _next_frame(self, timestamp: float | None) -> can.Message:
         """The next MOTOR_CMD (heartbeat +1); clears a sent fault reset."""
         self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFF
-        data = self.encode_command(self.command, self.heartbeat_counter)
+        data = self._payload(self.command, self.heartbeat_counter)
         if self.command.fault_reset:
             self.command = replace(self.command, fault_reset=False)
         msg = can.Message(arbitration_id=self._cmd_codec.frame_id, is_extended_id=False,
@@ -368,7 +395,7 @@ class MotorDriver(DeviceDriver[MotorStatusSample]):
     def _roll_heartbeat(self, msg: can.Message) -> None:
         with self._lock:
             self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFF
-            msg.data[:] = self.encode_command(self.command, self.heartbeat_counter)
+            msg.data[:] = self._payload(self.command, self.heartbeat_counter)
             if self.command.fault_reset:
                 self.command = replace(self.command, fault_reset=False)
             self.frames_sent += 1

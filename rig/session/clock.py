@@ -90,6 +90,10 @@ class AcceleratedClock(_Ticking):
         self._chunk_ns = round(chunk_s * 1e9)
         self._ns = round(float(getattr(sim, "time_s", 0.0)) * 1e9)
         self.frames_drained = 0
+        # the host bus's receive queue when it is a python-can virtual bus: an empty one
+        # means nothing to drain (checked without a call; what _batches would find)
+        rx_queue = getattr(bus, "queue", None) if isinstance(bus, VirtualBus) else None
+        self._rx_deque = getattr(rx_queue, "queue", None)
         self._columns: list[tuple[Any, ...]] = []
         if hasattr(sim, "column_sink"):
             sim.column_sink = self._columns.append
@@ -110,8 +114,11 @@ class AcceleratedClock(_Ticking):
         self._ns += chunk_ns
         if self._columns:
             self._hand_over_columns()
-        self.drain()
-        self._run_ticks(self._ns / 1e9)
+        rx = self._rx_deque
+        if rx is None or rx:
+            self.drain()
+        if self._ticks:
+            self._run_ticks(self._ns / 1e9)
 
     def _hand_over_columns(self) -> None:
         """The frames the simulated rig handed over as arrays, to every listener at once."""

@@ -44,6 +44,37 @@ log = logging.getLogger("rig.session.core")
 #: ``advance(dt_s)``, ``time_s``, ``set_disk_stack(n)``, ``close()`` (``sim.rig.SimulatedRig``).
 RigFactory = Callable[..., Any]
 
+_MESSAGE_SLOTS = {"__weakref__", "arbitration_id", "bitrate_switch", "channel", "data", "dlc",
+                  "error_state_indicator", "is_error_frame", "is_extended_id", "is_fd",
+                  "is_remote_frame", "is_rx", "timestamp"}
+#: python-can's Message has exactly these slots: :func:`_copy_message` may set them itself
+_FAST_COPY = set(getattr(can.Message, "__slots__", ())) == _MESSAGE_SLOTS
+_new = object.__new__
+
+
+def _copy_message(msg: can.Message) -> can.Message:
+    """``copy.deepcopy(msg)``: for a plain ``can.Message`` (a str, int or no channel) the same
+    fields as ``Message.__deepcopy__`` gives, set directly instead of through the constructor
+    (what the motor driver's MOTOR_CMD costs the virtual bus); anything else its own deep copy."""
+    channel = msg.channel
+    if not _FAST_COPY or type(msg) is not can.Message or not (
+            channel is None or type(channel) in (str, int)):
+        return msg.__deepcopy__({})  # what copy.deepcopy(msg) calls
+    m = _new(can.Message)
+    m.timestamp = msg.timestamp
+    m.arbitration_id = msg.arbitration_id
+    m.is_extended_id = msg.is_extended_id
+    m.is_remote_frame = msg.is_remote_frame
+    m.is_error_frame = msg.is_error_frame
+    m.channel = channel
+    m.is_fd = msg.is_fd
+    m.is_rx = msg.is_rx
+    m.bitrate_switch = msg.bitrate_switch
+    m.error_state_indicator = msg.error_state_indicator
+    m.data = bytearray() if msg.is_remote_frame else bytearray(msg.data)
+    m.dlc = msg.dlc
+    return m
+
 
 class AcceleratedVirtualBus(VirtualBus):
     """Either end (sim, host) of the private virtual channel of an accelerated session.
@@ -69,7 +100,7 @@ class AcceleratedVirtualBus(VirtualBus):
         for bus_queue in self.channel:
             if bus_queue is own and not self.receive_own_messages:
                 continue
-            msg_copy = msg.__deepcopy__({})  # what copy.deepcopy(msg) calls
+            msg_copy = _copy_message(msg)
             msg_copy.channel = self.channel_id
             msg_copy.is_rx = bus_queue is not own
             if bus_queue.maxsize > 0:  # a bounded queue: python-can's blocking put

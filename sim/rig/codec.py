@@ -14,7 +14,7 @@ the same numbers as arrays (:func:`layout_tables`) and packs every periodic fram
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -77,6 +77,29 @@ class MessageLayout:
                 raw -= 1 << sig.length
             out[name] = sig.from_raw(raw)
         return out
+
+    def decoder(self, names: Sequence[str]) -> Callable[[bytes | bytearray], list[float]]:
+        """A decoder of the signals ``names`` (in that order) into physical values: the same
+        numbers as :meth:`decode`, without building a dict (the sim's MOTOR_CMD receiver)."""
+        fields = []
+        for name in names:
+            sig = self.signals[name]
+            sign = 1 << (sig.length - 1) if sig.signed else 0
+            fields.append((sig.start, sig.mask, sign, 1 << sig.length, sig.scale, sig.offset))
+        length = self.length
+        from_bytes = int.from_bytes
+
+        def decode(data: bytes | bytearray) -> list[float]:
+            word = from_bytes(bytes(data[:length]).ljust(8, b"\0"), "little")
+            out = []
+            for start, mask, sign, span, scale, offset in fields:
+                raw = (word >> start) & mask
+                if raw & sign:
+                    raw -= span
+                out.append(raw * scale + offset)
+            return out
+
+        return decode
 
 
 def _signal_layout(message_name: str, signal: Any) -> SignalLayout:

@@ -2,8 +2,9 @@
 
 One call of :func:`run_chunk` advances the plant by a number of substeps (``time.substep_s``,
 0.5 ms), applying the motor commands received for that interval at their timestamps, and at
-every 1 ms tick packs the frames due at that tick into a byte buffer, using the layout tables
-built from the DBC (:mod:`sim.rig.codec`). Python then only wraps the bytes into
+every 1 ms tick packs the frames due at that tick, using the layout tables built from the DBC
+(:mod:`sim.rig.codec`), straight into the columns the accelerated session hands over
+(timestamp, id, dlc, payload): Python then only slices them, or wraps the bytes into
 ``can.Message`` objects and sends them. The state lives in plain arrays owned by
 :class:`sim.rig.SimulatedRig` (indices below), so the kernel is a pure function of its
 arguments and deterministic.
@@ -112,6 +113,10 @@ N_Q = 10
     P_HGRID, P_HET_A, P_HET_TAU,
 ) = range(57)
 N_P = 57
+
+# ---- columns of the message table: period (ticks), data slots, frame id, dlc ---------------
+MT_PERIOD, MT_DATA, MT_ID, MT_DLC = range(4)
+N_MT = 4
 
 # ---- command columns C, fault columns F (per device row) -------------------------------------
 C_T, C_TARGET_RPM, C_ENABLE, C_QS, C_RESET, C_ACCEL_RPM_S, C_HB = range(7)
@@ -431,20 +436,32 @@ def run_chunk(
     cmds: np.ndarray,
     n_cmds: int,
     noise: np.ndarray,
+    noise_row0: int,
     F: np.ndarray,
-    periods: np.ndarray,
-    n_data: np.ndarray,
+    messages: np.ndarray,
     counters: np.ndarray,
     boot: np.ndarray,
     held: np.ndarray,
     held_ok: np.ndarray,
     LF: np.ndarray,
     LI: np.ndarray,
-    buf: np.ndarray,
+    row0: int,
+    out_t: np.ndarray,
+    out_id: np.ndarray,
+    out_dlc: np.ndarray,
+    out_data: np.ndarray,
     out_msg: np.ndarray,
     out_sub: np.ndarray,
 ) -> int:
-    """Advance ``n_sub`` substeps; return the number of frames packed into ``buf``."""
+    """Advance ``n_sub`` substeps; return the number of frames packed.
+
+    The chunk's ticks take their noise from rows ``noise_row0, noise_row0 + 1, ...`` of
+    ``noise``. ``messages`` is the message table (``MT_*`` columns: period in ticks, data
+    slots a stuck sensor freezes, frame id, dlc). Frame ``i`` of the chunk is written as
+    columns at row ``row0 + i`` of ``out_t`` (its sample time, substep count times substep),
+    ``out_id``, ``out_dlc`` and ``out_data`` (the payload, zero past the dlc), and at row
+    ``i`` of ``out_msg`` (message index) and ``out_sub`` (substep count).
+    """
     h = P[P_H]
     spt = int(P[P_SPT])
     tick_s = h * spt
@@ -495,13 +512,13 @@ def run_chunk(
                 gain[d] = F[d, F_NOISE_GAIN]
             else:
                 gain[d] = 1.0
-        noise_row = noise[tick_in_chunk]
+        noise_row = noise[noise_row0 + tick_in_chunk]
         tick_in_chunk += 1
         # rock heterogeneity: an Ornstein-Uhlenbeck process of unit variance, per tick
         decay = tick_s / P[P_HET_TAU]
         S[S_HET] += -S[S_HET] * decay + math.sqrt(2.0 * decay) * noise_row[N_ROCK]
         for m in range(N_MESSAGES):
-            if tick % periods[m] != 0:
+            if tick % messages[m, MT_PERIOD] != 0:
                 continue
             if m == M_MOTOR:
                 dev = D_MOTOR
@@ -512,7 +529,7 @@ def run_chunk(
             else:
                 dev = m - M_HB0
             _sample_values(m, S, Q, P, noise_row, gain, counters, boot, vals)
-            nd = n_data[m]
+            nd = messages[m, MT_DATA]
             if nd > 0:
                 if F[dev, F_STUCK_FROM] <= t_now < F[dev, F_STUCK_TO] and held_ok[m] == 1:
                     for k in range(nd):
@@ -521,7 +538,11 @@ def run_chunk(
                     for k in range(nd):
                         held[m, k] = vals[k]
                     held_ok[m] = 1
-            _pack(buf, n_out, m, vals, LF, LI)
+            row = row0 + n_out
+            _pack(out_data, row, m, vals, LF, LI)
+            out_t[row] = sub * h
+            out_id[row] = messages[m, MT_ID]
+            out_dlc[row] = messages[m, MT_DLC]
             out_msg[n_out] = m
             out_sub[n_out] = sub
             n_out += 1

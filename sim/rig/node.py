@@ -65,6 +65,10 @@ SEND_RETRIES = 200  # a full socketcan transmit queue (errno 105): retry every 0
 SEND_RETRY_SLEEP_S = 0.0005
 NOISE_BLOCK_TICKS = 2000  # noise rows drawn at once (2 s of ticks)
 MAX_CHUNK_TICKS = 10  # the kernel is called for at most 10 ms of simulated time at once
+MAX_CHUNK_FRAMES = MAX_CHUNK_TICKS * K.N_MESSAGES  # at most one frame per message and tick
+#: rows of one block of frame columns (about 2 s of frames); the columnar hand-over gives
+#: out slices of the block, which are never written again (see ``_emit``)
+COLUMN_BLOCK_ROWS = 8192
 #: the kernel's integer codes, by the DBC's names (VAL_ tables of MOTOR_STATUS); checked
 #: against the DBC when a rig is built, so the DBC stays the one source of the names
 KERNEL_STATES = {"DISABLED": K.ST_DISABLED, "READY": K.ST_READY, "RUNNING": K.ST_RUNNING,
@@ -148,14 +152,21 @@ class SimulatedRig:
         self._lf, self._li = layout_tables(self._layouts, BINDINGS)
         self._ids = [self._layouts[name].frame_id for name, _ in BINDINGS]
         self._dlcs = [self._layouts[name].length for name, _ in BINDINGS]
-        self._id_table = np.array(self._ids, dtype=np.int64)
-        self._dlc_table = np.array(self._dlcs, dtype=np.int64)
         #: accelerated mode: when set, :meth:`advance` hands the frames (when no frame fault is
         #: active) to ``column_sink((timestamp_s, arbitration_id, dlc, data))`` as arrays
-        #: instead of sending them on the bus (the columnar path of the in-process session)
+        #: instead of sending them on the bus (the columnar path of the in-process session);
+        #: the arrays are the receiver's to keep (never written again, see :meth:`_columns`)
         self.column_sink: Callable[[tuple[np.ndarray, ...]], None] | None = None
-        self._periods = np.array([self._period_ticks(name) for name, _ in BINDINGS], dtype=np.int64)
+        periods = [self._period_ticks(name) for name, _ in BINDINGS]
+        #: the kernel's message table (columns ``K.MT_*``)
+        self._messages = np.zeros((K.N_MESSAGES, K.N_MT), dtype=np.int64)
+        self._messages[:, K.MT_PERIOD] = periods
+        self._messages[:, K.MT_DATA] = DATA_SLOTS
+        self._messages[:, K.MT_ID] = self._ids
+        self._messages[:, K.MT_DLC] = self._dlcs
         self._cmd_layout = self._layouts["MOTOR_CMD"]
+        self._cmd_id = self._cmd_layout.frame_id
+        self._decode_command = self._cmd_layout.decoder(COMMAND_SIGNALS)
         self.state_names = value_table(db, "MOTOR_STATUS", "Motor_State")
         self.fault_names = value_table(db, "MOTOR_STATUS", "Motor_FaultCode")
         _check_codes(self.state_names, KERNEL_STATES, "MOTOR_STATUS.Motor_State")
@@ -168,6 +179,7 @@ class SimulatedRig:
         self._rng = np.random.default_rng(seed)
         self._noise = np.zeros((0, K.N_NOISE))
         self._noise_next = 0
+        self._noise_rows_n = 0
         self._fault_rng = np.random.default_rng([seed, 1])
         self._init_state()
         self._disk_stack = -1
@@ -184,6 +196,10 @@ class SimulatedRig:
             if FAST_PATH and isinstance(bus, VirtualBus)
             else None
         )
+        # the receive queue of a python-can virtual bus, peeked at before recv (an empty
+        # deque: nothing arrived, no recv call); None for any other bus
+        rx = getattr(bus, "queue", None) if isinstance(bus, VirtualBus) else None
+        self._rx_deque = getattr(rx, "queue", None) if rx is not None else None
         self._closed = False
         self._warm_up()
         self.frames_sent = 0
@@ -263,21 +279,30 @@ class SimulatedRig:
         self._boot = np.ones(K.N_DEVICES, dtype=np.int64)  # the first heartbeat is a boot-up
         self._held = np.zeros((K.N_MESSAGES, 8))
         self._held_ok = np.zeros(K.N_MESSAGES, dtype=np.int64)
-        self._n_data = np.array(DATA_SLOTS, dtype=np.int64)
         self._F_idle = self._empty_fault_table()
-        max_frames = MAX_CHUNK_TICKS * K.N_MESSAGES
-        self._buf = np.zeros((max_frames, 8), dtype=np.uint8)
-        self._out_msg = np.zeros(max_frames, dtype=np.int64)
-        self._out_sub = np.zeros(max_frames, dtype=np.int64)
+        self._out_msg = np.zeros(MAX_CHUNK_FRAMES, dtype=np.int64)
+        self._out_sub = np.zeros(MAX_CHUNK_FRAMES, dtype=np.int64)
+        self._new_column_block()
         self._no_cmds = np.zeros((0, K.N_C))
+
+    def _new_column_block(self) -> None:
+        """Fresh frame columns (timestamp, id, dlc, payload) the kernel writes into. The old
+        block is not reused: slices of it may still be held by whoever got them."""
+        rows = COLUMN_BLOCK_ROWS
+        self._col_t = np.zeros(rows)
+        self._col_id = np.zeros(rows, dtype=np.int64)
+        self._col_dlc = np.zeros(rows, dtype=np.int64)
+        self._col_data = np.zeros((rows, 8), dtype=np.uint8)
+        self._col_row = 0  # the first row not handed over
 
     def _warm_up(self) -> None:
         """Load (or compile) the kernel now, not at the first real-time tick."""
         K.run_chunk(
             0, self._S, self._Q, self._P, self._geo, self._no_cmds, 0,
-            np.zeros((1, K.N_NOISE)), self._F_idle, self._periods, self._n_data,
+            np.zeros((1, K.N_NOISE)), 0, self._F_idle, self._messages,
             self._counters, self._boot, self._held, self._held_ok, self._lf, self._li,
-            self._buf, self._out_msg, self._out_sub,
+            0, self._col_t, self._col_id, self._col_dlc, self._col_data, self._out_msg,
+            self._out_sub,
         )
 
     @staticmethod
@@ -354,26 +379,30 @@ class SimulatedRig:
         Every frame whose sample time falls in ``(time_s, time_s + dt_s]`` is sent, stamped with
         that simulated time. Returns the number of frames sent.
         """
-        self._check_open()
+        if self._closed:
+            self._check_open()
         if not (dt_s >= 0.0) or not math.isfinite(dt_s):
             raise ConfigError("advance", "dt_s", "a finite time >= 0", dt_s)
+        h = self._h
         pending = self._pending_s + dt_s
-        n_total = math.floor(pending / self._h + 1e-9)
-        self._pending_s = max(pending - n_total * self._h, 0.0)
-        t_start = self.time_s
-        t_end = (int(self._Q[K.Q_SUB]) + n_total) * self._h
-        self._receive_commands(t_start, t_end)
+        n_total = math.floor(pending / h + 1e-9)
+        self._pending_s = max(pending - n_total * h, 0.0)
+        sub0 = int(self._Q[K.Q_SUB])
+        self._receive_commands(sub0 * h, (sub0 + n_total) * h)
         sent = 0
-        max_sub = MAX_CHUNK_TICKS * self._spt
+        spt = self._spt
+        max_sub = MAX_CHUNK_TICKS * spt
+        faults = self.faults
         while n_total > 0:
-            sub0 = int(self._Q[K.Q_SUB])
             # chunks end on tick boundaries so that a chunk holds at most MAX_CHUNK_TICKS ticks
-            n = min(n_total, max_sub - (sub0 % self._spt))
-            if self.faults:
+            n = min(n_total, max_sub - (sub0 % spt))
+            if faults:
                 n = self._split_at_transitions(sub0, n)
-            sent += self._emit(*self._run(n), realtime=False)
+            sent += self._emit(*self._run(n, sub0), realtime=False)
             n_total -= n
-        sent += self._flush_late(self.time_s, realtime=False)
+            sub0 += n
+        if self._late:
+            sent += self._flush_late(self.time_s, realtime=False)
         return sent
 
     def run_realtime(
@@ -431,7 +460,7 @@ class SimulatedRig:
                         slips += 1
                         slipped += behind
                 self._receive_commands(self.time_s, self.time_s)
-                frames = self._run(n)
+                frames = self._run(n, sub0)
                 self._sleep_until(due)
                 self._emit(*frames, realtime=True, schedule_wall0=schedule0, start_sub=start_sub,
                            lateness=lateness, wall_per_sub=wall_per_sub)
@@ -479,33 +508,49 @@ class SimulatedRig:
 
     def _receive_commands(self, t_start: float, t_end: float) -> None:
         """Drain the bus (non-blocking) and queue the MOTOR_CMD frames at their timestamps."""
-        cmd_id = self._cmd_layout.frame_id
-        recv = self._bus.recv
-        motor_off = self._bus_off_active("motor", t_start)
+        rx = self._rx_deque
+        if rx is not None and not rx:
+            return  # an empty virtual-bus queue: recv(0) would return None
+        cmd_id = self._cmd_id
+        length = self._cmd_layout.length
+        decode = self._decode_command
+        motor_off = bool(self.faults) and self._bus_off_active("motor", t_start)
         fresh = False
-        while True:
-            msg = recv(0.0)
-            if msg is None:
-                break
+        for msg in self._received():
             if (
                 msg.arbitration_id != cmd_id
                 or msg.is_error_frame
                 or msg.is_remote_frame
                 or msg.is_extended_id
-                or len(msg.data) < self._cmd_layout.length
+                or len(msg.data) < length
             ):
                 continue
             if motor_off:
                 continue
-            values = self._cmd_layout.decode(msg.data)
             ts = float(msg.timestamp)
             if not (t_start - 1e-9 <= ts <= t_end + 1e-9):
                 ts = t_start  # stamped on another clock (wall time, or late): apply now
-            self._commands.append((ts, [ts] + [values[name] for name in COMMAND_SIGNALS]))
+            self._commands.append((ts, [ts, *decode(msg.data)]))
             self.commands_received += 1
             fresh = True
         if fresh:
             self._commands.sort(key=lambda c: c[0])
+
+    def _received(self) -> Iterable[Any]:
+        """Every frame waiting on the bus, in order (what ``recv(0)`` until None gives).
+
+        An open python-can virtual bus without filters has its queue taken whole, under the
+        queue's lock (as ``recv`` takes one frame); any other bus goes through ``recv``."""
+        bus = self._bus
+        rx = self._rx_deque
+        if rx is not None and not bus.filters and getattr(bus, "_open", False):
+            rx_queue = bus.queue
+            with rx_queue.mutex:
+                batch = list(rx)
+                rx.clear()
+                rx_queue.not_full.notify_all()
+            return batch
+        return iter(lambda: bus.recv(0.0), None)
 
     def _bus_off_active(self, device: str, t: float) -> bool:
         for f in self.faults:
@@ -580,38 +625,46 @@ class SimulatedRig:
                         if dev == d:
                             self._counters[m] = 0
 
-    def _noise_rows(self, n_ticks: int) -> np.ndarray:
-        """The next ``n_ticks`` rows of the noise stream (one row per tick, whatever the chunking)."""
+    def _noise_rows(self, n_ticks: int) -> int:
+        """Where the next ``n_ticks`` rows of the noise stream start in ``self._noise`` (one
+        row per tick, whatever the chunking; blocks of NOISE_BLOCK_TICKS rows drawn as needed)."""
         start = self._noise_next
-        if start + n_ticks > self._noise.shape[0]:
+        if start + n_ticks > self._noise_rows_n:
             rest = self._noise[start:]
             fresh = self._rng.standard_normal((NOISE_BLOCK_TICKS, K.N_NOISE))
             self._noise = np.concatenate((rest, fresh))
+            self._noise_rows_n = self._noise.shape[0]
             start = 0
         self._noise_next = start + n_ticks
-        return self._noise[start : start + n_ticks]
+        return start
 
-    def _run(self, n_sub: int) -> tuple[int, bool]:
-        """Run the kernel for ``n_sub`` substeps; returns (frames packed, frame faults active)."""
-        sub0 = int(self._Q[K.Q_SUB])
-        t0 = sub0 * self._h
-        t1 = (sub0 + n_sub) * self._h
-        if self.faults:
+    def _run(self, n_sub: int, sub0: int) -> tuple[int, bool]:
+        """Run the kernel for ``n_sub`` substeps from substep ``sub0`` (the current one);
+        returns (frames packed, frame faults active). The frames are at rows
+        ``self._col_row ...`` of the column block (moved on only when handed over)."""
+        h = self._h
+        t0 = sub0 * h
+        t1 = (sub0 + n_sub) * h
+        faults = self.faults
+        if faults:
             self._bus_off_transitions(t0)
-        cmds = self._commands_until(t1 - self._h)
-        n_ticks = (sub0 + n_sub) // self._spt - sub0 // self._spt
-        noise = self._noise_rows(n_ticks)
-        F = self._fault_table(t0, t1) if self.faults else self._F_idle
+        cmds = self._commands_until(t1 - h) if self._commands else self._no_cmds
+        spt = self._spt
+        noise_row0 = self._noise_rows((sub0 + n_sub) // spt - sub0 // spt)
+        F = self._fault_table(t0, t1) if faults else self._F_idle
+        if self._col_row + MAX_CHUNK_FRAMES > COLUMN_BLOCK_ROWS:
+            self._new_column_block()
         n_out = K.run_chunk(
             n_sub, self._S, self._Q, self._P, self._geo,
-            cmds, cmds.shape[0], noise, F, self._periods, self._n_data, self._counters,
+            cmds, cmds.shape[0], self._noise, noise_row0, F, self._messages, self._counters,
             self._boot, self._held, self._held_ok, self._lf, self._li,
-            self._buf, self._out_msg, self._out_sub,
+            self._col_row, self._col_t, self._col_id, self._col_dlc, self._col_data,
+            self._out_msg, self._out_sub,
         )
-        frame_faults = bool(self.faults) and any(
-            f.name in _FRAME_FAULTS and f.overlaps(t0, t1 + 1e-12) for f in self.faults
+        frame_faults = bool(faults) and any(
+            f.name in _FRAME_FAULTS and f.overlaps(t0, t1 + 1e-12) for f in faults
         )
-        return int(n_out), frame_faults
+        return n_out, frame_faults
 
     def _emit(
         self,
@@ -626,18 +679,19 @@ class SimulatedRig:
     ) -> int:
         if n_out == 0:
             return 0
-        data = self._buf[:n_out].tobytes()
+        if not frame_faults and not realtime and self.column_sink is not None:
+            # the columnar hand-over: the frames as arrays, no can.Message, no bus
+            self.column_sink(self._columns(n_out))
+            self.frames_sent += n_out
+            return n_out
+        row0 = self._col_row
+        data = self._col_data[row0 : row0 + n_out].tobytes()
         msgs = self._out_msg[:n_out].tolist()
         subs = self._out_sub[:n_out].tolist()
         ids, dlcs, h = self._ids, self._dlcs, self._h
         epoch = self._realtime_epoch if realtime else None
         send = self._bus.send
         sent = 0
-        if not frame_faults and not realtime and self.column_sink is not None:
-            # the columnar hand-over: the frames as arrays, no can.Message, no bus
-            self.column_sink(self._columns(n_out))
-            self.frames_sent += n_out
-            return n_out
         if not frame_faults and not realtime:  # the hot path of accelerated mode
             reuse = self._reusable_frames
             if reuse is not None and self._one_receiver():
@@ -692,12 +746,15 @@ class SimulatedRig:
         return sent
 
     def _columns(self, n_out: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The first ``n_out`` packed frames as ``(timestamp_s, arbitration_id, dlc, data)``
-        arrays (``data`` (n, 8) uint8: the kernel packs whole 64-bit words, so the bytes past
-        a frame's dlc are zero), in send order; copies (the buffers are reused)."""
-        msgs = self._out_msg[:n_out]
-        return (self._out_sub[:n_out] * self._h, self._id_table[msgs], self._dlc_table[msgs],
-                self._buf[:n_out].copy())
+        """The ``n_out`` frames the kernel just packed as ``(timestamp_s, arbitration_id, dlc,
+        data)`` arrays (float64, int64, int64 and (n, 8) uint8: the kernel packs whole 64-bit
+        words, so the bytes past a frame's dlc are zero), in send order, handed over: slices
+        of the column block whose rows are never written again (the next chunk's frames go to
+        the rows after them, or to a fresh block)."""
+        r0 = self._col_row
+        r1 = r0 + n_out
+        self._col_row = r1
+        return self._col_t[r0:r1], self._col_id[r0:r1], self._col_dlc[r0:r1], self._col_data[r0:r1]
 
     def _one_receiver(self) -> bool:
         """True if this virtual bus delivers to exactly one other bus (and not to itself)."""
