@@ -7,7 +7,11 @@ with one receiving bus (the host side) on the same channel, the motor commanded 
 apart and reported beside the simulator's own figure. Real-time mode runs
 ``run_realtime`` for a few seconds and reports the lateness of frames against their schedule.
 
-    .venv/bin/python bench/bench_simrig.py [--sim-seconds 20] [--realtime-seconds 3] [--chunk-ms 5] [--json]
+    .venv/bin/python bench/bench_simrig.py [--sim-seconds 20] [--realtime-seconds 3] [--chunk-ms 5]
+        [--columns] [--json]
+
+``--columns`` measures the accelerated session's own path: the frames handed over as arrays
+(``SimulatedRig.column_sink``) instead of sent on the bus as ``can.Message`` objects.
 
 The machine may be shared: besides wall time the accelerated figure is also given per CPU
 second of the simulating thread (``time.thread_time``), which is what an idle machine shows.
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -25,6 +30,7 @@ import can
 import cantools
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's packages (as bench_tob.py), not an installed copy
 
 
 def _open(channel: str, preserve: bool) -> can.BusABC:
@@ -40,7 +46,8 @@ def _command(db: Any, t: float, rpm: float, heartbeat: int) -> can.Message:
     return can.Message(timestamp=t, arbitration_id=cmd.frame_id, is_extended_id=False, data=data)
 
 
-def bench_accelerated(sim_seconds: float, chunk_s: float = 0.005) -> dict[str, float]:
+def bench_accelerated(sim_seconds: float, chunk_s: float = 0.005,
+                      columns: bool = False) -> dict[str, float]:
     from rig.config.rig import load_rig_config
     from rig.config.sim import load_plant_config
     from sim.rig import SimulatedRig
@@ -53,6 +60,9 @@ def bench_accelerated(sim_seconds: float, chunk_s: float = 0.005) -> dict[str, f
     try:
         rig = SimulatedRig(sim_bus, db, rig_config, load_plant_config(), seed=1)
         rig.set_disk_stack(2)
+        handed: list[Any] = []
+        if columns:  # the session's path: the frames handed over as arrays, not on the bus
+            rig.column_sink = handed.append
         rig.advance(0.05)  # compile / load the kernel cache outside the timing
         while host_bus.recv(0) is not None:
             pass
@@ -76,6 +86,7 @@ def bench_accelerated(sim_seconds: float, chunk_s: float = 0.005) -> dict[str, f
             q = host_bus.queue  # type: ignore[attr-defined]
             while not q.empty():
                 q.get_nowait()
+            handed.clear()
             drain_wall += perf() - t1
             sim_wall += t1 - t0
         sim_s = n_chunks * chunk_s
@@ -131,19 +142,24 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sim-seconds", type=float, default=20.0)
     parser.add_argument("--realtime-seconds", type=float, default=3.0)
+    parser.add_argument("--columns", action="store_true",
+                        help="hand the frames over as arrays (the in-process session's path)")
     parser.add_argument("--chunk-ms", type=float, default=5.0,
                         help="simulated time per advance() call (rig.session.core uses 5 ms)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     result = {
-        "accelerated": bench_accelerated(args.sim_seconds, args.chunk_ms / 1000.0),
+        "accelerated": bench_accelerated(args.sim_seconds, args.chunk_ms / 1000.0,
+                                         args.columns),
         "realtime": bench_realtime(args.realtime_seconds),
     }
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
     acc, rt = result["accelerated"], result["realtime"]
-    print(f"simulated rig, accelerated ({args.chunk_ms:g} ms chunks): {acc['sim_seconds']:.1f} sim s "
+    path = "column hand-over" if args.columns else "on the bus"
+    print(f"simulated rig, accelerated ({args.chunk_ms:g} ms chunks, {path}): "
+          f"{acc['sim_seconds']:.1f} sim s "
           f"in {acc['wall_s']:.3f} wall s "
           f"= {acc['speed_ratio']:.1f}x real time ({acc['speed_ratio_cpu']:.1f}x per CPU second of "
           f"the simulating thread), {acc['frames_per_wall_s']:,.0f} frames/s "
