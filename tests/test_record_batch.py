@@ -92,3 +92,9 @@ def test_runs_of_one_type() -> None:
     a, b = OnlyFlag(True), TwoFlags(0.0, True, True)
     assert _runs_of_one_type([a, a]) == [[a, a]]
     assert _runs_of_one_type([a, b, b, a]) == [[a], [b, b], [a]]
+    from drivers import SampleBatch
+
+    c = SampleBatch(type(a), {})
+    assert _runs_of_one_type([c]) == [c]
+    assert _runs_of_one_type([a, c, c, b, b]) == [[a], c, c, [b, b]]
+    assert _runs_of_one_type([c, a, a]) == [c, [a, a]]

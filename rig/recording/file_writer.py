@@ -258,6 +258,13 @@ class SessionFileWriter:
         return log_ns, min(publish_ns, log_ns)
 
     # -- samples ------------------------------------------------------------------------------
+    def _batch_encoder(self, device: str, batch: SampleBatch[Any]) -> tuple[int, SampleEncoder]:
+        """:meth:`_encoder` of a batch's samples (one is made only the first time)."""
+        encoder = self._encoders.get((device, batch.sample_type))
+        if encoder is not None:
+            return self._device_channels[device], encoder
+        return self._encoder(device, batch.sample(0))
+
     def _encoder(self, device: str, sample: Any) -> tuple[int, SampleEncoder]:
         key = (device, type(sample))
         encoder = self._encoders.get(key)
@@ -274,16 +281,21 @@ class SessionFileWriter:
         """Each device's queued samples (sample objects or batches), one loop per device."""
         add_many = self._add_many
         for device, samples in queued.items():
-            if SampleBatch in set(map(type, samples)):
-                samples = _expand_batches(samples)
-            n = len(samples)
-            if not n:
+            if not samples:
                 continue
             last_ns = self._log_ns(self.last_time_s)
+            n = 0
             for run in _runs_of_one_type(samples):
-                channel, encoder = self._encoder(device, run[0])
-                datas, times = encoder.encode_many(run)
+                if type(run) is SampleBatch:  # from its columns: no sample objects
+                    if not len(run):
+                        continue
+                    channel, encoder = self._batch_encoder(device, run)
+                    datas, times = encoder.encode_batch(run)
+                else:
+                    channel, encoder = self._encoder(device, run[0])
+                    datas, times = encoder.encode_many(run)
                 add_many(channel, self._sample_log_times(times, last_ns), datas)
+                n += len(datas)
             self.stats.samples += n
 
     def _sample_log_times(self, times: list[Any], default_ns: int) -> list[int]:
@@ -338,27 +350,19 @@ def pack_messages(messages: list[can.Message], stats: RecorderStats) -> bytes:
     return bytes(buf[:offset]) if offset < len(buf) else bytes(buf)
 
 
-def _expand_batches(items: list[Any]) -> list[Any]:
-    """Queued samples with every ``SampleBatch`` replaced by its samples, in order."""
-    out: list[Any] = []
-    for item in items:
-        if type(item) is SampleBatch:
-            out.extend(item.samples())
-        else:
-            out.append(item)
-    return out
-
-
-def _runs_of_one_type(samples: list[Any]) -> list[list[Any]]:
-    """``samples`` cut into consecutive runs of one class (usually one run)."""
+def _runs_of_one_type(samples: list[Any]) -> list[Any]:
+    """``samples`` cut into consecutive runs of one class (usually one run), each
+    ``SampleBatch`` a run of its own."""
     types = list(map(type, samples))
-    if types.count(types[0]) == len(types):
+    if types.count(types[0]) == len(types) and types[0] is not SampleBatch:
         return [samples]
-    runs: list[list[Any]] = []
+    runs: list[Any] = []
     start = 0
-    for i in range(1, len(samples)):
-        if types[i] is not types[start]:
+    for i in range(1, len(samples) + 1):
+        if types[start] is SampleBatch:
+            runs.append(samples[start])
+            start = i
+        elif i == len(samples) or types[i] is not types[start]:
             runs.append(samples[start:i])
             start = i
-    runs.append(samples[start:])
     return runs

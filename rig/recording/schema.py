@@ -212,7 +212,8 @@ class SampleEncoder:
             "{" + ",".join(f"{json.dumps(n)}:{spec}" for n, spec in zip(self.names, specs)) + "}"
         )
         self._batch: tuple[Callable[[Any], Any], Callable[[Any], Any] | None, Any,
-                           int | None, Callable[[Any], Any] | None] | None = None
+                           int | None, Callable[[Any], Any] | None, list[int]] | None = None
+        self._type = type(first)
         if self._fast and len(self._bool_fields) <= 1:
             self._batch = self._batch_plan(specs)
         cls_name = type(first).__name__
@@ -254,36 +255,57 @@ class SampleEncoder:
         time_index = None
         if self._time_index is not None:
             time_index = keep.index(self._time_index)
-        return row_getter, bool_getter, formats, time_index, picker
+        return row_getter, bool_getter, formats, time_index, picker, keep
 
     def encode_many(self, samples: list[Any]) -> tuple[list[bytes], list[Any]]:
         """``(JSON bytes, times)`` of many samples of this class: the same bytes and times as
         :meth:`encode` one by one (which it falls back to when a value is not finite)."""
         plan = self._batch
         if plan is not None:
-            row_getter, bool_getter, formats, time_index, picker = plan
-            rows = list(map(row_getter, samples))
-            try:
-                finite = picker is None or math.isfinite(sum(map(sum, map(picker, rows))))
-            except (TypeError, ValueError):
-                finite = False
-            if finite:
-                try:
-                    if bool_getter is None:
-                        datas = [(formats % row).encode() for row in rows]
-                    else:
-                        datas = [
-                            (formats[bool(b)] % row).encode()
-                            for b, row in zip(map(bool_getter, samples), rows)
-                        ]
-                except (TypeError, ValueError):
-                    pass
-                else:
-                    if time_index is None:
-                        return datas, [None] * len(datas)
-                    return datas, [row[time_index] for row in rows]
+            row_getter, bool_getter = plan[0], plan[1]
+            fast = self._encode_rows(list(map(row_getter, samples)),
+                                     None if bool_getter is None else map(bool_getter, samples))
+            if fast is not None:
+                return fast
         encoded = [self.encode(sample) for sample in samples]
         return [e[0] for e in encoded], [e[1] for e in encoded]
+
+    def encode_batch(self, batch: Any) -> tuple[list[bytes], list[Any]]:
+        """:meth:`encode_many` of a ``drivers.SampleBatch``'s samples, from its columns (no
+        sample objects are made): the same bytes and times."""
+        plan = self._batch
+        if plan is not None and batch.sample_type is self._type:
+            lists = batch.lists()
+            names = self.names
+            rows = list(zip(*[lists[names[i]] for i in plan[5]]))
+            bools = lists[names[self._bool_fields[0]]] if self._bool_fields else None
+            fast = self._encode_rows(rows, bools)
+            if fast is not None:
+                return fast
+        return self.encode_many(batch.samples())
+
+    def _encode_rows(self, rows: list[Any], bools: Any) -> tuple[list[bytes], list[Any]] | None:
+        """The fast path of :meth:`encode_many` on the non-bool fields' rows (and the bool
+        field's values), None when a value needs :meth:`encode`."""
+        plan = self._batch
+        assert plan is not None
+        formats, time_index, picker = plan[2], plan[3], plan[4]
+        try:
+            finite = picker is None or math.isfinite(sum(map(sum, map(picker, rows))))
+        except (TypeError, ValueError):
+            finite = False
+        if not finite:
+            return None
+        try:
+            if bools is None:
+                datas = [(formats % row).encode() for row in rows]
+            else:
+                datas = [(formats[bool(b)] % row).encode() for b, row in zip(bools, rows)]
+        except (TypeError, ValueError):
+            return None
+        if time_index is None:
+            return datas, [None] * len(datas)
+        return datas, [row[time_index] for row in rows]
 
     def to_dict(self, sample: Any) -> dict[str, Any]:
         """The sample as a JSON-safe dict, without its non-finite (or None) values."""

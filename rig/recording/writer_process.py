@@ -35,7 +35,7 @@ from typing import IO, Any
 import can
 import numpy as np
 
-from drivers import FrameBatch
+from drivers import FrameBatch, SampleBatch
 from rig.errors import RecordingError
 from rig.recording.file_writer import (
     Drain,
@@ -166,12 +166,16 @@ class WriterProcess:
         ``("objects", [samples])`` otherwise."""
         out: list[tuple[Any, ...]] = []
         for run in _runs_of_one_type(samples):
-            cls = type(run[0])
+            batch = type(run) is SampleBatch
+            cls = run.sample_type if batch else type(run[0])
             if cls not in self._rows:
                 self._rows[cls] = _row_getter(cls)
             getter = self._rows[cls]
-            out.append(("objects", run) if getter is None
-                       else ("rows", cls, list(map(getter, run))))
+            if getter is None:
+                out.append(("objects", run.samples() if batch else run))
+            else:  # a batch's rows from its columns: the field tuples of its samples
+                out.append(("rows", cls, list(zip(*run.lists().values())) if batch
+                            else list(map(getter, run))))
         return out
 
     # -- the pipe -----------------------------------------------------------------------------
