@@ -3,7 +3,7 @@ from them (:class:`SampleBatch`)."""
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import Any, Generic, NamedTuple, TypeVar
 
 import can
@@ -81,9 +81,7 @@ class SampleBatch(Generic[SampleT]):
         if lists is None:
             if self._rows is not None:
                 floats, ints, layout = self._rows
-                fl, il = floats.tolist(), ints.tolist()
-                lists = {name: fl[row] if src == "f" else il[row] if src == "i"
-                         else list(map(bool, il[row])) for name, (src, row) in layout.items()}
+                lists = _list_builder(layout)(floats.tolist(), ints.tolist())
             else:
                 lists = {name: c.tolist() for name, c in self.columns.items()}
             self._lists = lists
@@ -122,3 +120,23 @@ class SampleBatch(Generic[SampleT]):
             return self.sample_type(*(fl[row] if src == "f" else il[row] if src == "i"
                                       else bool(il[row]) for src, row in layout.values()))
         return self.sample_type(*(c[i].item() for c in self.columns.values()))
+
+
+_BUILDERS: dict[int, tuple[Mapping[str, tuple[str, int]], Callable[[Any, Any], Any]]] = {}
+
+
+def _list_builder(layout: Mapping[str, tuple[str, int]]) -> Callable[[Any, Any], Any]:
+    """``(float rows, int rows) -> {field: list}`` for ``layout``, generated once per layout
+    (one dict display instead of a comprehension with tests: the hot path of every batch)."""
+    entry = _BUILDERS.get(id(layout))
+    if entry is None or entry[0] is not layout:
+        items = []
+        for name, (src, row) in layout.items():
+            if src not in ("f", "i", "b") or not name.isidentifier():
+                raise ValueError(f"bad sample layout entry {name!r}: {(src, row)!r}")
+            value = (f"fl[{int(row)}]" if src == "f" else f"il[{int(row)}]" if src == "i"
+                     else f"list(map(bool, il[{int(row)}]))")
+            items.append(f"{name!r}: {value}")
+        build = eval("lambda fl, il: {" + ", ".join(items) + "}")  # our layout: checked above
+        entry = _BUILDERS[id(layout)] = (layout, build)
+    return entry[1]

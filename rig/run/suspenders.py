@@ -85,12 +85,16 @@ class _SampleLimit(Suspender):
     def check_values(self, *values: Any) -> Trip | None:
         raise NotImplementedError
 
+    def _values_check(self) -> Any:
+        """What the batch path calls per sample (the rule itself where there is one)."""
+        return self.check_values
+
     def attach(self, drivers: Mapping[str, Any], fire: Fire) -> list[Unsubscribe]:
         driver = drivers.get(self.device)
         self._driver = driver
         if driver is None:
             return []
-        check, check_values, fields = self.check, self.check_values, self.fields
+        check, check_values, fields = self.check, self._values_check(), self.fields
 
         def on_sample(sample: Any) -> None:
             trip = check(sample)
@@ -137,6 +141,9 @@ class ForceTorqueSuspender(_SampleLimit):
 
     def check_values(self, *values: Any) -> Trip | None:
         return self.limits.check_dynamometer(*values)
+
+    def _values_check(self) -> Any:
+        return self.limits.check_dynamometer
 
 
 class MotorTorqueSuspender(_SampleLimit):
