@@ -51,7 +51,7 @@ C_ROWS, C_FRAMES, C_POS, C_RX, C_HB_STATE, C_BAD, C_BAD_OOR, C_BAD_SAT, C_BAD_LA
 NCNT = 9
 STATUS_SATURATED, STATUS_MAX_DEFINED = 3, 4  # drivers.base's
 
-NF, NI = 6, 4  # float and integer output columns per row
+NF, NI = 6, 4  # float and integer output columns (``fout[r, column, row]``)
 
 
 @njit(cache=True)
@@ -60,7 +60,7 @@ def decode_chunk(ts, ids, dlc, data, route_of_id, par, sig, st, fout, iout, cnt)
     the first frame that is not (``len(ts)`` when all were). See the module docstring."""
     n = ts.shape[0]
     nroutes = route_of_id.shape[0]
-    cap = fout.shape[1]
+    cap = fout.shape[2]
     vals = np.empty(MAXSIG)
     for i in range(n):
         fid = ids[i]
@@ -136,9 +136,9 @@ def decode_chunk(ts, ids, dlc, data, route_of_id, par, sig, st, fout, iout, cnt)
             total = int(st[r, S_ENC_TOTAL]) + delta
             st[r, S_ENC_TOTAL] = total
             st[r, S_ENC_LAST] = count
-            fout[r, rows, 2] = total * par[r, c]
-            fout[r, rows, 3] = vals[1]
-            iout[r, rows, 1] = status
+            fout[r, 2, rows] = total * par[r, c]
+            fout[r, 3, rows] = vals[1]
+            iout[r, 1, rows] = status
         elif kind == K_FXY:
             fx = vals[0] / par[r, c]
             fy = vals[1] / par[r, c + 1]
@@ -173,35 +173,35 @@ def decode_chunk(ts, ids, dlc, data, route_of_id, par, sig, st, fout, iout, cnt)
                 fx = math.nan
                 fy = math.nan
             st[r, S_PEND] = 0.0
-            fout[r, rows, 2] = fx
-            fout[r, rows, 3] = fy
-            fout[r, rows, 4] = fz
-            fout[r, rows, 5] = mz
-            iout[r, rows, 1] = saturated
-            iout[r, rows, 2] = status
+            fout[r, 2, rows] = fx
+            fout[r, 3, rows] = fy
+            fout[r, 4, rows] = fz
+            fout[r, 5, rows] = mz
+            iout[r, 1, rows] = saturated
+            iout[r, 2, rows] = status
         elif kind == K_EDDY:
-            fout[r, rows, 2] = par[r, c] * vals[0] + par[r, c + 1]
-            fout[r, rows, 3] = par[r, c + 2] * vals[1] + par[r, c + 3]
-            fout[r, rows, 4] = vals[0]
-            fout[r, rows, 5] = vals[1]
-            iout[r, rows, 1] = status
+            fout[r, 2, rows] = par[r, c] * vals[0] + par[r, c + 1]
+            fout[r, 3, rows] = par[r, c + 2] * vals[1] + par[r, c + 3]
+            fout[r, 4, rows] = vals[0]
+            fout[r, 5, rows] = vals[1]
+            iout[r, 1, rows] = status
         elif kind == K_LVDT:
             position = par[r, c] * vals[0] + par[r, c + 1]
             if not (par[r, c + 2] <= position <= par[r, c + 3]):
                 return i
-            fout[r, rows, 2] = position
-            fout[r, rows, 3] = vals[0]
-            iout[r, rows, 1] = status
+            fout[r, 2, rows] = position
+            fout[r, 3, rows] = vals[0]
+            iout[r, 1, rows] = status
         elif kind == K_LOAD:
-            fout[r, rows, 2] = par[r, c] * vals[0] + par[r, c + 1]
-            fout[r, rows, 3] = vals[0]
-            iout[r, rows, 1] = status
+            fout[r, 2, rows] = par[r, c] * vals[0] + par[r, c + 1]
+            fout[r, 3, rows] = vals[0]
+            iout[r, 1, rows] = status
         else:  # K_MOTOR
-            fout[r, rows, 2] = vals[0] / par[r, c]
-            fout[r, rows, 3] = vals[1]
-            iout[r, rows, 1] = int(vals[2])
-            iout[r, rows, 2] = status
-            iout[r, rows, 3] = int(vals[4])
+            fout[r, 2, rows] = vals[0] / par[r, c]
+            fout[r, 3, rows] = vals[1]
+            iout[r, 1, rows] = int(vals[2])
+            iout[r, 2, rows] = status
+            iout[r, 3, rows] = int(vals[4])
         k = st[r, S_K] + 1.0
         st[r, S_K] = k
         st[r, S_LAST_COUNTER] = counter
@@ -217,8 +217,8 @@ def decode_chunk(ts, ids, dlc, data, route_of_id, par, sig, st, fout, iout, cnt)
         cnt[r, C_POS] = i
         cnt[r, C_RX] = rx
         if kind != K_FXY:
-            fout[r, rows, 0] = st[r, S_T_FIRST] + k * st[r, S_PERIOD]
-            fout[r, rows, 1] = rx
-            iout[r, rows, 0] = counter
+            fout[r, 0, rows] = st[r, S_T_FIRST] + k * st[r, S_PERIOD]
+            fout[r, 1, rows] = rx
+            iout[r, 0, rows] = counter
             cnt[r, C_ROWS] = rows + 1
     return n

@@ -161,8 +161,8 @@ class ChunkDecoder:
     def _grow(self, cap: int) -> None:
         kern = self._kern
         self._cap = cap
-        self.fout = np.zeros((self.par.shape[0], cap, kern.NF))
-        self.iout = np.zeros((self.par.shape[0], cap, kern.NI), dtype=np.int64)
+        self.fout = np.zeros((self.par.shape[0], kern.NF, cap))
+        self.iout = np.zeros((self.par.shape[0], kern.NI, cap), dtype=np.int64)
 
     # ----- state -----------------------------------------------------------------------
     def take(self) -> None:
@@ -241,7 +241,10 @@ class ChunkDecoder:
         if done == 0:
             return
         counts = self.cnt.tolist()
-        fout, iout = self.fout, self.iout
+        most = int(max(row[0] for row in counts))
+        # one copy of the chunk's rows: each batch is a view of it (never written again)
+        fout = self.fout[:, :, :most].copy()
+        iout = self.iout[:, :, :most].copy()
         for driver, data, beats, publish in self._by_driver:
             last_pos = -1.0
             for r in data:
@@ -264,4 +267,4 @@ class ChunkDecoder:
                 if not rows:
                     continue
                 driver._publish_batch(SampleBatch.from_rows(
-                    sample_type, fout[r, :rows].T.copy(), iout[r, :rows].T.copy(), columns))
+                    sample_type, fout[r, :, :rows], iout[r, :, :rows], columns))

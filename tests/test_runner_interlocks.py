@@ -213,3 +213,45 @@ def test_a_limit_holds_on_its_latest_sample_or_while_the_device_is_stale() -> No
             assert not suspender.holds(t2 + 1.1e-3)  # the latest sample is under the limit
     assert suspender.holds(t2 + 3.1e-3)  # one was over it since the last look
     assert not suspender.holds(t2 + 3.2e-3)
+
+
+def test_the_batch_precheck_never_hides_a_trip() -> None:
+    """The force/torque suspender skips the per-sample checks of a batch when its extremes
+    are within every limit: 30,000 random batches (values around the limits, exactly at
+    them, NaN anywhere, as the unpaired Fx/Fy are), and every batch one of the per-sample
+    checks trips on must go to those checks."""
+    import random
+
+    from rig.run.suspenders import ForceTorqueSuspender
+
+    suspender = ForceTorqueSuspender(LIMITS)
+    lim = suspender.limits
+    rng = random.Random(17)
+    bounds = {"mz_Nm": (-lim.tob_limit_Nm, lim.tob_limit_Nm),
+              "fz_N": (lim.wob_min_N, lim.wob_max_N),
+              "fx_N": (-lim.lateral_N, lim.lateral_N), "fy_N": (-lim.lateral_N, lim.lateral_N)}
+
+    def value(low: float, high: float) -> float:
+        pick = rng.random()
+        if pick < 0.05:
+            return math.nan
+        if pick < 0.10:
+            return rng.choice([low, high, math.nextafter(low, -math.inf),
+                               math.nextafter(high, math.inf)])
+        if pick < 0.97:
+            return rng.uniform(low, high)
+        return rng.uniform(high, 1.5 * high) if rng.random() < 0.5 else rng.uniform(
+            low - 0.5 * abs(low) - 1.0, low)
+
+    tripping = skipped = 0
+    for _ in range(30_000):
+        n = rng.randint(1, 12)
+        cols = {name: [value(*b) for _ in range(n)] for name, b in bounds.items()}
+        trips = [lim.check_dynamometer(0.0, fz, mz, fx, fy) for mz, fz, fx, fy in
+                 zip(cols["mz_Nm"], cols["fz_N"], cols["fx_N"], cols["fy_N"])]
+        if any(t is not None for t in trips):
+            tripping += 1
+            assert suspender._may_trip(cols), cols
+        elif not suspender._may_trip(cols):
+            skipped += 1
+    assert tripping > 3000 and skipped > 3000  # both kinds of batch were tried

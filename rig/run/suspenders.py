@@ -89,6 +89,11 @@ class _SampleLimit(Suspender):
         """What the batch path calls per sample (the rule itself where there is one)."""
         return self.check_values
 
+    def _may_trip(self, columns: Mapping[str, list[Any]]) -> bool:
+        """False only if no sample of a batch's ``columns`` can trip (a quick look before
+        the per-sample checks); True is always safe."""
+        return True
+
     def attach(self, drivers: Mapping[str, Any], fire: Fire) -> list[Unsubscribe]:
         driver = drivers.get(self.device)
         self._driver = driver
@@ -103,9 +108,14 @@ class _SampleLimit(Suspender):
                 self._over = True
                 fire(self._as(trip))
 
+        may_trip = self._may_trip
+
         def on_batch(batch: Any) -> None:  # every sample of the batch, in order, as above
             trip = None
             cols = batch.lists()
+            if not may_trip(cols):
+                self._last_over = False
+                return
             for values in zip(*[cols[name] for name in fields]):
                 trip = check_values(*values)
                 if trip is not None:
@@ -144,6 +154,16 @@ class ForceTorqueSuspender(_SampleLimit):
 
     def _values_check(self) -> Any:
         return self.limits.check_dynamometer
+
+    def _may_trip(self, columns: Mapping[str, list[Any]]) -> bool:
+        # check_dynamometer's condition on the extremes; a NaN extreme (a NaN first value)
+        # fails every comparison below and so goes to the per-sample checks
+        lim = self.limits
+        tob, lat = lim.tob_limit_Nm, lim.lateral_N
+        mz, fz, fx, fy = columns["mz_Nm"], columns["fz_N"], columns["fx_N"], columns["fy_N"]
+        return not (max(mz) <= tob and min(mz) >= -tob and max(fz) <= lim.wob_max_N
+                    and min(fz) >= lim.wob_min_N and max(fx) <= lat and min(fx) >= -lat
+                    and max(fy) <= lat and min(fy) >= -lat)
 
 
 class MotorTorqueSuspender(_SampleLimit):
