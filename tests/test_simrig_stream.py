@@ -184,3 +184,39 @@ def test_the_accelerated_bus_hands_each_receiver_its_own_copy() -> None:
     finally:
         sender.shutdown()
         receiver.shutdown()
+
+
+def test_chunks_that_do_not_start_on_a_tick_give_the_same_frames(db: Any,
+                                                                 rig_raw: dict[str, Any]) -> None:
+    """The frames do not depend on how ``advance`` cuts time: 1 ms steps, against a first
+    step of one substep (half a tick) and then 10 ms chunks that never start on a tick (each one
+    the kernel's largest, and a single call of it)."""
+    streams = []
+    calls = []
+    for steps in ([0.001] * 1500, [0.0005] + [0.01] * 149 + [0.0095]):
+        channel = f"simrig-cut-{uuid.uuid4().hex[:8]}"
+        bus = AcceleratedVirtualBus(channel)
+        try:
+            rig = SimulatedRig(bus, db, rig_raw, load_plant_config(), seed=9)
+            rig.set_disk_stack(3)
+            kept: list[tuple[Any, ...]] = []
+            rig.column_sink = kept.append
+            run = rig._run
+            count = [0]
+
+            def counted(*args: Any, run: Any = run, count: list[int] = count) -> Any:
+                count[0] += 1
+                return run(*args)
+
+            rig._run = counted  # type: ignore[method-assign]
+            for dt in steps:
+                rig.advance(dt)
+            rig.close()
+            calls.append(count[0])
+            streams.append([np.concatenate(c) for c in zip(*kept)])
+        finally:
+            bus.shutdown()
+    for a, b in zip(*streams):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    assert len(streams[0][0]) > 5000
+    assert calls[1] <= 152  # one kernel call per chunk (before: two after the odd first step)

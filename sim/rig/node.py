@@ -394,8 +394,10 @@ class SimulatedRig:
         max_sub = MAX_CHUNK_TICKS * spt
         faults = self.faults
         while n_total > 0:
-            # chunks end on tick boundaries so that a chunk holds at most MAX_CHUNK_TICKS ticks
-            n = min(n_total, max_sub - (sub0 % spt))
+            # any max_sub consecutive substeps end at most MAX_CHUNK_TICKS ticks (the frame
+            # buffer's size), wherever they start: a chunk need not start on a tick (one that
+            # did not split every later chunk in two after a sleep of a part of a tick)
+            n = min(n_total, max_sub)
             if faults:
                 n = self._split_at_transitions(sub0, n)
             sent += self._emit(*self._run(n, sub0), realtime=False)
