@@ -213,7 +213,10 @@ def test_the_decimating_callback_buffers_what_sample_buffers(tmp_path: Path) -> 
     for entity, series in views[1]._series.items():
         assert series.times == views[2]._series[entity].times, entity
         assert series.values == views[2]._series[entity].values, entity
-    assert views[1]._orbit.times == views[2]._orbit.times
+    assert views[1]._orbit.times == views[2]._orbit.times and len(views[1]._orbit.times) > 100
+    assert views[1]._orbit.values == views[2]._orbit.values
+    assert views[1]._orbit_y == views[2]._orbit_y
+    assert views[1]._last_t == views[2]._last_t
     direct, gated = views[1], views[0]
     assert direct._series.keys() == gated._series.keys() and len(direct._series) >= 5
     for entity, series in direct._series.items():

@@ -243,19 +243,13 @@ class LiveView:
                 self.sample(device, sample)
 
             def show_all(batch: Any) -> None:
-                for sample in batch.samples():
-                    self.sample(device, sample)
+                self.sample_columns(device, batch.lists())
 
             return show, show_all
         entities = [entity for entity, _, _ in SERIES.get(device, ())]
         gate = [-math.inf]
 
-        def show_decimated(sample: Any) -> None:
-            t = sample.t_s
-            if t < gate[0]:
-                self._last_t = t
-                return
-            self.sample(device, sample)
+        def update_gate() -> None:
             if device == ORBIT_DEVICE:
                 gate[0] = self._orbit.next_t
             else:
@@ -264,18 +258,64 @@ class LiveView:
                 if None in series:
                     gate[0] = -math.inf
 
+        def show_decimated(sample: Any) -> None:
+            t = sample.t_s
+            if t < gate[0]:
+                self._last_t = t
+                return
+            self.sample(device, sample)
+            update_gate()
+
         def show_batch(batch: Any) -> None:
-            times = batch.lists()["t_s"]
+            columns = batch.lists()
+            times = columns["t_s"]
             if times[-1] < gate[0]:  # none of them (most batches of a 1 kHz device)
                 self._last_t = times[-1]
                 return
-            for i, t in enumerate(times):
-                if t < gate[0]:
-                    self._last_t = t
-                else:
-                    show_decimated(batch.sample(i))
+            self.sample_columns(device, columns)
+            update_gate()
 
         return show_decimated, show_batch
+
+    def sample_columns(self, device: str, columns: Mapping[str, list[Any]]) -> None:
+        """:meth:`sample` of each sample of a batch's column lists, in order, without sample
+        objects (each series decimated as there, its points the same)."""
+        if not self.enabled:
+            return
+        with self._lock:
+            try:
+                times = columns["t_s"]
+                if not times:
+                    return
+                if device == ORBIT_DEVICE:
+                    orbit, ys = self._orbit, self._orbit_y
+                    for t, x, y in zip(times, columns["x_m"], columns["y_m"]):
+                        if t >= orbit.next_t:
+                            orbit.next_t = t + orbit.min_dt
+                            self._append(orbit, t, x * 1e3)
+                            ys.append(y * 1e3)
+                            if len(ys) > orbit.limit:
+                                del ys[: len(ys) - orbit.limit]
+                else:
+                    for entity, field, scale in SERIES.get(device, ()):
+                        series = self._series.get(entity)
+                        if series is None:
+                            series = self._series[entity] = _Series(self._min_dt,
+                                                                    self._max_buffered)
+                        next_t, min_dt, append = series.next_t, series.min_dt, self._append
+                        for t, value in zip(times, columns[field]):
+                            if t >= next_t:
+                                next_t = t + min_dt
+                                series.next_t = next_t
+                                append(series, t, value * scale)
+                    if device == "lvdt":
+                        for t, position in zip(times, columns["position_m"]):
+                            self._rop(t, position)
+                self._last_t = times[-1]
+                if time.monotonic() - self._last_send >= self._send_interval_s:
+                    self.send()
+            except Exception as err:
+                self._fail(err)
 
     @staticmethod
     def _append(series: _Series, t: float, value: float) -> None:
