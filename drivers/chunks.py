@@ -214,8 +214,9 @@ class ChunkDecoder:
     def run(self, frames: FrameBatch) -> int:
         """The compiled loop over ``frames``: returns how many frames, from the first on, it
         handled (the caller hands the rest to the per-frame path, after :meth:`release`);
-        :meth:`deliver` then publishes them. If it raises, nothing was handled and the
-        arrays' state is to be dropped (:meth:`drop`)."""
+        :meth:`deliver` then publishes them. If it raises (it does so before it starts: a
+        numba that cannot load or type the call), nothing of ``frames`` was handled and
+        :meth:`release` gives the state after the chunks before."""
         n = len(frames)
         if n > self._cap:
             self._grow(max(n, 2 * self._cap))
@@ -230,10 +231,6 @@ class ChunkDecoder:
         if done < n:
             self.handed_back += 1
         return done
-
-    def drop(self) -> None:
-        """Forget the arrays' state (the clocks and drivers keep theirs, from before)."""
-        self.owns_state = False
 
     def deliver(self, done: int) -> None:
         """Count and publish what :meth:`run` handled: per driver its frame and heartbeat

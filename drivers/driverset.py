@@ -224,12 +224,13 @@ class DriverSet(can.Listener):
     def _on_chunk(self, frames: FrameBatch) -> None:
         """A small batch through the compiled chunk decoder, the rest per frame."""
         chunks = self._chunks
-        if chunks is None:
-            chunks = self._chunks = ChunkDecoder(self._routes)
         try:
+            if chunks is None:  # (imports numba and loads, or compiles, the loop)
+                chunks = self._chunks = ChunkDecoder(self._routes)
             done = chunks.run(frames)
         except Exception as err:  # nothing was handled: all of it per frame, from now on
-            chunks.drop()
+            if chunks is not None:  # (the loop raises before it starts, as numba does)
+                chunks.release()
             self.compiled_chunks = False
             self._note("chunk_decoder", "compiled chunk decoding failed (per frame from now "
                        "on): %r", err)

@@ -365,3 +365,31 @@ def test_a_closed_driver_set_publishes_nothing_on_any_path(how: str, db: Any,
     for b in stream[20:40]:
         drivers.on_frame_batch(b)
     assert {name: len(s) for name, s in seen.items()} == before
+
+
+def test_a_failing_compiled_decoder_leaves_every_frame_to_the_per_frame_path(
+        db: Any, rig_raw: dict[str, Any], monkeypatch: pytest.MonkeyPatch) -> None:
+    """If the compiled loop cannot run (here: its kernel raises, as a numba that fails to
+    load would), the chunk and all later ones go per frame: nothing lost, nothing twice."""
+    from drivers import _chunk_kernel
+
+    stream = _stream(db, rig_raw)
+    reference = DriverSet.from_config(None, db, rig_raw)
+    broken = DriverSet.from_config(None, db, rig_raw)
+    ref_seen, broken_seen = _record(reference), _record(broken)
+    for b in stream[:30]:  # the compiled path works for a while
+        reference.on_frame_batch(b)
+        broken.on_frame_batch(b)
+
+    def fail(*args: Any) -> int:
+        raise RuntimeError("no compiled loop")
+
+    monkeypatch.setattr(_chunk_kernel, "decode_chunk", fail)
+    for b in stream[30:60]:
+        for msg in b.messages():
+            reference.on_message_received(msg)
+        broken.on_frame_batch(b)
+    assert not broken.compiled_chunks
+    for name in reference.drivers:
+        _same_samples(ref_seen[name], broken_seen[name])
+        assert reference[name].health.as_dict() == broken[name].health.as_dict(), name
