@@ -252,6 +252,25 @@ def _mutated(batches: list[FrameBatch], edits: list[tuple[int, int, int, int]],
     return out
 
 
+def _compiled_against_messages(db: Any, rig_raw: dict[str, Any],
+                               batches: list[FrameBatch]) -> tuple[DriverSet, DriverSet]:
+    """``batches`` through the compiled decoder and, as ``can.Message`` objects one at a time,
+    through a second set: the same samples (bit for bit) and counts, or the test fails."""
+    reference = DriverSet.from_config(None, db, rig_raw)
+    compiled = DriverSet.from_config(None, db, rig_raw)
+    ref_seen, comp_seen = _record(reference), _record(compiled)
+    for b in batches:
+        for msg in b.messages():
+            reference.on_message_received(msg)
+        compiled.on_frame_batch(b)
+    compiled.close()
+    for name in reference.drivers:
+        _same_samples(ref_seen[name], comp_seen[name])
+        assert reference[name].health.as_dict() == compiled[name].health.as_dict(), name
+    assert reference.health == compiled.health
+    return reference, compiled
+
+
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(edits=st.lists(st.tuples(st.integers(0, 199), st.integers(0, 6), st.integers(0, 20),
                                 st.integers(0, 4000)), max_size=12))
@@ -264,17 +283,8 @@ def test_the_compiled_chunk_decoder_is_the_per_frame_path(edits: list[tuple[int,
     ``can.Message`` objects one at a time: the same samples, bit for bit, and the same counts."""
     ids = sorted({int(i) for b in _stream(db, rig_raw) for i in b.arbitration_id}) + [0x555, 0x7FF]
     batches = _mutated(_stream(db, rig_raw), edits, ids, Codec(db))
-    reference = DriverSet.from_config(None, db, rig_raw)
-    compiled = DriverSet.from_config(None, db, rig_raw)
-    ref_seen, comp_seen = _record(reference), _record(compiled)
-    for b in batches:
-        for msg in b.messages():
-            reference.on_message_received(msg)
-        compiled.on_frame_batch(b)
-    compiled.close()
+    reference, compiled = _compiled_against_messages(db, rig_raw, batches)
     for name in reference.drivers:
-        _same_samples(ref_seen[name], comp_seen[name])
-        assert reference[name].health.as_dict() == compiled[name].health.as_dict(), name
         assert reference[name].last_rx_s == compiled[name].last_rx_s, name
         assert reference[name].node_state == compiled[name].node_state, name
         latest = [reference[name].latest, compiled[name].latest]
@@ -332,18 +342,7 @@ def test_every_signal_at_its_telling_values_through_the_compiled_decoder(
             word = int.from_bytes(bytes(b.data[j]), "little")
             word = (word & ~(sig.mask << sig.shift)) | ((raw & sig.mask) << sig.shift)
             b.data[j] = np.frombuffer(word.to_bytes(8, "little"), dtype=np.uint8)
-        reference = DriverSet.from_config(None, db, rig_raw)
-        compiled = DriverSet.from_config(None, db, rig_raw)
-        ref_seen, comp_seen = _record(reference), _record(compiled)
-        for b in batches:
-            for msg in b.messages():
-                reference.on_message_received(msg)
-            compiled.on_frame_batch(b)
-        compiled.close()
-        for name in reference.drivers:
-            _same_samples(ref_seen[name], comp_seen[name])
-            assert reference[name].health.as_dict() == compiled[name].health.as_dict(), name
-        assert reference.health == compiled.health
+        reference, _ = _compiled_against_messages(db, rig_raw, batches)
         flagged += sum(d.health.out_of_range for d in reference)
     assert flagged > 10  # the edits did reach the range checks
     assert applied > 0.7 * len(cases)
