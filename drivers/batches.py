@@ -114,12 +114,7 @@ class SampleBatch(Generic[SampleT]):
 
     def sample(self, i: int) -> SampleT:
         """Sample ``i`` as a ``sample_type`` object."""
-        if self._rows is not None and self._columns is None:
-            floats, ints, layout = self._rows
-            fl, il = floats[:, i].tolist(), ints[:, i].tolist()
-            return self.sample_type(*(fl[row] if src == "f" else il[row] if src == "i"
-                                      else bool(il[row]) for src, row in layout.values()))
-        return self.sample_type(*(c[i].item() for c in self.columns.values()))
+        return self.sample_type(*(column[i] for column in self.lists().values()))
 
 
 _BUILDERS: dict[int, tuple[Mapping[str, tuple[str, int]], Callable[[Any, Any], Any]]] = {}

@@ -85,10 +85,6 @@ class _SampleLimit(Suspender):
     def check_values(self, *values: Any) -> Trip | None:
         raise NotImplementedError
 
-    def _values_check(self) -> Any:
-        """What the batch path calls per sample (the rule itself where there is one)."""
-        return self.check_values
-
     def _may_trip(self, columns: Mapping[str, list[Any]]) -> bool:
         """False only if no sample of a batch's ``columns`` can trip (a quick look before
         the per-sample checks); True is always safe."""
@@ -99,7 +95,7 @@ class _SampleLimit(Suspender):
         self._driver = driver
         if driver is None:
             return []
-        check, check_values, fields = self.check, self._values_check(), self.fields
+        check, check_values, fields = self.check, self.check_values, self.fields
 
         def on_sample(sample: Any) -> None:
             trip = check(sample)
@@ -152,9 +148,6 @@ class ForceTorqueSuspender(_SampleLimit):
     def check_values(self, *values: Any) -> Trip | None:
         return self.limits.check_dynamometer(*values)
 
-    def _values_check(self) -> Any:
-        return self.limits.check_dynamometer
-
     def _may_trip(self, columns: Mapping[str, list[Any]]) -> bool:
         # check_dynamometer's condition on the extremes; a NaN extreme (a NaN first value)
         # fails every comparison below and so goes to the per-sample checks
@@ -177,6 +170,9 @@ class MotorTorqueSuspender(_SampleLimit):
         self.limits = ForceTorqueLimits(limits)
 
     fields = ("t_s", "torque_Nm")
+
+    def check(self, s: Any) -> Trip | None:  # (a sample without a torque never trips)
+        return self.limits.check_motor_torque(s.t_s, getattr(s, "torque_Nm", 0.0))
 
     def check_values(self, *values: Any) -> Trip | None:
         return self.limits.check_motor_torque(*values)

@@ -60,6 +60,16 @@ from rig.view.serve import has_display, start_server, stop_server
 log = logging.getLogger(__name__)
 
 
+def _fields_shown(device: str) -> tuple[str, ...]:
+    """The sample fields the live view reads of ``device``'s samples."""
+    if device == ORBIT_DEVICE:
+        return ("t_s", "x_m", "y_m")
+    fields = ["t_s", *(field for _, field, _ in SERIES.get(device, ()))]
+    if device == "lvdt":
+        fields.append("position_m")
+    return tuple(dict.fromkeys(fields))
+
+
 class _Series:
     """Bounded buffer of one scalar series, decimated in device time."""
 
@@ -189,38 +199,16 @@ class LiveView:
 
     # -- live samples ------------------------------------------------------------------------
     def sample(self, device: str, sample: Any) -> None:
-        """One decoded driver sample (any device; unknown devices are ignored)."""
+        """One decoded driver sample (any device; unknown devices are ignored): what
+        :meth:`sample_columns` does with a batch of one."""
         if not self.enabled:
             return
-        with self._lock:
-            self._sample(device, sample)
-
-    def _sample(self, device: str, sample: Any) -> None:
         try:
-            t = sample.t_s
-            if device == ORBIT_DEVICE:
-                orbit = self._orbit
-                if t >= orbit.next_t:
-                    orbit.next_t = t + orbit.min_dt
-                    self._append(orbit, t, sample.x_m * 1e3)
-                    self._orbit_y.append(sample.y_m * 1e3)
-                    if len(self._orbit_y) > orbit.limit:
-                        del self._orbit_y[: len(self._orbit_y) - orbit.limit]
-            else:
-                for entity, field, scale in SERIES.get(device, ()):
-                    series = self._series.get(entity)
-                    if series is None:
-                        series = self._series[entity] = _Series(self._min_dt, self._max_buffered)
-                    if t >= series.next_t:
-                        series.next_t = t + series.min_dt
-                        self._append(series, t, getattr(sample, field) * scale)
-                if device == "lvdt":
-                    self._rop(t, sample.position_m)
-            self._last_t = t
-            if time.monotonic() - self._last_send >= self._send_interval_s:
-                self.send()
+            columns = {name: [getattr(sample, name)] for name in _fields_shown(device)}
         except Exception as err:
             self._fail(err)
+            return
+        self.sample_columns(device, columns)
 
     def sample_callback(self, device: str) -> Any:
         """A callback for ``driver.subscribe(...)`` showing ``device``'s samples.
