@@ -54,8 +54,17 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--protocol",
                         default=str(ROOT / "config" / "protocols" / "tob-quick.yaml"))
+    parser.add_argument("--also", action="append", default=[], metavar="MODULE:CLASS.METHOD",
+                        help="one more accumulator (e.g. drivers.chunks:ChunkDecoder.deliver); "
+                             "repeatable")
     args = parser.parse_args()
     totals: dict[str, list[float]] = {}
+    import importlib
+
+    for spec in args.also:
+        module, _, attr = spec.partition(":")
+        cls_name, _, method = attr.partition(".")
+        _accumulate(getattr(importlib.import_module(module), cls_name), method, totals)
     _accumulate(AcceleratedClock, "_step", totals)
     _accumulate(SimulatedRig, "advance", totals)
     _accumulate(MotorDriver, "poll", totals)

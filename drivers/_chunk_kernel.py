@@ -55,9 +55,47 @@ NF, NI = 6, 4  # float and integer output columns (``fout[r, column, row]``)
 
 
 @njit(cache=True)
-def decode_chunk(ts, ids, dlc, data, route_of_id, par, sig, st, fout, iout, cnt):  # type: ignore[no-untyped-def]
+def decode_chunk(ts, ids, dlc, data, route_of_id, par, sig, st, fout, iout, cnt, ext):  # type: ignore[no-untyped-def]
     """Handle frames from the first on while they are the common case; returns the index of
-    the first frame that is not (``len(ts)`` when all were). See the module docstring."""
+    the first frame that is not (``len(ts)`` when all were). See the module docstring.
+
+    Then, per route, the extremes of each float column over the rows written:
+    ``ext[r, 0, column]`` the least, ``ext[r, 1, column]`` the greatest, both NaN when any
+    value is NaN (what a quick look at a batch needs, :meth:`drivers.SampleBatch.extremes`).
+    """
+    done = _decode(ts, ids, dlc, data, route_of_id, par, sig, st, fout, iout, cnt)
+    extremes(fout, cnt, ext)
+    return done
+
+
+@njit(cache=True)
+def extremes(fout, cnt, ext):  # type: ignore[no-untyped-def]
+    """``ext[r, 0 | 1, column]``: the least and greatest of ``fout[r, column, :rows]`` for
+    each route with rows (``cnt[r, C_ROWS]``), both NaN when any value is NaN."""
+    for r in range(cnt.shape[0]):
+        rows = int(cnt[r, C_ROWS])
+        if rows == 0:
+            continue
+        for c in range(fout.shape[1]):
+            lo = hi = fout[r, c, 0]
+            nan = False
+            for k in range(rows):
+                v = fout[r, c, k]
+                if v != v:
+                    nan = True
+                elif v < lo:
+                    lo = v
+                elif v > hi:
+                    hi = v
+            if nan:
+                lo = hi = math.nan
+            ext[r, 0, c] = lo
+            ext[r, 1, c] = hi
+
+
+@njit(cache=True)
+def _decode(ts, ids, dlc, data, route_of_id, par, sig, st, fout, iout, cnt):  # type: ignore[no-untyped-def]
+    """The loop of :func:`decode_chunk`."""
     n = ts.shape[0]
     nroutes = route_of_id.shape[0]
     cap = fout.shape[2]

@@ -3,6 +3,7 @@ from them (:class:`SampleBatch`)."""
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Mapping
 from typing import Any, Generic, NamedTuple, TypeVar
 
@@ -53,26 +54,47 @@ class SampleBatch(Generic[SampleT]):
     if asked for.
     """
 
-    __slots__ = ("_columns", "_lists", "_rows", "sample_type")
+    __slots__ = ("_columns", "_extremes", "_lists", "_rows", "sample_type")
 
     def __init__(self, sample_type: type[SampleT], columns: dict[str, Any]) -> None:
         self.sample_type = sample_type
         self._columns: dict[str, Any] | None = columns
         self._rows: tuple[Any, Any, Mapping[str, tuple[str, int]]] | None = None
         self._lists: dict[str, list[Any]] | None = None
+        self._extremes: Any = None
 
     @classmethod
     def from_rows(cls, sample_type: type[SampleT], floats: Any, ints: Any,
-                  layout: Mapping[str, tuple[str, int]]) -> SampleBatch[SampleT]:
+                  layout: Mapping[str, tuple[str, int]],
+                  extremes: Any = None) -> SampleBatch[SampleT]:
         """Columns as rows of ``floats`` (float64) and ``ints`` (int64), ``(n_columns, n)``:
         ``layout`` maps each field, in field order, to ``("f" | "i" | "b", row)`` ("b": an
-        integer row published as bool)."""
+        integer row published as bool). ``extremes`` (optional, ``(2, n_float_rows)``): the
+        least and greatest value of each float row, NaN for a row with a NaN (the compiled
+        decoder's; :meth:`extremes` computes them otherwise)."""
         batch = cls.__new__(cls)
         batch.sample_type = sample_type
         batch._columns = None
         batch._rows = (floats, ints, layout)
         batch._lists = None
+        batch._extremes = extremes
         return batch
+
+    def extremes(self, name: str) -> tuple[float, float]:
+        """``(least, greatest)`` of column ``name`` as Python numbers; both NaN when a value
+        is NaN (a quick look: a limit no sample can be over when the extremes are within)."""
+        rows = self._rows
+        if rows is not None and self._extremes is not None:
+            src, row = rows[2][name]
+            if src == "f":
+                ext = self._extremes
+                if type(ext) is not list:
+                    ext = self._extremes = ext.tolist()
+                return ext[0][row], ext[1][row]
+        column = np.asarray(self[name])
+        if column.dtype.kind == "f" and bool(np.isnan(column).any()):
+            return math.nan, math.nan
+        return column.min().item(), column.max().item()
 
     def lists(self) -> dict[str, list[Any]]:
         """Every column as a list of Python numbers (as the per-frame samples hold them), by

@@ -25,7 +25,7 @@ the dynamometer's pending DYN_FXY).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -135,9 +135,11 @@ class ChunkDecoder:
                     publish.append((r, sample_types[r], COLUMNS[kind]))
             if data or beats:
                 self._by_driver.append((driver, data, beats, publish))
-        self._cap = 0
+        #: the last chunk's output arrays (``fout[r, column, row]``), a fresh pair per chunk
         self.fout = self.iout = np.zeros((nr, 0, 0))
-        self._grow(64)
+        #: and the extremes of its float columns (``ext[r, 0 least | 1 greatest, column]``)
+        self.ext = np.zeros((nr, 2, 0))
+        self._deliver = _deliverer(self._by_driver, self._flag)
         #: True while the clocks' and drivers' state lives in the arrays (see the module)
         self.owns_state = False
         #: frames handled by the compiled loop, and chunks it handed (partly) back
@@ -157,12 +159,6 @@ class ChunkDecoder:
         return (max(integral + real) < len(layouts)
                 and all(layouts[j].is_integer for j in integral)
                 and not any(layouts[j].is_integer for j in real))
-
-    def _grow(self, cap: int) -> None:
-        kern = self._kern
-        self._cap = cap
-        self.fout = np.zeros((self.par.shape[0], kern.NF, cap))
-        self.iout = np.zeros((self.par.shape[0], kern.NI, cap), dtype=np.int64)
 
     # ----- state -----------------------------------------------------------------------
     def take(self) -> None:
@@ -218,15 +214,19 @@ class ChunkDecoder:
         numba that cannot load or type the call), nothing of ``frames`` was handled and
         :meth:`release` gives the state after the chunks before."""
         n = len(frames)
-        if n > self._cap:
-            self._grow(max(n, 2 * self._cap))
         if not self.owns_state:
             self.take()
         cnt = self.cnt
         cnt[:] = 0.0
-        done = int(self._kern.decode_chunk(frames.timestamp, frames.arbitration_id, frames.dlc,
-                                           frames.data, self.route_of_id, self.par, self.sig,
-                                           self.st, self.fout, self.iout, cnt))
+        nr = cnt.shape[0]
+        kern = self._kern
+        # fresh output arrays (a route has at most n rows): the batches are views of them
+        self.fout = fout = np.empty((nr, kern.NF, n))
+        self.iout = iout = np.empty((nr, kern.NI, n), dtype=np.int64)
+        self.ext = ext = np.empty((nr, 2, kern.NF))
+        done = int(kern.decode_chunk(frames.timestamp, frames.arbitration_id, frames.dlc,
+                                     frames.data, self.route_of_id, self.par, self.sig,
+                                     self.st, fout, iout, cnt, ext))
         self.frames_compiled += done
         if done < n:
             self.handed_back += 1
@@ -234,34 +234,58 @@ class ChunkDecoder:
 
     def deliver(self, done: int) -> None:
         """Count and publish what :meth:`run` handled: per driver its frame and heartbeat
-        counts, receive times, and one sample batch per route."""
+        counts, receive times, and one sample batch per route (:func:`_deliverer`)."""
         if done == 0:
             return
-        counts = self.cnt.tolist()
-        most = int(max(row[0] for row in counts))
-        # one copy of the chunk's rows: each batch is a view of it (never written again)
-        fout = self.fout[:, :, :most].copy()
-        iout = self.iout[:, :, :most].copy()
-        for driver, data, beats, publish in self._by_driver:
-            last_pos = -1.0
-            for r in data:
-                row = counts[r]
-                if row[1]:
-                    driver.health.frames += int(row[1])
-                    if row[2] > last_pos:
-                        last_pos = row[2]
-                        driver.last_rx_s = row[3]
-                    if row[5]:
-                        self._flag(driver, int(row[5]), int(row[6]), int(row[7]), int(row[8]))
-            for r in beats:
-                row = counts[r]
-                if row[0]:
-                    driver.health.heartbeats += int(row[0])
-                    driver.node_state = int(row[4])
-                    driver.last_heartbeat_rx_s = row[3]
-            for r, sample_type, columns in publish:
-                rows = int(counts[r][0])
-                if not rows:
-                    continue
-                driver._publish_batch(SampleBatch.from_rows(
-                    sample_type, fout[r, :, :rows], iout[r, :, :rows], columns))
+        # the chunk's output arrays are its own (a fresh pair per chunk, never written
+        # again): each batch is a view of them
+        self._deliver(self.cnt.tolist(), self.fout, self.iout, self.ext)
+
+
+def _deliverer(by_driver: list[tuple[DeviceDriver[Any], list[int], list[int],
+                                     list[tuple[int, Any, dict[str, tuple[str, int]]]]]],
+               flag: Callable[..., None]) -> Callable[[list[list[float]], Any, Any, Any], None]:
+    """``deliver(counts, fout, iout, ext)`` for one decoder's routes, as straight-line code.
+
+    Per driver, in order: for each data route with frames, ``health.frames``, the receive
+    time of its last frame (``last_rx_s``: the route whose last frame came last) and the
+    status counts (:meth:`ChunkDecoder._flag`); for each heartbeat route with beats,
+    ``health.heartbeats``, ``node_state`` and ``last_heartbeat_rx_s``; then one
+    :class:`SampleBatch` per route with rows, to ``_publish_batch``. This runs once per
+    chunk (about 300,000 times in the full protocol), so the loops over drivers and
+    routes are unrolled once here, with the route numbers as constants (the rules are the
+    same as written out; tested against per-frame delivery, counts included).
+    """
+    env: dict[str, Any] = {"flag": flag, "from_rows": SampleBatch.from_rows}
+    lines = ["def deliver(counts, fout, iout, ext):"]
+    for k, (driver, data, beats, publish) in enumerate(by_driver):
+        d = f"d{k}"
+        env[d] = driver
+        if data:
+            lines.append("    last = -1.0")
+        for r in data:
+            lines += [f"    row = counts[{r}]",
+                      "    if row[1]:",
+                      f"        {d}.health.frames += int(row[1])",
+                      "        if row[2] > last:",
+                      "            last = row[2]",
+                      f"            {d}.last_rx_s = row[3]",
+                      "        if row[5]:",
+                      f"            flag({d}, int(row[5]), int(row[6]), int(row[7]), int(row[8]))"]
+        for r in beats:
+            lines += [f"    row = counts[{r}]",
+                      "    if row[0]:",
+                      f"        {d}.health.heartbeats += int(row[0])",
+                      f"        {d}.node_state = int(row[4])",
+                      f"        {d}.last_heartbeat_rx_s = row[3]"]
+        for r, sample_type, columns in publish:
+            env[f"t{r}"], env[f"c{r}"] = sample_type, columns
+            lines += [f"    n = int(counts[{r}][0])",
+                      "    if n:",
+                      f"        {d}._publish_batch(from_rows(t{r}, fout[{r}, :, :n], "
+                      f"iout[{r}, :, :n], c{r}, ext[{r}]))"]
+    if len(lines) == 1:
+        lines.append("    return")
+    exec(compile("\n".join(lines), f"<drivers.chunks deliver {len(by_driver)} drivers>",
+                 "exec"), env)  # our own code: route numbers and names only
+    return env["deliver"]  # type: ignore[no-any-return]

@@ -105,11 +105,33 @@ def _damaged(batches: list[FrameBatch]) -> list[FrameBatch]:
 
 
 def _record(drivers: DriverSet) -> dict[str, list[Any]]:
+    """Every sample each driver publishes; every batch's extremes checked on the way."""
     seen: dict[str, list[Any]] = {name: [] for name in drivers.drivers}
+
+    def on_batch(batch: Any, out: list[Any]) -> None:
+        samples = batch.samples()
+        _check_extremes(batch, samples)
+        out.extend(samples)
+
     for name, driver in drivers.drivers.items():
         driver.subscribe(seen[name].append,
-                         on_batch=lambda batch, out=seen[name]: out.extend(batch.samples()))
+                         on_batch=lambda batch, out=seen[name]: on_batch(batch, out))
     return seen
+
+
+def _check_extremes(batch: Any, samples: list[Any]) -> None:
+    """``batch.extremes`` of every float field is the least and greatest of its samples'
+    values, both NaN when any is NaN (what the suspenders' quick look relies on)."""
+    for f in dataclasses.fields(samples[0]):
+        values = [getattr(s, f.name) for s in samples]
+        if type(values[0]) is not float:
+            continue
+        low, high = batch.extremes(f.name)
+        if any(v != v for v in values):
+            assert low != low and high != high, (f.name, values, low, high)
+        else:
+            assert (low, high) == (min(values), max(values)), (f.name, values, low, high)
+            assert type(low) is float and type(high) is float
 
 
 def _same_samples(a: list[Any], b: list[Any]) -> None:
@@ -392,3 +414,28 @@ def test_a_failing_compiled_decoder_leaves_every_frame_to_the_per_frame_path(
     for name in reference.drivers:
         _same_samples(ref_seen[name], broken_seen[name])
         assert reference[name].health.as_dict() == broken[name].health.as_dict(), name
+
+
+def test_the_compiled_extremes_are_numpys_with_nan_anywhere() -> None:
+    """The compiled decoder's per-route extremes (what the suspenders' quick look reads):
+    numpy's min and max of the rows written, NaN (both) when any of them is NaN, wherever it
+    is; rows past a route's count are not looked at. 2,000 random tables."""
+    from drivers import _chunk_kernel as kern
+
+    rng = np.random.default_rng(5)
+    for _ in range(2000):
+        nr, nf, cap = int(rng.integers(1, 5)), kern.NF, int(rng.integers(1, 12))
+        fout = rng.normal(0.0, 10.0, (nr, nf, cap))
+        fout[rng.random(fout.shape) < 0.05] = math.nan
+        cnt = np.zeros((nr, kern.NCNT))
+        cnt[:, kern.C_ROWS] = rng.integers(0, cap + 1, nr)
+        ext = np.full((nr, 2, nf), -7.0)
+        kern.extremes(fout, cnt, ext)
+        for r in range(nr):
+            rows = int(cnt[r, kern.C_ROWS])
+            if rows == 0:
+                assert (ext[r] == -7.0).all()  # untouched
+                continue
+            part = fout[r, :, :rows]
+            np.testing.assert_array_equal(ext[r, 0], part.min(axis=1))  # NaN propagates
+            np.testing.assert_array_equal(ext[r, 1], part.max(axis=1))

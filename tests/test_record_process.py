@@ -165,3 +165,58 @@ def _children_running(text: str) -> list[int]:
         if ppid == os.getpid() and text in cmdline:
             found.append(int(stat.parent.name))
     return found
+
+
+def test_a_drain_crosses_the_pipe_as_one_batch_and_comes_back_in_order() -> None:
+    """The frame batches of a drain are joined into one for the pipe (the host's frames cut
+    them into hundreds otherwise) and the process gets back the list of today: every item
+    in order, each run of batches as one batch with the same frames. 500 random drains of
+    batches, packed host frames and empty batches."""
+    import random
+
+    import numpy as np
+
+    from drivers import FrameBatch
+    from rig.recording.writer_process import _merged, _unmerged
+
+    rng = random.Random(11)
+
+    def batch(n: int, start: int) -> FrameBatch:
+        t = np.arange(start, start + n, dtype=float)
+        return FrameBatch(t, np.arange(n, dtype=np.int64) + 0x100, np.full(n, 8),
+                          np.full((n, 8), start % 251, dtype=np.uint8))
+
+    def runs(items: list[Any]) -> list[Any]:  # consecutive batches as one, empty ones out
+        out: list[Any] = []
+        for item in items:
+            if type(item) is FrameBatch:
+                if not len(item):
+                    continue
+                if out and type(out[-1]) is FrameBatch:
+                    out[-1] = FrameBatch(*(np.concatenate(c) for c in zip(out[-1], item)))
+                    continue
+            out.append(item)
+        return out
+
+    for _ in range(500):
+        items: list[Any] = []
+        k = 0
+        for _ in range(rng.randint(0, 30)):
+            if rng.random() < 0.7:
+                n = rng.choice([0, 1, 5, 40])
+                items.append(batch(n, k))
+                k += n
+            else:
+                items.append(bytes([rng.randrange(256)]) * 22)
+        wire = _merged(items)
+        if sum(type(i) is FrameBatch for i in items) >= 2:
+            assert sum(type(i) is FrameBatch for i in wire) == 1  # one array on the pipe
+        back, expected = runs(_unmerged(wire)), runs(items)
+        assert len(back) == len(expected)
+        for x, y in zip(back, expected):
+            assert type(x) is type(y)
+            if type(x) is FrameBatch:
+                for cx, cy in zip(x, y):
+                    np.testing.assert_array_equal(cx, cy)
+            else:
+                assert x == y

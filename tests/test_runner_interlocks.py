@@ -215,21 +215,38 @@ def test_a_limit_holds_on_its_latest_sample_or_while_the_device_is_stale() -> No
     assert not suspender.holds(t2 + 3.2e-3)
 
 
-def test_the_batch_precheck_never_hides_a_trip() -> None:
-    """The force/torque suspender skips the per-sample checks of a batch when its extremes
-    are within every limit: 30,000 random batches (values around the limits, exactly at
-    them, NaN anywhere, as the unpaired Fx/Fy are), and every batch one of the per-sample
-    checks trips on must go to those checks."""
+@pytest.mark.parametrize("which", ["force_torque", "motor_torque", "spindle"])
+def test_the_batch_precheck_never_hides_a_trip(which: str) -> None:
+    """A sample-limit suspender skips the per-sample checks of a batch when its extremes are
+    within every limit: 20,000 random batches (values around the limits, exactly at them,
+    NaN anywhere, as the unpaired Fx/Fy are), with the extremes computed from the columns
+    and as the compiled decoder hands them over; every batch one of the per-sample checks
+    trips on must go to those checks."""
+    import dataclasses
     import random
 
-    from rig.run.suspenders import ForceTorqueSuspender
+    import numpy as np
 
-    suspender = ForceTorqueSuspender(LIMITS)
-    lim = suspender.limits
+    from drivers import SampleBatch
+    from rig.run.suspenders import ForceTorqueSuspender, MotorTorqueSuspender, SpindleSuspender
+
     rng = random.Random(17)
-    bounds = {"mz_Nm": (-lim.tob_limit_Nm, lim.tob_limit_Nm),
-              "fz_N": (lim.wob_min_N, lim.wob_max_N),
-              "fx_N": (-lim.lateral_N, lim.lateral_N), "fy_N": (-lim.lateral_N, lim.lateral_N)}
+    lim = ForceTorqueLimits(LIMITS)
+    travel = SpindleTravel(LIMITS)
+    if which == "force_torque":
+        suspender: Any = ForceTorqueSuspender(LIMITS)
+        bounds = {"mz_Nm": (-lim.tob_limit_Nm, lim.tob_limit_Nm),
+                  "fz_N": (lim.wob_min_N, lim.wob_max_N),
+                  "fx_N": (-lim.lateral_N, lim.lateral_N),
+                  "fy_N": (-lim.lateral_N, lim.lateral_N)}
+    elif which == "motor_torque":
+        suspender = MotorTorqueSuspender(LIMITS)
+        bounds = {"torque_Nm": (-lim.motor_torque_Nm, lim.motor_torque_Nm)}
+    else:
+        suspender = SpindleSuspender(LIMITS)
+        bounds = {"position_m": (travel.low_m, travel.high_m)}
+    names = ["t_s", *bounds]
+    Sample = dataclasses.make_dataclass("Sample", [(n, float) for n in names])
 
     def value(low: float, high: float) -> float:
         pick = rng.random()
@@ -240,18 +257,26 @@ def test_the_batch_precheck_never_hides_a_trip() -> None:
                                math.nextafter(high, math.inf)])
         if pick < 0.97:
             return rng.uniform(low, high)
-        return rng.uniform(high, 1.5 * high) if rng.random() < 0.5 else rng.uniform(
+        return rng.uniform(high, 1.5 * high + 1.0) if rng.random() < 0.5 else rng.uniform(
             low - 0.5 * abs(low) - 1.0, low)
 
     tripping = skipped = 0
-    for _ in range(30_000):
+    for _ in range(20_000):
         n = rng.randint(1, 12)
-        cols = {name: [value(*b) for _ in range(n)] for name, b in bounds.items()}
-        trips = [lim.check_dynamometer(0.0, fz, mz, fx, fy) for mz, fz, fx, fy in
-                 zip(cols["mz_Nm"], cols["fz_N"], cols["fx_N"], cols["fy_N"])]
+        cols = {"t_s": [0.001 * i for i in range(n)]}
+        cols.update({name: [value(*b) for _ in range(n)] for name, b in bounds.items()})
+        floats = np.array([cols[name] for name in names])
+        with np.errstate(invalid="ignore"):
+            ext = np.array([floats.min(axis=1), floats.max(axis=1)])  # NaN propagates
+        batches = [SampleBatch(Sample, {k: np.array(v) for k, v in cols.items()}),
+                   SampleBatch.from_rows(Sample, floats, np.zeros((0, n), dtype=np.int64),
+                                         {name: ("f", i) for i, name in enumerate(names)}, ext)]
+        trips = [suspender.check_values(*(cols[f][i] for f in suspender.fields))
+                 for i in range(n)]
+        may = [suspender._may_trip(batch) for batch in batches]
         if any(t is not None for t in trips):
             tripping += 1
-            assert suspender._may_trip(cols), cols
-        elif not suspender._may_trip(cols):
+            assert all(may), cols
+        elif not any(may):
             skipped += 1
-    assert tripping > 3000 and skipped > 3000  # both kinds of batch were tried
+    assert tripping > 2000 and skipped > 2000  # both kinds of batch were tried

@@ -162,3 +162,45 @@ def test_plot_has_one_curve_per_wob(quick: dict[str, Any]) -> None:
     curves = tob_curves(steps)
     assert len(curves) == 9 and all(len(c.speed_rpm) == 5 for c in curves)
     assert all(math.isfinite(x) for c in curves for x in c.tob_std_Nm)
+
+
+def test_the_sample_buffers_keep_arrival_order_with_batches_queued() -> None:
+    """The runner's buffers queue column batches and join them when read: any mix of single
+    samples, batches (scaled as the encoders' RPM) and reads in between gives exactly the
+    lists that the same samples one at a time give (values, order, the scaled product)."""
+    import random
+
+    import numpy as np
+
+    from rig.run.tob_data import _Series
+
+    rng = random.Random(3)
+    for _ in range(300):
+        queued, single = _Series(), _Series()
+        scale = rng.choice([1.0, 60.0 / (2.0 * math.pi)])
+        k = 0
+        for _ in range(rng.randint(1, 40)):
+            pick = rng.random()
+            if pick < 0.3:
+                t, a, b = float(k), rng.uniform(-50, 50), rng.uniform(-1, 1)
+                queued.append(t, a * scale, b)
+                single.append(t, a * scale, b)
+                k += 1
+            elif pick < 0.85:
+                n = rng.randint(1, 9)
+                t = np.arange(k, k + n, dtype=float)
+                a, b = np.array([rng.uniform(-50, 50) for _ in range(n)]), np.random.rand(n)
+                queued.add_batch(t, a, b, scale)
+                for i in range(n):
+                    single.append(float(t[i]), float(a[i]) * scale, float(b[i]))
+                k += n
+            elif pick < 0.95:  # a read in between
+                since = rng.uniform(0, k + 1)
+                for x, y in zip(queued.tail(since), single.tail(since)):
+                    np.testing.assert_array_equal(x, y)
+            else:
+                queued.clear()
+                single.clear()
+        assert (queued.t, queued.a, queued.b) == (single.t, single.a, single.b)
+        for x, y in zip(queued.arrays(), single.arrays()):
+            np.testing.assert_array_equal(x, y)

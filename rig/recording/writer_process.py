@@ -136,30 +136,29 @@ class WriterProcess:
 
     # -- what crosses the pipe ----------------------------------------------------------------
     def _frames(self, items: list[Any]) -> list[Any]:
-        """Runs of ``can.Message`` packed as records, runs of :class:`FrameBatch` joined into
-        one (a pickled array costs as much as a few thousand frames' bytes)."""
+        """What the pipe carries of a drain's frames: runs of ``can.Message`` packed as
+        records, and every :class:`FrameBatch` joined into one, with where the rest goes
+        (:func:`_merged`; a pickled array costs as much as a few thousand frames' bytes, and
+        the host's MOTOR_CMD between every two chunks would cut the batches into hundreds).
+        The process gets back the same list (:func:`_unmerged`)."""
         out: list[Any] = []
         messages: list[can.Message] = []
-        batches: list[FrameBatch] = []
         for item in items:
             if type(item) is FrameBatch:
                 if messages:
                     out.append(pack_messages(messages, self.stats))
                     messages = []
-                batches.append(item)
-                continue
-            if batches:
-                out.append(_joined(batches))
-                batches = []
-            if isinstance(item, can.Message):
+                out.append(item)
+            elif isinstance(item, can.Message):
                 messages.append(item)
             else:
+                if messages:
+                    out.append(pack_messages(messages, self.stats))
+                    messages = []
                 out.append(item)
         if messages:
             out.append(pack_messages(messages, self.stats))
-        if batches:
-            out.append(_joined(batches))
-        return out
+        return _merged(out)
 
     def _samples(self, samples: list[Any]) -> list[tuple[Any, ...]]:
         """Runs of one class: ``("rows", cls, [field tuples])`` for a plain dataclass,
@@ -250,6 +249,47 @@ def _joined(batches: list[FrameBatch]) -> FrameBatch:
     return FrameBatch(*(np.concatenate(column) for column in zip(*batches)))
 
 
+#: the first item of a merged drain (:func:`_merged`)
+_MERGED = "merged frames"
+
+
+def _merged(items: list[Any]) -> list[Any]:
+    """``items`` (frame batches and other items, in order) as ``[_MERGED, batch, cuts,
+    others]``: every batch joined into one, and each other item with the number of batch
+    frames before it; unchanged when there are fewer than two batches."""
+    batches = [item for item in items if type(item) is FrameBatch]
+    if len(batches) < 2:
+        return items
+    cuts: list[int] = []
+    others: list[Any] = []
+    n = 0
+    for item in items:
+        if type(item) is FrameBatch:
+            n += len(item)
+        else:
+            cuts.append(n)
+            others.append(item)
+    return [_MERGED, _joined(batches), cuts, others]
+
+
+def _unmerged(items: list[Any]) -> list[Any]:
+    """The list :func:`_merged` was given (the batches as views of the joined one, cut
+    where the other items were; an empty piece is left out, as it was no batch)."""
+    if len(items) != 4 or type(items[0]) is not str or items[0] != _MERGED:
+        return items
+    _, batch, cuts, others = items
+    out: list[Any] = []
+    start = 0
+    for cut, other in zip(cuts, others):
+        if cut > start:
+            out.append(batch.take(slice(start, cut)))
+        out.append(other)
+        start = cut
+    if len(batch) > start:
+        out.append(batch.take(slice(start, len(batch))))
+    return out
+
+
 # -- the process --------------------------------------------------------------------------------
 class _Decoder:
     """The session's drivers once more (:meth:`drivers.DriverSet.from_config` on the same DBC
@@ -337,6 +377,7 @@ def serve(file_fd: int, conn: Connection) -> int:
                 final = message[1]
                 break
             _, frames, packed, items = message
+            frames = _unmerged(frames)
             samples = {d: _rebuild(s) for d, s in packed.items()}
             if decoder is not None:
                 decoder.decode(frames, samples)

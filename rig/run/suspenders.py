@@ -85,9 +85,10 @@ class _SampleLimit(Suspender):
     def check_values(self, *values: Any) -> Trip | None:
         raise NotImplementedError
 
-    def _may_trip(self, columns: Mapping[str, list[Any]]) -> bool:
-        """False only if no sample of a batch's ``columns`` can trip (a quick look before
-        the per-sample checks); True is always safe."""
+    def _may_trip(self, batch: Any) -> bool:
+        """False only if no sample of ``batch`` (a ``drivers.SampleBatch``) can trip: a quick
+        look at its extremes (``batch.extremes``, NaN when a value is NaN) before the
+        per-sample checks; True is always safe."""
         return True
 
     def attach(self, drivers: Mapping[str, Any], fire: Fire) -> list[Unsubscribe]:
@@ -108,10 +109,10 @@ class _SampleLimit(Suspender):
 
         def on_batch(batch: Any) -> None:  # every sample of the batch, in order, as above
             trip = None
-            cols = batch.lists()
-            if not may_trip(cols):
+            if not may_trip(batch):
                 self._last_over = False
                 return
+            cols = batch.lists()
             for values in zip(*[cols[name] for name in fields]):
                 trip = check_values(*values)
                 if trip is not None:
@@ -148,15 +149,19 @@ class ForceTorqueSuspender(_SampleLimit):
     def check_values(self, *values: Any) -> Trip | None:
         return self.limits.check_dynamometer(*values)
 
-    def _may_trip(self, columns: Mapping[str, list[Any]]) -> bool:
-        # check_dynamometer's condition on the extremes; a NaN extreme (a NaN first value)
+    def _may_trip(self, batch: Any) -> bool:
+        # check_dynamometer's condition on the extremes; a NaN extreme (a column with a NaN)
         # fails every comparison below and so goes to the per-sample checks
         lim = self.limits
         tob, lat = lim.tob_limit_Nm, lim.lateral_N
-        mz, fz, fx, fy = columns["mz_Nm"], columns["fz_N"], columns["fx_N"], columns["fy_N"]
-        return not (max(mz) <= tob and min(mz) >= -tob and max(fz) <= lim.wob_max_N
-                    and min(fz) >= lim.wob_min_N and max(fx) <= lat and min(fx) >= -lat
-                    and max(fy) <= lat and min(fy) >= -lat)
+        extremes = batch.extremes
+        mz0, mz1 = extremes("mz_Nm")
+        fz0, fz1 = extremes("fz_N")
+        fx0, fx1 = extremes("fx_N")
+        fy0, fy1 = extremes("fy_N")
+        return not (mz1 <= tob and mz0 >= -tob and fz1 <= lim.wob_max_N
+                    and fz0 >= lim.wob_min_N and fx1 <= lat and fx0 >= -lat
+                    and fy1 <= lat and fy0 >= -lat)
 
 
 class MotorTorqueSuspender(_SampleLimit):
@@ -177,6 +182,12 @@ class MotorTorqueSuspender(_SampleLimit):
     def check_values(self, *values: Any) -> Trip | None:
         return self.limits.check_motor_torque(*values)
 
+    def _may_trip(self, batch: Any) -> bool:
+        # check_motor_torque's condition on the extremes (a NaN trips: it fails both)
+        lim = self.limits.motor_torque_Nm
+        low, high = batch.extremes("torque_Nm")
+        return not (high <= lim and low >= -lim)
+
 
 class SpindleSuspender(_SampleLimit):
     """The spindle (LVDT) near either end of its travel; the operator must reset it."""
@@ -192,6 +203,11 @@ class SpindleSuspender(_SampleLimit):
 
     def check_values(self, *values: Any) -> Trip | None:
         return self.travel.check(*values)
+
+    def _may_trip(self, batch: Any) -> bool:
+        # SpindleTravel.check's condition on the extremes (a NaN trips: it fails both)
+        low, high = batch.extremes("position_m")
+        return not (self.travel.low_m <= low and high <= self.travel.high_m)
 
     def on_stopped(self, operator: Any) -> bool:
         return bool(operator.reset_spindle())

@@ -183,40 +183,32 @@ class TobRunner:
     # ------------------------------------------------------------------ subscriptions
     def _subscribe(self) -> None:
         d = self.rig.drivers
-        dyn_t, dyn_a, dyn_b = self.dyn.t.append, self.dyn.a.append, self.dyn.b.append
+        dyn_append = self.dyn.append
 
         def on_dyn(s: Any) -> None:
-            dyn_t(s.t_s)
-            dyn_a(s.mz_Nm)
-            dyn_b(s.fz_N)
+            dyn_append(s.t_s, s.mz_Nm, s.fz_N)
 
         def encoder_callback(series: _Series) -> Callable[[Any], None]:
-            t, a, b = series.t.append, series.a.append, series.b.append
+            append = series.append
 
             def on_encoder(s: Any) -> None:
-                t(s.t_s)
-                a(s.speed_rad_s * RAD_S_TO_RPM)
-                b(s.angle_rad)
+                append(s.t_s, s.speed_rad_s * RAD_S_TO_RPM, s.angle_rad)
 
             return on_encoder
 
-        lv_t, lv_a, lv_b = self.lvdt.t.append, self.lvdt.a.append, self.lvdt.b.append
+        lv_append = self.lvdt.append
 
         def on_lvdt(s: Any) -> None:
-            lv_t(s.t_s)
-            lv_a(s.position_m)
-            lv_b(s.rx_time_s)
+            lv_append(s.t_s, s.position_m, s.rx_time_s)
 
         def batch_callback(series: _Series, a: str, b: str,
                            a_scale: float = 1.0) -> Callable[[Any], None]:
-            """The columnar twin of the callbacks above (the same values, in order)."""
-            t, ta, tb = series.t.extend, series.a.extend, series.b.extend
+            """The columnar twin of the callbacks above (the same values, in order): the
+            batch's columns are queued, and joined when the runner reads the series."""
+            add = series.add_batch
 
             def on_batch(batch: Any) -> None:
-                cols = batch.lists()
-                t(cols["t_s"])
-                ta([v * a_scale for v in cols[a]] if a_scale != 1.0 else cols[a])
-                tb(cols[b])
+                add(batch["t_s"], batch[a], batch[b], a_scale)
 
             return on_batch
 

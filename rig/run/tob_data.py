@@ -4,6 +4,7 @@ the step handlers fill from the driver callbacks."""
 
 from __future__ import annotations
 
+import collections
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -91,28 +92,89 @@ class RunSummary:
 
 
 class _Series:
-    """Sample columns of one signal group, appended from driver callbacks (cheap)."""
+    """Sample columns of one signal group, appended from driver callbacks (cheap).
 
-    __slots__ = ("a", "b", "t")
+    Samples come one by one (:meth:`append`) or as column batches (:meth:`add_batch`): a
+    batch is only queued (its numpy columns), and the queued batches are joined into the
+    lists when the lists are next read (``t``, ``a``, ``b``, :meth:`tail`, :meth:`arrays`),
+    once for many batches; a sample one by one first joins what is queued, so the order is
+    always the order of arrival."""
+
+    __slots__ = ("_a", "_b", "_pending", "_t")
 
     def __init__(self) -> None:
-        self.t: list[float] = []
-        self.a: list[float] = []
-        self.b: list[float] = []
+        self._t: list[float] = []
+        self._a: list[float] = []
+        self._b: list[float] = []
+        self._pending: collections.deque[tuple[Any, Any, Any, float]] = collections.deque()
+
+    def append(self, t: float, a: float, b: float) -> None:
+        """One sample."""
+        if self._pending:
+            self._join()
+        self._t.append(t)
+        self._a.append(a)
+        self._b.append(b)
+
+    def add_batch(self, t: Any, a: Any, b: Any, a_scale: float = 1.0) -> None:
+        """A batch of samples as float64 columns (``a`` to be multiplied by ``a_scale``),
+        queued whole: the columns must not change afterwards (a ``drivers.SampleBatch``'s
+        never do)."""
+        self._pending.append((t, a, b, a_scale))
+
+    def _join(self) -> None:
+        """The queued batches into the lists (``a * a_scale`` in float64: the product a
+        sample one by one gets)."""
+        pending = self._pending
+        taken = [pending.popleft() for _ in range(len(pending))]
+        if not taken:
+            return
+        columns: list[Any] = []
+        for c in range(3):
+            parts = [item[c] for item in taken]
+            columns.append(np.concatenate(parts) if len(parts) > 1 else parts[0])
+        t, a, b = columns
+        scales = [item[3] for item in taken]
+        if any(scale != 1.0 for scale in scales):
+            a = a * np.repeat(scales, [len(item[1]) for item in taken])
+        self._t.extend(t.tolist())
+        self._a.extend(a.tolist())
+        self._b.extend(b.tolist())
+
+    @property
+    def t(self) -> list[float]:
+        if self._pending:
+            self._join()
+        return self._t
+
+    @property
+    def a(self) -> list[float]:
+        if self._pending:
+            self._join()
+        return self._a
+
+    @property
+    def b(self) -> list[float]:
+        if self._pending:
+            self._join()
+        return self._b
 
     def clear(self) -> None:
-        self.t.clear()
-        self.a.clear()
-        self.b.clear()
+        self._pending.clear()
+        self._t.clear()
+        self._a.clear()
+        self._b.clear()
 
     def _length(self) -> int:
         """Rows complete in every column (a callback may be appending on another thread)."""
-        return min(len(self.t), len(self.a), len(self.b))
+        if self._pending:
+            self._join()
+        return min(len(self._t), len(self._a), len(self._b))
 
     def tail(self, since_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Columns of the samples with ``t >= since_s`` (searched from the end)."""
-        t = self.t
         n = self._length()
+        t = self._t
         i = n
         while i > 0 and t[i - 1] >= since_s:
             i = max(i - 256, 0)
@@ -120,14 +182,14 @@ class _Series:
         lo = int(np.searchsorted(ta, since_s, side="left"))
         return (
             ta[lo:],
-            np.asarray(self.a[i + lo : n], dtype=float),
-            np.asarray(self.b[i + lo : n], dtype=float),
+            np.asarray(self._a[i + lo : n], dtype=float),
+            np.asarray(self._b[i + lo : n], dtype=float),
         )
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         n = self._length()
         return (
-            np.asarray(self.t[:n], dtype=float),
-            np.asarray(self.a[:n], dtype=float),
-            np.asarray(self.b[:n], dtype=float),
+            np.asarray(self._t[:n], dtype=float),
+            np.asarray(self._a[:n], dtype=float),
+            np.asarray(self._b[:n], dtype=float),
         )
