@@ -237,14 +237,19 @@ class LiveView:
         entities = [entity for entity, _, _ in SERIES.get(device, ())]
         gate = [-math.inf]
 
+        known: list[_Series] = []  # the device's series, once they all exist (never removed)
+
         def update_gate() -> None:
             if device == ORBIT_DEVICE:
                 gate[0] = self._orbit.next_t
-            else:
+                return
+            if not known:
                 series = [self._series.get(e) for e in entities]
-                gate[0] = min((s.next_t for s in series if s is not None), default=-math.inf)
-                if None in series:
+                if None in series or not series:
                     gate[0] = -math.inf
+                    return
+                known.extend(s for s in series if s is not None)
+            gate[0] = min([s.next_t for s in known])
 
         def show_decimated(sample: Any) -> None:
             t = sample.t_s
@@ -255,12 +260,11 @@ class LiveView:
             update_gate()
 
         def show_batch(batch: Any) -> None:
-            columns = batch.lists()
-            times = columns["t_s"]
-            if times[-1] < gate[0]:  # none of them (most batches of a 1 kHz device)
-                self._last_t = times[-1]
+            last = float(batch["t_s"][-1])
+            if last < gate[0]:  # none of them
+                self._last_t = last
                 return
-            self.sample_columns(device, columns)
+            self.sample_columns(device, batch.lists())
             update_gate()
 
         return show_decimated, show_batch
