@@ -135,7 +135,7 @@ class ChunkDecoder:
                     publish.append((r, sample_types[r], COLUMNS[kind]))
             if data or beats:
                 self._by_driver.append((driver, data, beats, publish))
-        #: the last chunk's output arrays (``fout[r, column, row]``), a fresh pair per chunk
+        #: the last chunk's output arrays (``fout[r, column, row]``), fresh ones per chunk
         self.fout = self.iout = np.zeros((nr, 0, 0))
         #: and the extremes of its float columns (``ext[r, 0 least | 1 greatest, column]``)
         self.ext = np.zeros((nr, 2, 0))
@@ -237,7 +237,7 @@ class ChunkDecoder:
         counts, receive times, and one sample batch per route (:func:`_deliverer`)."""
         if done == 0:
             return
-        # the chunk's output arrays are its own (a fresh pair per chunk, never written
+        # the chunk's output arrays are its own (fresh ones per chunk, never written
         # again): each batch is a view of them
         self._deliver(self.cnt.tolist(), self.fout, self.iout, self.ext)
 
