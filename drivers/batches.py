@@ -135,7 +135,14 @@ class SampleBatch(Generic[SampleT]):
         return list(map(self.sample_type, *self.lists().values()))
 
     def sample(self, i: int) -> SampleT:
-        """Sample ``i`` as a ``sample_type`` object."""
+        """Sample ``i`` as a ``sample_type`` object (the same values as in :meth:`lists`;
+        from a batch of rows without making its lists: ``latest`` is read every engine
+        tick)."""
+        if self._lists is None and self._rows is not None:
+            floats, ints, layout = self._rows
+            f, n = floats[:, i].tolist(), ints[:, i].tolist()
+            return self.sample_type(*(f[row] if src == "f" else n[row] if src == "i"
+                                      else bool(n[row]) for src, row in layout.values()))
         return self.sample_type(*(column[i] for column in self.lists().values()))
 
 
