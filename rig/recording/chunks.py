@@ -15,15 +15,43 @@ def _fast_message_index_class() -> type:
     from mcap.records import MessageIndex
 
     class FastMessageIndex(MessageIndex):  # type: ignore[misc]
+        """``records`` holds ``(log_time, offset)`` tuples and, from
+        :meth:`_ChunkAppender.add_packed`, ``(n, 2)`` uint64 arrays of them (``blocks``
+        counts those), in the order they were added."""
+
+        blocks = 0
+
         def write(self, stream: Any) -> None:
             stream.start_record(Opcode.MESSAGE_INDEX)
             stream.write2(self.channel_id)
-            stream.write4(len(self.records) * 16)
-            stream.write(
-                struct.pack(
-                    f"<{2 * len(self.records)}Q", *itertools.chain.from_iterable(self.records)
+            if not self.blocks:
+                stream.write4(len(self.records) * 16)
+                stream.write(
+                    struct.pack(
+                        f"<{2 * len(self.records)}Q", *itertools.chain.from_iterable(self.records)
+                    )
                 )
-            )
+            else:
+                parts: list[bytes] = []
+                count = 0
+                run: list[tuple[int, int]] = []
+                for entry in self.records:
+                    if type(entry) is tuple:
+                        run.append(entry)
+                        continue
+                    if run:
+                        parts.append(struct.pack(f"<{2 * len(run)}Q",
+                                                 *itertools.chain.from_iterable(run)))
+                        count += len(run)
+                        run = []
+                    parts.append(entry.tobytes())  # type: ignore[attr-defined]
+                    count += len(entry)
+                if run:
+                    parts.append(struct.pack(f"<{2 * len(run)}Q",
+                                             *itertools.chain.from_iterable(run)))
+                    count += len(run)
+                stream.write4(count * 16)
+                stream.write(b"".join(parts))
             stream.finish_record()
 
     return FastMessageIndex
@@ -144,20 +172,75 @@ class _ChunkAppender:
                     full = True
                     break
             run = log_times[start:i] if start or i < n else log_times
-            low, high = min(run), max(run)
-            count = i - start
-            stats = self._stats
-            if stats.message_count == 0 or low < stats.message_start_time:
-                stats.message_start_time = low
-            if high > stats.message_end_time:
-                stats.message_end_time = high
-            stats.channel_message_counts[channel_id] += count
-            stats.message_count += count
-            if builder.num_messages == 0 or low < builder.message_start_time:
-                builder.message_start_time = low
-            if high > builder.message_end_time:
-                builder.message_end_time = high
-            builder.num_messages += count
+            self._count(builder, channel_id, min(run), max(run), i - start)
             buffer.write(b"".join(parts))
             if full:
                 self._finalize()
+
+    def _count(self, builder: Any, channel_id: int, low: int, high: int, count: int) -> None:
+        """The statistics and the chunk's times after ``count`` messages of ``channel_id``
+        with log times from ``low`` to ``high``."""
+        stats = self._stats
+        if stats.message_count == 0 or low < stats.message_start_time:
+            stats.message_start_time = low
+        if high > stats.message_end_time:
+            stats.message_end_time = high
+        stats.channel_message_counts[channel_id] += count
+        stats.message_count += count
+        if builder.num_messages == 0 or low < builder.message_start_time:
+            builder.message_start_time = low
+        if high > builder.message_end_time:
+            builder.message_end_time = high
+        builder.num_messages += count
+
+    def add_packed(self, channel_id: int, log_times: Any, data: Any, offsets: Any) -> None:
+        """:meth:`add_many` of the messages ``data[offsets[i]:offsets[i + 1]]`` (uint8; int64
+        ``n + 1``) at ``log_times[i]`` (int64), byte for byte: the records made in one
+        compiled call (:func:`rig.recording._record_kernel.pack_messages`), each run of
+        them that ends a chunk (or the batch) written, indexed and counted at once."""
+        import numpy as np
+
+        n = int(log_times.shape[0])
+        if not self.fast:
+            raw = data.tobytes()
+            bounds = offsets.tolist()
+            self.add_many(channel_id, log_times.tolist(),
+                          [raw[bounds[i]:bounds[i + 1]] for i in range(n)])
+            return
+        from rig.recording import _record_kernel as kern
+
+        records = np.empty(int(offsets[n]) + kern.HEADER_SIZE * n, dtype=np.uint8)
+        kern.pack_messages(data, offsets, log_times, channel_id, records)
+        ends = offsets[1:] + kern.HEADER_SIZE * np.arange(1, n + 1, dtype=np.int64)
+        limit = self._chunk_size
+        i = 0
+        while i < n:
+            builder = self._builder
+            buffer = self._records._buffer
+            offset = buffer.tell()
+            base = int(ends[i - 1]) if i else 0
+            # the first record after which the chunk is over its size, as add_many finds it
+            k = i + int(np.searchsorted(ends[i:], limit - offset + base, side="right"))
+            full = k < n
+            j = k + 1 if full else n
+            run = log_times[i:j]
+            if self._index_messages:
+                index = builder.message_indices.get(channel_id)
+                if not index:
+                    index = builder.message_indices[channel_id] = self._index_type(
+                        channel_id=channel_id, records=[]
+                    )
+                entries = np.empty((j - i, 2), dtype="<u8")
+                entries[:, 0] = run
+                entries[0, 1] = offset
+                entries[1:, 1] = ends[i:j - 1] - base + offset
+                if type(index) is self._index_type:
+                    index.records.append(entries)  # type: ignore[attr-defined]
+                    index.blocks += 1  # type: ignore[attr-defined]
+                else:
+                    index.records.extend(map(tuple, entries.tolist()))
+            self._count(builder, channel_id, int(run.min()), int(run.max()), j - i)
+            buffer.write(records[base:int(ends[j - 1])])
+            if full:
+                self._finalize()
+            i = j

@@ -78,12 +78,22 @@ class RecorderStats:
 Drain = tuple[list[Any], dict[str, list[Any]], list[tuple[Any, ...]]]
 
 
+#: the compiled path's bound on the recording clock's offset (and a default time): with a
+#: time below 2**32 s, a ``log_time`` then fits int64 (:func:`rig.recording._record_kernel.
+#: log_times_ns`)
+_OFFSET_LIMIT = 2**62
+
+
 class SessionFileWriter:
     """Writes one recording to ``file`` (open for writing, locked by its opener).
 
     ``offset_ns``: added to a bus-clock time to give its ``log_time`` (the file's one clock);
     ``stats``: the counters to update (:class:`RecorderStats`).
     """
+
+    #: batches from rows go through the compiled path (:meth:`_write_packed`); False: the
+    #: Python path, the one definition of the bytes (the tests compare the two)
+    compiled_samples = True
 
     def __init__(self, file: IO[bytes], offset_ns: int, stats: RecorderStats) -> None:
         self._file = file
@@ -113,6 +123,7 @@ class SessionFileWriter:
         appender = _ChunkAppender(self._writer)
         self._append = appender.add
         self._add_many = appender.add_many
+        self._add_packed = appender.add_packed
         for name, values in metadata.items():
             self.add_metadata(name, values)
         for name, data in files:  # at the recording's start, on the recording clock
@@ -290,6 +301,9 @@ class SessionFileWriter:
                     if not len(run):
                         continue
                     channel, encoder = self._batch_encoder(device, run)
+                    if self._write_packed(channel, encoder, run, last_ns):
+                        n += len(run)
+                        continue
                     datas, times = encoder.encode_batch(run)
                 else:
                     channel, encoder = self._encoder(device, run[0])
@@ -297,6 +311,41 @@ class SessionFileWriter:
                 add_many(channel, self._sample_log_times(times, last_ns), datas)
                 n += len(datas)
             self.stats.samples += n
+
+    def _write_packed(self, channel: int, encoder: SampleEncoder, batch: SampleBatch[Any],
+                      default_ns: int) -> bool:
+        """A batch from rows written by the compiled path (:meth:`SampleEncoder.encode_packed`,
+        :meth:`_ChunkAppender.add_packed`): the same bytes as :meth:`SampleEncoder.
+        encode_batch` then ``add_many``; False (nothing written) when it does not apply."""
+        if not (self.compiled_samples and 0 <= self._offset_ns < _OFFSET_LIMIT
+                and 0 <= default_ns < _OFFSET_LIMIT):
+            return False
+        packed = encoder.encode_packed(batch)
+        if packed is None:
+            return False
+        import numpy as np
+
+        n = len(packed.offsets) - 1
+        log_times = np.empty(n, dtype=np.int64)
+        if packed.times is None:
+            log_times.fill(default_ns)
+        else:
+            from rig.recording._record_kernel import log_times_ns
+
+            log_times_ns(packed.times, self._offset_ns, log_times)
+        if packed.redone:
+            rows = [row for row, _ in packed.redone]
+            redone = self._sample_log_times([t for _, t in packed.redone], default_ns)
+            if not all(0 <= t < 2**63 for t in redone):  # a time far off: lists, as before
+                times = log_times.tolist()
+                for row, t in zip(rows, redone):
+                    times[row] = t
+                raw, bounds = packed.data.tobytes(), packed.offsets.tolist()
+                self._add_many(channel, times, [raw[bounds[i]:bounds[i + 1]] for i in range(n)])
+                return True
+            log_times[rows] = redone
+        self._add_packed(channel, log_times, packed.data, packed.offsets)
+        return True
 
     def _sample_log_times(self, times: list[Any], default_ns: int) -> list[int]:
         """The ``log_time`` of each sample: its ``rx_time_s`` (else ``t_s``) on the recording

@@ -7,7 +7,7 @@ import json
 import math
 import operator
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, NamedTuple
 
 from rig.errors import RecordingError
 from rig.values import json_safe
@@ -207,6 +207,8 @@ class SampleEncoder:
                 )
             else:
                 specs.append({"int": "%d", "bool": "%s"}.get(kind, "%s"))
+        self._specs = specs
+        self._compiled: dict[int, Any] = {}  # id(layout) -> (layout, plan or None)
         self._fast = self._getter is not None and all(k in ("float", "int", "bool") for k in kinds)
         self._format = (
             "{" + ",".join(f"{json.dumps(n)}:{spec}" for n, spec in zip(self.names, specs)) + "}"
@@ -284,6 +286,81 @@ class SampleEncoder:
                 return fast
         return self.encode_many(batch.samples())
 
+    def encode_packed(self, batch: Any) -> PackedRows | None:
+        """:meth:`encode_batch` of a batch from rows (``drivers.SampleBatch.from_rows``),
+        compiled (:mod:`rig.recording._record_kernel`) and packed: the messages' bytes
+        one after another, or None when the batch is not one the kernel takes (then
+        :meth:`encode_batch`). A row with a value out of the kernel's ranges is encoded by
+        :meth:`encode`: the same bytes and time as :meth:`encode_batch` in every case."""
+        rows = getattr(batch, "_rows", None)
+        if rows is None or batch.sample_type is not self._type or self._batch is None:
+            return None
+        floats, ints, layout = rows
+        plan = self._compiled_plan(layout)
+        if plan is None or floats.dtype.str != "<f8" or ints.dtype.str != "<i8" \
+                or floats.ndim != 2 or ints.ndim != 2:
+            return None
+        import numpy as np
+
+        lit, lit_off, spec, src, row_bytes, time_row = plan
+        kern = _record_kernel()
+        n = int(floats.shape[1])
+        out = np.empty(n * row_bytes, dtype=np.uint8)
+        offsets = np.empty(n + 1, dtype=np.int64)
+        bad = np.zeros(n, dtype=np.uint8)
+        nbad = kern.encode_rows(floats, ints, lit, lit_off, spec, src, out, offsets, bad)
+        data = out[: int(offsets[n])]
+        times = None if time_row is None else floats[time_row]
+        redone: list[tuple[int, float | None]] = []
+        if nbad:
+            bad_rows = np.flatnonzero(bad).tolist()
+            encoded = [self.encode(self._row_sample(floats, ints, layout, i)) for i in bad_rows]
+            data, offsets = _splice(data, offsets, bad_rows, [e[0] for e in encoded])
+            redone = [(i, e[1]) for i, e in zip(bad_rows, encoded)]
+        return PackedRows(data, offsets, times, redone)
+
+    def _compiled_plan(self, layout: Mapping[str, tuple[str, int]]) -> tuple[Any, ...] | None:
+        """What :meth:`encode_packed` hands the kernel for batches of ``layout`` (made once
+        per layout), or None when the layout does not match the format's fields (its names
+        in order, floats in the float rows, ints in the integer rows, bools as integers)."""
+        entry = self._compiled.get(id(layout))
+        if entry is not None and entry[0] is layout:
+            return entry[1]  # type: ignore[no-any-return]
+        plan = None
+        items = list(layout.items())
+        sources = {"float": "f", "int": "i", "bool": "b"}
+        time_kind = None if self._time_index is None else self.kinds[self._time_index]
+        if time_kind in (None, "float") and [name for name, _ in items] == self.names and all(
+            src == sources.get(kind) for (_, (src, _)), kind in zip(items, self.kinds)
+        ):
+            import numpy as np
+
+            kern = _record_kernel()
+            codes = {"%.9f": kern.SPEC_TIME, FLOAT_FORMAT: kern.SPEC_FLOAT, "%d": kern.SPEC_INT}
+            literals = [("{" if k == 0 else ",") + json.dumps(name) + ":"
+                        for k, name in enumerate(self.names)] + ["}"]
+            spec = [kern.SPEC_BOOL if kind == "bool" else codes.get(s, -1)
+                    for kind, s in zip(self.kinds, self._specs)]
+            text = "".join(literals)
+            if -1 not in spec and "%" not in text and text.isascii():
+                lit = np.frombuffer(text.encode(), dtype=np.uint8).copy()
+                lit_off = np.cumsum([0] + [len(x) for x in literals], dtype=np.int64)
+                time_row = None
+                if self._time_index is not None:
+                    time_row = int(items[self._time_index][1][1])
+                plan = (lit, lit_off, np.array(spec, dtype=np.int64),
+                        np.array([int(row) for _, (_, row) in items], dtype=np.int64),
+                        len(lit) + kern.FIELD_MAX * len(spec), time_row)
+        self._compiled[id(layout)] = (layout, plan)
+        return plan
+
+    def _row_sample(self, floats: Any, ints: Any, layout: Mapping[str, tuple[str, int]],
+                    i: int) -> Any:
+        """Sample ``i`` of a batch from rows (the values :meth:`SampleBatch.lists` gives)."""
+        values = [float(floats[row, i]) if src == "f" else int(ints[row, i]) if src == "i"
+                  else bool(ints[row, i] != 0) for src, row in layout.values()]
+        return self._type(*values)
+
     def _encode_rows(self, rows: list[Any], bools: Any) -> tuple[list[bytes], list[Any]] | None:
         """The fast path of :meth:`encode_many` on the non-bool fields' rows (and the bool
         field's values), None when a value needs :meth:`encode`."""
@@ -335,6 +412,45 @@ class SampleEncoder:
         plain = self.to_dict(sample)
         t = plain.get("rx_time_s", plain.get("t_s"))
         return json.dumps(plain, separators=(",", ":")).encode(), _time_or_none(t)
+
+
+class PackedRows(NamedTuple):
+    """The messages of a batch, packed (:meth:`SampleEncoder.encode_packed`): message ``i``
+    is ``data[offsets[i]:offsets[i + 1]]`` (uint8, int64 ``n + 1``); its time (for its
+    ``log_time``) is ``times[i]`` (float64, or None: no time field), except for the rows in
+    ``redone``, ``(row, time or None)``, encoded by :meth:`SampleEncoder.encode`."""
+
+    data: Any
+    offsets: Any
+    times: Any
+    redone: list[tuple[int, float | None]]
+
+
+def _record_kernel() -> Any:
+    """:mod:`rig.recording._record_kernel` (numba: imported when first needed)."""
+    from rig.recording import _record_kernel as kern
+
+    return kern
+
+
+def _splice(data: Any, offsets: Any, rows: list[int], pieces: list[bytes]) -> tuple[Any, Any]:
+    """``(data, offsets)`` with the (empty) messages at ``rows`` (ascending) replaced by
+    ``pieces``."""
+    import numpy as np
+
+    parts: list[Any] = []
+    prev = 0
+    for row, piece in zip(rows, pieces):
+        cut = int(offsets[row])
+        parts.append(data[prev:cut])
+        parts.append(piece)
+        prev = cut
+    parts.append(data[prev:])
+    lengths = np.diff(offsets)
+    lengths[rows] = [len(p) for p in pieces]
+    new_offsets = np.zeros(len(offsets), dtype=np.int64)
+    np.cumsum(lengths, out=new_offsets[1:])
+    return np.frombuffer(b"".join(parts), dtype=np.uint8), new_offsets
 
 
 def _time_or_none(t: Any) -> float | None:
