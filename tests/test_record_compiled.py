@@ -42,8 +42,8 @@ def _kernel_text(values: list[float], spec: int) -> list[str | None]:
     out = np.empty(n * (len(lit) + kern.FIELD_MAX), dtype=np.uint8)
     offsets = np.empty(n + 1, dtype=np.int64)
     bad = np.zeros(n, dtype=np.uint8)
-    nbad = kern.encode_rows(floats, ints, lit, lit_off, np.array([spec]), np.array([0]),
-                            out, offsets, bad)
+    nbad = kern.encode_rows(floats, floats.view(np.uint64), ints, lit, lit_off,
+                            np.array([spec]), np.array([0]), out, offsets, bad)
     assert nbad == int(bad.sum())
     raw = out.tobytes()
     texts: list[str | None] = []
@@ -61,7 +61,7 @@ def _kernel_text(values: list[float], spec: int) -> list[str | None]:
 def _in_range(x: float, spec: int) -> bool:
     if spec == kern.SPEC_TIME:
         return abs(x) < 2.0**32
-    return x == 0.0 or 1e-15 <= abs(x) < 2.0**53
+    return x == 0.0 or 2.0**-49 <= abs(x) < 2.0**53
 
 
 def _check(values: list[float]) -> None:
@@ -97,7 +97,7 @@ _ties = st.one_of(
 _edges = st.sampled_from([1e-4, 9.99999999999e-05, 9.999999999995e-05, 9.9999999999949e-05,
                           1e-5, 1e12, 999999999999.0, 999999999999.5, 999999999999.4999,
                           9.9999999999995, 9.99999999999949, 99999999999.95, 0.5, 2.5, 1.5,
-                          0.0, -0.0, 5e-324, 2.2250738585072014e-308, 1e-15, 1e-16, 2.0**53,
+                          0.0, -0.0, 5e-324, 2.2250738585072014e-308, 1e-15, 1e-16, 2.0**-49, 2.0**-49 * (1 - 2**-53), 2.0**53,
                           2.0**53 - 1, 2.0**32, 2.0**32 - 2**-20, math.inf, -math.inf, math.nan])
 _any_double = st.one_of(
     st.floats(allow_nan=True, allow_infinity=True),
@@ -144,7 +144,8 @@ def test_the_kernel_formats_ints_and_bools_as_the_format_does(values: list[int],
     out = np.empty(n * (len(lit) + 2 * kern.FIELD_MAX), dtype=np.uint8)
     offsets = np.empty(n + 1, dtype=np.int64)
     bad = np.zeros(n, dtype=np.uint8)
-    assert kern.encode_rows(np.zeros((0, n)), ints, lit, lit_off,
+    assert kern.encode_rows(np.zeros((0, n)), np.zeros((0, n), dtype=np.uint64), ints, lit,
+                            lit_off,
                             np.array([kern.SPEC_INT, kern.SPEC_BOOL]), np.array([0, 1]),
                             out, offsets, bad) == 0
     formats = ('{"i":%d,"b":false}', '{"i":%d,"b":true}')

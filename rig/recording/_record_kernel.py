@@ -9,7 +9,7 @@ The Python path stays the one definition of the format: this reproduces, byte fo
 - ``%.9f`` (times): ``|x| < 2**32``; the value times 1e9 is rounded, correctly, from the
   exact binary value with 128-bit integer arithmetic (round half to even on exact ties, as
   Python's ``%`` does), the sign kept (``-0.000000000`` for -0.0 or a tiny negative);
-- ``%.12g`` (other floats): ``1e-15 <= |x| < 2**53``, 0.0 and -0.0: 12 significant digits
+- ``%.12g`` (other floats): ``2**-49 <= |x| < 2**53`` (2**-49 is 1.8e-15), 0.0 and -0.0: 12 significant digits
   rounded the same way, the decimal exponent decided after rounding, the fixed form for
   exponents -4 to 11 and the exponent form (``1e-05``, ``1.5e+12``) otherwise, trailing zeros
   and a trailing point stripped;
@@ -34,12 +34,16 @@ FIELD_MAX = 24
 #: the Message record's header: opcode, length, channel, sequence, log and publish time
 HEADER_SIZE = 31
 
-TIME_LIMIT = 4294967296.0  # 2**32: |x| * 1e9 < 2**62
-G_LOW = 1e-15  # 10**(11 - X) = 5**k * 2**k with 5**k < 2**64 (k <= 27)
-G_HIGH = 9007199254740992.0  # 2**53: integral, an exact uint64 mantissa
+# %.9f: |x| < 2**32 (|x| * 1e9 < 2**62); %.12g: 2**-49 <= |x| < 2**53 (the scale 10**k,
+# k = 11 - exponent <= 26, is 5**k * 2**k with 5**k < 2**64; below 2**53, x is m / 2**j)
 
 _POW5 = np.array([5**k for k in range(28)], dtype=np.uint64)
 _POW10 = np.array([10**k for k in range(20)], dtype=np.uint64)
+_POW10F_ZERO = 20
+_POW10F = np.array([10.0**k for k in range(-_POW10F_ZERO, 25)])  # nearest doubles
+_PAIRS = np.frombuffer(b"".join(b"%02d" % k for k in range(100)), dtype=np.uint8).copy()
+_FRACTION = np.uint64(2**52 - 1)
+_HIDDEN = np.uint64(2**52)
 _TRUE = np.frombuffer(b"true", dtype=np.uint8).copy()
 _FALSE = np.frombuffer(b"false", dtype=np.uint8).copy()
 
@@ -94,28 +98,28 @@ def _round_shift(hi, lo, s):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _mantissa(ax):  # type: ignore[no-untyped-def]
-    """``ax > 0`` as ``(m, e)``: ``ax == m * 2**e`` exactly, ``2**52 <= m < 2**53``."""
-    fr, ex = math.frexp(ax)
-    return np.uint64(fr * 9007199254740992.0), ex - 53
-
-
-@njit(cache=True)
 def _put_digits(v, n, out, pos):  # type: ignore[no-untyped-def]
-    """The ``n`` last decimal digits of ``v`` (uint64) at ``out[pos:]``; the new end."""
-    ten = np.uint64(10)
-    for k in range(n - 1, -1, -1):
-        out[pos + k] = np.uint8(48 + np.int64(v % ten))
-        v = v // ten
-    return pos + n
+    """The ``n`` last decimal digits of ``v`` (uint64) at ``out[pos:]``, two at a time; the
+    new end."""
+    hundred = np.uint64(100)
+    end = pos + n
+    k = end
+    while k - pos >= 2:
+        q = v // hundred
+        r = 2 * np.int64(v - q * hundred)
+        out[k - 1] = _PAIRS[r + 1]
+        out[k - 2] = _PAIRS[r]
+        k -= 2
+        v = q
+    if k > pos:
+        out[pos] = np.uint8(48 + np.int64(v % np.uint64(10)))
+    return end
 
 
 @njit(cache=True)
 def _n_digits(v):  # type: ignore[no-untyped-def]
-    ten = np.uint64(10)
     n = 1
-    while v >= ten:
-        v = v // ten
+    while n < 20 and v >= _POW10[n]:
         n += 1
     return n
 
@@ -138,45 +142,50 @@ def put_int(v, out, pos):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def put_fixed9(x, out, pos):  # type: ignore[no-untyped-def]
-    """``'%.9f' % x`` at ``out[pos:]``; the new end, or -1 when ``|x| < 2**32`` is not so."""
-    ax = abs(x)
-    if not ax < TIME_LIMIT:
+def put_fixed9(bits, out, pos):  # type: ignore[no-untyped-def]
+    """``'%.9f' % x`` at ``out[pos:]``, ``x`` given by its IEEE bits (uint64); the new end, or
+    -1 when ``|x| < 2**32`` is not so."""
+    biased = np.int64((bits >> np.uint64(52)) & np.uint64(0x7FF))
+    if biased >= 1023 + 32:
         return -1
-    if math.copysign(1.0, x) < 0.0:
+    if bits >> np.uint64(63):
         out[pos] = 45
         pos += 1
     n = np.uint64(0)
-    if ax != 0.0:
-        m, e2 = _mantissa(ax)
+    if biased > 0:  # a subnormal is 0 to 9 decimals
+        m = (bits & _FRACTION) | _HIDDEN
         hi, lo = _mul128(m, _POW5[9])  # x * 10**9 == m * 5**9 * 2**(e2 + 9)
-        s = -(e2 + 9)  # >= 12 for |x| < 2**32
-        if s < 1:
-            return -1
+        s = -(biased - 1075 + 9)  # >= 12 below 2**32
         if s < 75:  # else m * 5**9 < 2**74 <= half of 2**s: 0
             n = _round_shift(hi, lo, s)
-    billion = _POW10[9]
-    pos = _put_uint(n // billion, out, pos)
+    billion = np.uint64(1000000000)
+    q = n // billion
+    pos = _put_digits(q, _n_digits(q), out, pos)
     out[pos] = 46  # '.'
-    return _put_digits(n % billion, 9, out, pos + 1)
+    return _put_digits(n - q * billion, 9, out, pos + 1)
 
 
 @njit(cache=True)
-def put_g12(x, out, pos):  # type: ignore[no-untyped-def]
-    """``'%.12g' % x`` at ``out[pos:]``; the new end, or -1 when x is not 0.0, -0.0 or
-    ``1e-15 <= |x| < 2**53``."""
-    ax = abs(x)
-    if ax == 0.0:
-        if math.copysign(1.0, x) < 0.0:
+def put_g12(x, bits, out, pos):  # type: ignore[no-untyped-def]
+    """``'%.12g' % x`` at ``out[pos:]`` (``bits``: x's IEEE bits); the new end, or -1 when x
+    is not 0.0, -0.0 or ``2**-49 <= |x| < 2**53``."""
+    biased = np.int64((bits >> np.uint64(52)) & np.uint64(0x7FF))
+    negative = (bits >> np.uint64(63)) != 0
+    if biased == 0 and (bits & _FRACTION) == 0:
+        if negative:
             out[pos] = 45
             pos += 1
         out[pos] = 48
         return pos + 1
-    if not (ax >= G_LOW and ax < G_HIGH):
+    if biased < 1023 - 49 or biased >= 1023 + 53:
         return -1
-    m, e2 = _mantissa(ax)
-    # the decimal exponent: floor(log10(2**(e2 + 52))) or one more; corrected by the digits
+    m = (bits & _FRACTION) | _HIDDEN
+    e2 = biased - 1075
+    # the decimal exponent: floor(log10(2**(e2 + 52))) or one more (compared with a power
+    # of ten: a close call is settled by the digits below)
     exp10 = ((e2 + 52) * 78913) >> 18
+    if abs(x) >= _POW10F[exp10 + 1 + _POW10F_ZERO]:
+        exp10 += 1
     d = np.uint64(0)
     found = False
     one = np.uint64(1)
@@ -209,12 +218,16 @@ def put_g12(x, out, pos):  # type: ignore[no-untyped-def]
             break
     if not found:
         return -1
-    if x < 0.0:
+    if negative:
         out[pos] = 45
         pos += 1
-    ten = np.uint64(10)
     n = 12
-    while d % ten == 0:
+    hundred = np.uint64(100)
+    ten = np.uint64(10)
+    while d % hundred == 0:
+        d = d // hundred
+        n -= 2
+    if d % ten == 0:
         d = d // ten
         n -= 1
     if -4 <= exp10 < 12:
@@ -234,14 +247,16 @@ def put_g12(x, out, pos):  # type: ignore[no-untyped-def]
                 pos += 1
             return pos
         p10 = _POW10[n - whole]
-        pos = _put_digits(d // p10, whole, out, pos)
+        q = d // p10
+        pos = _put_digits(q, whole, out, pos)
         out[pos] = 46
-        return _put_digits(d % p10, n - whole, out, pos + 1)
+        return _put_digits(d - q * p10, n - whole, out, pos + 1)
     p10 = _POW10[n - 1]  # d.ddde+XX
-    pos = _put_digits(d // p10, 1, out, pos)
+    q = d // p10
+    pos = _put_digits(q, 1, out, pos)
     if n > 1:
         out[pos] = 46
-        pos = _put_digits(d % p10, n - 1, out, pos + 1)
+        pos = _put_digits(d - q * p10, n - 1, out, pos + 1)
     out[pos] = 101  # 'e'
     out[pos + 1] = 45 if exp10 < 0 else 43
     pos += 2
@@ -250,12 +265,12 @@ def put_g12(x, out, pos):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def encode_rows(floats, ints, lit, lit_off, spec, src, out, offsets, bad):  # type: ignore[no-untyped-def]
-    """Row ``i`` of the batch (column ``i`` of ``floats``, float64, and ``ints``, int64) as
-    ``out[offsets[i]:offsets[i + 1]]``: for each field ``k``, the literal
-    ``lit[lit_off[k]:lit_off[k + 1]]`` then the value of row ``src[k]`` converted by
-    ``spec[k]``; then the last literal. A row with a value out of range is left empty and
-    ``bad[i]`` set; returns the number of such rows. ``out`` holds
+def encode_rows(floats, fbits, ints, lit, lit_off, spec, src, out, offsets, bad):  # type: ignore[no-untyped-def]
+    """Row ``i`` of the batch (column ``i`` of ``floats``, float64, whose IEEE bits are
+    ``fbits``, its uint64 view, and of ``ints``, int64) as ``out[offsets[i]:offsets[i + 1]]``:
+    for each field ``k``, the literal ``lit[lit_off[k]:lit_off[k + 1]]`` then the value of row
+    ``src[k]`` converted by ``spec[k]``; then the last literal. A row with a value out of range
+    is left empty and ``bad[i]`` set; returns the number of such rows. ``out`` holds
     ``len(lit) + FIELD_MAX * len(spec)`` bytes a row."""
     n = offsets.shape[0] - 1
     nf = spec.shape[0]
@@ -270,14 +285,15 @@ def encode_rows(floats, ints, lit, lit_off, spec, src, out, offsets, bad):  # ty
                 out[pos] = lit[b]
                 pos += 1
             kind = spec[k]
+            r = src[k]
             if kind == SPEC_TIME:
-                pos = put_fixed9(floats[src[k], i], out, pos)
+                pos = put_fixed9(fbits[r, i], out, pos)
             elif kind == SPEC_FLOAT:
-                pos = put_g12(floats[src[k], i], out, pos)
+                pos = put_g12(floats[r, i], fbits[r, i], out, pos)
             elif kind == SPEC_INT:
-                pos = put_int(ints[src[k], i], out, pos)
+                pos = put_int(ints[r, i], out, pos)
             else:
-                word = _TRUE if ints[src[k], i] != 0 else _FALSE
+                word = _TRUE if ints[r, i] != 0 else _FALSE
                 for b in range(word.shape[0]):
                     out[pos + b] = word[b]
                 pos += word.shape[0]

@@ -308,7 +308,8 @@ class SampleEncoder:
         out = np.empty(n * row_bytes, dtype=np.uint8)
         offsets = np.empty(n + 1, dtype=np.int64)
         bad = np.zeros(n, dtype=np.uint8)
-        nbad = kern.encode_rows(floats, ints, lit, lit_off, spec, src, out, offsets, bad)
+        nbad = kern.encode_rows(floats, floats.view(np.uint64), ints, lit, lit_off, spec, src,
+                                out, offsets, bad)
         data = out[: int(offsets[n])]
         times = None if time_row is None else floats[time_row]
         redone: list[tuple[int, float | None]] = []
