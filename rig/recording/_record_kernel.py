@@ -22,7 +22,6 @@ owns every rule.
 
 from __future__ import annotations
 
-
 import numpy as np
 from numba import njit
 
