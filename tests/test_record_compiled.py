@@ -203,6 +203,24 @@ def _batch(kind: int, rng: np.random.Generator, n: int, t0: float,
     return SampleBatch.from_rows(_KINDS[kind], fwide[:, :n], iwide[:, :n], layout)
 
 
+def _as_columns(batch: SampleBatch[Any], variant: int) -> SampleBatch[Any]:
+    """``batch`` as a batch of columns (as the drivers' numpy decoders make them): float64,
+    int64 and bool columns, or (variant 1) narrower dtypes, or (variant 2) a bool field held
+    as integers (not one the kernel takes: the Python path)."""
+    columns = dict(batch.columns)
+    if variant == 1:
+        for name, c in list(columns.items()):
+            if c.dtype == np.float64 and name not in ("t_s", "rx_time_s"):
+                with np.errstate(over="ignore"):  # 1e300: inf
+                    columns[name] = c.astype(np.float32)
+            elif c.dtype == np.int64 and name != "counter":
+                columns[name] = c.astype(np.int16)
+    if variant == 2:
+        columns = {name: c.astype(np.int64) if c.dtype == bool else c
+                   for name, c in columns.items()}
+    return SampleBatch(batch.sample_type, columns)
+
+
 def _drains(seed: int) -> list[tuple[Any, Any, Any]]:
     rng = np.random.default_rng(seed)
     drains = []
@@ -211,7 +229,9 @@ def _drains(seed: int) -> list[tuple[Any, Any, Any]]:
         samples: dict[str, list[Any]] = {}
         for kind in _KINDS:
             n = int(rng.integers(1, 300))
-            batches = [_batch(kind, rng, n, t, odd=k % 3 == 1)]
+            batches: list[Any] = [_batch(kind, rng, n, t, odd=k % 3 == 1)]
+            if k % 4:
+                batches[0] = _as_columns(batches[0], k % 4 - 1)
             if k % 5 == 2:  # objects and batches of one device in one drain
                 batches.insert(0, _batch(kind, rng, 3, t, odd=False).samples())
                 batches = [b for run in batches for b in (run if isinstance(run, list)
@@ -295,3 +315,12 @@ def test_the_compiled_path_is_taken(tmp_path: Path) -> None:
         datas, times = encoder.encode_batch(odd)
         raw = packed.data.tobytes()
         assert [raw[a:b] for a, b in zip(packed.offsets[:-1], packed.offsets[1:])] == datas
+        for variant in (0, 1):  # batches of columns too
+            columns = _as_columns(odd, variant)
+            packed = encoder.encode_packed(columns)
+            assert packed is not None and packed.redone
+            raw = packed.data.tobytes()
+            assert [raw[a:b] for a, b in zip(packed.offsets[:-1], packed.offsets[1:])] == \
+                encoder.encode_batch(columns)[0]
+        if kind == K_FZMZ:  # a bool field held as integers: the Python path
+            assert encoder.encode_packed(_as_columns(odd, 2)) is None

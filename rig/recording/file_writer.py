@@ -91,7 +91,7 @@ class SessionFileWriter:
     ``stats``: the counters to update (:class:`RecorderStats`).
     """
 
-    #: batches from rows go through the compiled path (:meth:`_write_packed`); False: the
+    #: sample batches go through the compiled path (:meth:`_write_packed`); False: the
     #: Python path, the one definition of the bytes (the tests compare the two)
     compiled_samples = True
 
@@ -314,7 +314,7 @@ class SessionFileWriter:
 
     def _write_packed(self, channel: int, encoder: SampleEncoder, batch: SampleBatch[Any],
                       default_ns: int) -> bool:
-        """A batch from rows written by the compiled path (:meth:`SampleEncoder.encode_packed`,
+        """A sample batch written by the compiled path (:meth:`SampleEncoder.encode_packed`,
         :meth:`_ChunkAppender.add_packed`): the same bytes as :meth:`SampleEncoder.
         encode_batch` then ``add_many``; False (nothing written) when it does not apply."""
         if not (self.compiled_samples and 0 <= self._offset_ns < _OFFSET_LIMIT

@@ -209,6 +209,7 @@ class SampleEncoder:
                 specs.append({"int": "%d", "bool": "%s"}.get(kind, "%s"))
         self._specs = specs
         self._compiled: dict[int, Any] = {}  # id(layout) -> (layout, plan or None)
+        self._column_layout: dict[str, tuple[str, int]] | None = None  # (_matrices)
         self._fast = self._getter is not None and all(k in ("float", "int", "bool") for k in kinds)
         self._format = (
             "{" + ",".join(f"{json.dumps(n)}:{spec}" for n, spec in zip(self.names, specs)) + "}"
@@ -287,20 +288,26 @@ class SampleEncoder:
         return self.encode_many(batch.samples())
 
     def encode_packed(self, batch: Any) -> PackedRows | None:
-        """:meth:`encode_batch` of a batch from rows (``drivers.SampleBatch.from_rows``),
-        compiled (:mod:`rig.recording._record_kernel`) and packed: the messages' bytes
-        one after another, or None when the batch is not one the kernel takes (then
-        :meth:`encode_batch`). A row with a value out of the kernel's ranges is encoded by
+        """:meth:`encode_batch` of a ``drivers.SampleBatch``, compiled
+        (:mod:`rig.recording._record_kernel`) and packed: the messages' bytes one after
+        another, or None when the batch is not one the kernel takes (then
+        :meth:`encode_batch`). A batch from rows (``SampleBatch.from_rows``) is taken as it
+        is, one of columns as two matrices (:meth:`_matrices`). A row with a value out of the kernel's ranges is encoded by
         :meth:`encode`: the same bytes and time as :meth:`encode_batch` in every case."""
-        rows = getattr(batch, "_rows", None)
-        if rows is None or batch.sample_type is not self._type or self._batch is None:
+        if batch.sample_type is not self._type or self._batch is None:
             return None
+        import numpy as np
+
+        rows = getattr(batch, "_rows", None)
+        if rows is None:
+            rows = self._matrices(batch.columns)
+            if rows is None:
+                return None
         floats, ints, layout = rows
         plan = self._compiled_plan(layout)
         if plan is None or floats.dtype.str != "<f8" or ints.dtype.str != "<i8" \
                 or floats.ndim != 2 or ints.ndim != 2:
             return None
-        import numpy as np
 
         lit, lit_off, spec, src, row_bytes, time_row = plan
         kern = _record_kernel()
@@ -319,6 +326,41 @@ class SampleEncoder:
             data, offsets = _splice(data, offsets, bad_rows, [e[0] for e in encoded])
             redone = [(i, e[1]) for i, e in zip(bad_rows, encoded)]
         return PackedRows(data, offsets, times, redone)
+
+    def _matrices(self, columns: Mapping[str, Any]) -> tuple[Any, Any, Any] | None:
+        """A batch's columns as :meth:`drivers.SampleBatch.from_rows` holds them (float64 and
+        int64 matrices and their layout), when they are what the kernel takes: numpy arrays in
+        field order, floats of a float dtype, ints of an integer dtype that int64 holds, bools
+        of dtype bool (their Python values are then the matrices'); else None."""
+        import numpy as np
+
+        if list(columns) != self.names:
+            return None
+        layout = self._column_layout
+        if layout is None:
+            counts = {"f": 0, "i": 0}
+            layout = {}
+            for name, kind in zip(self.names, self.kinds):
+                src = {"float": "f", "int": "i", "bool": "b"}[kind]
+                matrix = "f" if src == "f" else "i"
+                layout[name] = (src, counts[matrix])
+                counts[matrix] += 1
+            self._column_layout = layout
+        n = None
+        for name, kind in zip(self.names, self.kinds):
+            c = columns[name]
+            if not isinstance(c, np.ndarray) or c.ndim != 1 or (n is not None and len(c) != n):
+                return None
+            n = len(c)
+            dt = c.dtype
+            if not (dt.kind == "f" if kind == "float" else dt.kind == "b" if kind == "bool"
+                    else dt.kind == "i" or (dt.kind == "u" and dt.itemsize < 8)):
+                return None
+        floats = np.empty((sum(k == "float" for k in self.kinds), n or 0))
+        ints = np.empty((len(self.kinds) - len(floats), n or 0), dtype=np.int64)
+        for name, (src, row) in layout.items():
+            (floats if src == "f" else ints)[row] = columns[name]
+        return floats, ints, layout
 
     def _compiled_plan(self, layout: Mapping[str, tuple[str, int]]) -> tuple[Any, ...] | None:
         """What :meth:`encode_packed` hands the kernel for batches of ``layout`` (made once
