@@ -310,6 +310,8 @@ class SampleEncoder:
             return None
 
         lit, lit_off, spec, src, row_bytes, time_row = plan
+        floats = np.ascontiguousarray(floats)  # one type for numba (one compiled version)
+        ints = np.ascontiguousarray(ints)
         kern = _record_kernel()
         n = int(floats.shape[1])
         out = np.empty(n * row_bytes, dtype=np.uint8)
@@ -493,7 +495,7 @@ def _splice(data: Any, offsets: Any, rows: list[int], pieces: list[bytes]) -> tu
     lengths[rows] = [len(p) for p in pieces]
     new_offsets = np.zeros(len(offsets), dtype=np.int64)
     np.cumsum(lengths, out=new_offsets[1:])
-    return np.frombuffer(b"".join(parts), dtype=np.uint8), new_offsets
+    return np.frombuffer(bytearray(b"".join(parts)), dtype=np.uint8), new_offsets
 
 
 def _time_or_none(t: Any) -> float | None:
