@@ -1,7 +1,8 @@
-"""The compiled writing of sample batches (numba; imported only when a batch from rows is
-written): rows of a :meth:`drivers.SampleBatch.from_rows` batch as the JSON bytes of
-:class:`rig.recording.schema.SampleEncoder`'s format, their ``log_time`` and the MCAP Message
-records of :class:`rig.recording.chunks._ChunkAppender`.
+"""The compiled writing of sample batches (numba; imported when the first batch is written):
+the rows of a ``drivers.SampleBatch`` (as :meth:`drivers.SampleBatch.from_rows` holds them: a
+float64 and an int64 matrix) as the JSON bytes of :class:`rig.recording.schema.SampleEncoder`'s
+format (:func:`encode_rows`), their ``log_time`` (:func:`log_times_ns`) and the MCAP Message
+records of :class:`rig.recording.chunks._ChunkAppender` (:func:`pack_messages`).
 
 The Python path stays the one definition of the format: this reproduces, byte for byte,
 ``(formats % row).encode()`` for the four conversions the format uses:
@@ -9,10 +10,10 @@ The Python path stays the one definition of the format: this reproduces, byte fo
 - ``%.9f`` (times): ``|x| < 2**32``; the value times 1e9 is rounded, correctly, from the
   exact binary value with 128-bit integer arithmetic (round half to even on exact ties, as
   Python's ``%`` does), the sign kept (``-0.000000000`` for -0.0 or a tiny negative);
-- ``%.12g`` (other floats): ``2**-49 <= |x| < 2**53`` (2**-49 is 1.8e-15), 0.0 and -0.0: 12 significant digits
-  rounded the same way, the decimal exponent decided after rounding, the fixed form for
-  exponents -4 to 11 and the exponent form (``1e-05``, ``1.5e+12``) otherwise, trailing zeros
-  and a trailing point stripped;
+- ``%.12g`` (other floats): ``2**-49 <= |x| < 2**53`` (2**-49 is 1.8e-15), 0.0 and -0.0:
+  12 significant digits rounded the same way, the decimal exponent decided after rounding,
+  the fixed form for exponents -4 to 11 and the exponent form (``1e-05``, ``1.5e+12``)
+  otherwise, trailing zeros and a trailing point stripped;
 - ``%d`` (int64, all of it) and the bool literals ``true``/``false`` (an integer row, not 0).
 
 A row with a value outside these ranges (a NaN, an infinity, a subnormal, ...) is not written:
