@@ -47,7 +47,7 @@ _TRUE = np.frombuffer(b"true", dtype=np.uint8).copy()
 _FALSE = np.frombuffer(b"false", dtype=np.uint8).copy()
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _mul128(a, b):  # type: ignore[no-untyped-def]
     """``a * b`` (uint64) as ``(high, low)`` 64-bit words."""
     m = np.uint64(0xFFFFFFFF)
@@ -66,7 +66,7 @@ def _mul128(a, b):  # type: ignore[no-untyped-def]
     return hi, lo
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _round_shift(hi, lo, s):  # type: ignore[no-untyped-def]
     """``(hi * 2**64 + lo) / 2**s`` rounded half to even, ``1 <= s <= 127`` (the quotient
     must fit 64 bits)."""
@@ -96,7 +96,7 @@ def _round_shift(hi, lo, s):  # type: ignore[no-untyped-def]
     return q
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _put_digits(v, n, out, pos):  # type: ignore[no-untyped-def]
     """The ``n`` last decimal digits of ``v`` (uint64) at ``out[pos:]``, two at a time; the
     new end."""
@@ -115,7 +115,7 @@ def _put_digits(v, n, out, pos):  # type: ignore[no-untyped-def]
     return end
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _n_digits(v):  # type: ignore[no-untyped-def]
     n = 1
     while n < 20 and v >= _POW10[n]:
@@ -123,12 +123,12 @@ def _n_digits(v):  # type: ignore[no-untyped-def]
     return n
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _put_uint(v, out, pos):  # type: ignore[no-untyped-def]
     return _put_digits(v, _n_digits(v), out, pos)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def put_int(v, out, pos):  # type: ignore[no-untyped-def]
     """``'%d' % v`` (int64) at ``out[pos:]``; the new end."""
     if v < 0:
@@ -140,7 +140,7 @@ def put_int(v, out, pos):  # type: ignore[no-untyped-def]
     return _put_uint(u, out, pos)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def put_fixed9(bits, out, pos):  # type: ignore[no-untyped-def]
     """``'%.9f' % x`` at ``out[pos:]``, ``x`` given by its IEEE bits (uint64); the new end, or
     -1 when ``|x| < 2**32`` is not so."""
@@ -164,7 +164,7 @@ def put_fixed9(bits, out, pos):  # type: ignore[no-untyped-def]
     return _put_digits(n - q * billion, 9, out, pos + 1)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def put_g12(x, bits, out, pos):  # type: ignore[no-untyped-def]
     """``'%.12g' % x`` at ``out[pos:]`` (``bits``: x's IEEE bits); the new end, or -1 when x
     is not 0.0, -0.0 or ``2**-49 <= |x| < 2**53``."""
@@ -280,9 +280,11 @@ def encode_rows(floats, fbits, ints, lit, lit_off, spec, src, out, offsets, bad)
         start = pos
         ok = True
         for k in range(nf):
-            for b in range(lit_off[k], lit_off[k + 1]):
-                out[pos] = lit[b]
-                pos += 1
+            a = lit_off[k]
+            size = lit_off[k + 1] - a
+            for b in range(size):  # (unsigned indices: no check for a negative one)
+                out[np.uint64(pos + b)] = lit[np.uint64(a + b)]
+            pos += size
             kind = spec[k]
             r = src[k]
             if kind == SPEC_TIME:
@@ -294,15 +296,17 @@ def encode_rows(floats, fbits, ints, lit, lit_off, spec, src, out, offsets, bad)
             else:
                 word = _TRUE if ints[r, i] != 0 else _FALSE
                 for b in range(word.shape[0]):
-                    out[pos + b] = word[b]
+                    out[np.uint64(pos + b)] = word[np.uint64(b)]
                 pos += word.shape[0]
             if pos < 0:
                 ok = False
                 break
         if ok:
-            for b in range(lit_off[nf], lit_off[nf + 1]):
-                out[pos] = lit[b]
-                pos += 1
+            a = lit_off[nf]
+            size = lit_off[nf + 1] - a
+            for b in range(size):
+                out[np.uint64(pos + b)] = lit[np.uint64(a + b)]
+            pos += size
         else:
             pos = start
             bad[i] = 1
@@ -320,7 +324,7 @@ def log_times_ns(t, offset, out):  # type: ignore[no-untyped-def]
         out[i] = (np.int64(x * 1e9 + 0.5) if x > 0 else 0) + offset
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _put_le(v, size, out, pos):  # type: ignore[no-untyped-def]
     for b in range(size):
         out[pos + b] = np.uint8((v >> (8 * b)) & 0xFF)
@@ -342,6 +346,6 @@ def pack_messages(datas, offsets, log_times, channel_id, out):  # type: ignore[n
         _put_le(log_times[i], 8, out, pos + 15)
         _put_le(log_times[i], 8, out, pos + 23)
         pos += HEADER_SIZE
-        for b in range(size):
-            out[pos + b] = datas[a + b]
+        for b in range(size):  # (unsigned indices: no check for a negative one)
+            out[np.uint64(pos + b)] = datas[np.uint64(a + b)]
         pos += size
