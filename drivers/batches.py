@@ -80,6 +80,11 @@ class SampleBatch(Generic[SampleT]):
         batch._extremes = extremes
         return batch
 
+    def rows(self) -> tuple[Any, Any, Mapping[str, tuple[str, int]]] | None:
+        """``(floats, ints, layout)`` of a batch made by :meth:`from_rows` (its matrices
+        themselves, to be read only), None for a batch made of columns."""
+        return self._rows
+
     def extremes(self, name: str) -> tuple[float, float]:
         """``(least, greatest)`` of column ``name`` as Python numbers; both NaN when a value
         is NaN (a quick look: a limit no sample can be over when the extremes are within)."""
@@ -108,6 +113,13 @@ class SampleBatch(Generic[SampleT]):
                 lists = {name: c.tolist() for name, c in self.columns.items()}
             self._lists = lists
         return lists
+
+    def column_list(self, name: str) -> list[Any]:
+        """Column ``name`` as a list of Python numbers (the same as ``lists()[name]``), without
+        the other columns' lists unless they are made already."""
+        if self._lists is not None:
+            return self._lists[name]
+        return self[name].tolist()  # type: ignore[no-any-return]
 
     @property
     def columns(self) -> dict[str, Any]:

@@ -165,9 +165,12 @@ def test_plot_has_one_curve_per_wob(quick: dict[str, Any]) -> None:
 
 
 def test_the_sample_buffers_keep_arrival_order_with_batches_queued() -> None:
-    """The runner's buffers queue column batches and join them when read: any mix of single
-    samples, batches (scaled as the encoders' RPM) and reads in between gives exactly the
-    lists that the same samples one at a time give (values, order, the scaled product)."""
+    """The runner's buffers queue batches (columns, or a decoder's matrix with its rows) and
+    join them when read: any mix of single samples, batches (scaled as the encoders' RPM,
+    or otherwise), reads and clears gives exactly the rows
+    that the same samples one at a time give, and those of a plain list of tuples (values,
+    order, the scaled product, the newest sample, the tail from a time with ties); columns
+    read earlier never change afterwards (read-only views of rows never written again)."""
     import random
 
     import numpy as np
@@ -175,32 +178,84 @@ def test_the_sample_buffers_keep_arrival_order_with_batches_queued() -> None:
     from rig.run.tob_data import _Series
 
     rng = random.Random(3)
-    for _ in range(300):
+    # (rows, matrix height): the same rows object in matrices of two heights as well
+    shared = (2, 0, 3)
+    layouts = [(shared, 4), (shared, 6), ((5, 1, 0), 7), ((0, 1, 2), 3)]
+    for _ in range(150):
         queued, single = _Series(), _Series()
-        scale = rng.choice([1.0, 60.0 / (2.0 * math.pi)])
-        k = 0
-        for _ in range(rng.randint(1, 40)):
+        reference: list[tuple[float, float, float]] = []
+        kept: list[tuple[np.ndarray, list[float]]] = []
+        k = 0.0
+        for _ in range(rng.randint(1, 60)):
             pick = rng.random()
-            if pick < 0.3:
-                t, a, b = float(k), rng.uniform(-50, 50), rng.uniform(-1, 1)
+            scale = rng.choice([1.0, 60.0 / (2.0 * math.pi), -0.5])
+            if pick < 0.25:
+                t, a, b = k, rng.uniform(-50, 50), rng.uniform(-1, 1)
                 queued.append(t, a * scale, b)
                 single.append(t, a * scale, b)
-                k += 1
-            elif pick < 0.85:
-                n = rng.randint(1, 9)
-                t = np.arange(k, k + n, dtype=float)
+                reference.append((t, a * scale, b))
+                k += rng.choice([0.0, 1.0])  # ties as well
+            elif pick < 0.8:
+                n = rng.choice([1, 2, 9, 300, 1200])  # across the 256-row search steps
+                t = k + np.floor(np.arange(n) / rng.choice([1, 3]))
                 a, b = np.array([rng.uniform(-50, 50) for _ in range(n)]), np.random.rand(n)
-                queued.add_batch(t, a, b, scale)
+                if rng.random() < 0.3:
+                    queued.add_batch(t, a, b, scale)
+                else:  # a decoder's matrix: the rows of t, a, b among others
+                    rows, height = rng.choice(layouts)
+                    matrix = np.random.rand(height, n)
+                    matrix[rows[0]], matrix[rows[1]], matrix[rows[2]] = t, a, b
+                    queued.add_rows(matrix, rows, scale)
                 for i in range(n):
                     single.append(float(t[i]), float(a[i]) * scale, float(b[i]))
-                k += n
+                    reference.append((float(t[i]), float(a[i]) * scale, float(b[i])))
+                k = float(t[-1]) + 1.0
             elif pick < 0.95:  # a read in between
-                since = rng.uniform(0, k + 1)
-                for x, y in zip(queued.tail(since), single.tail(since)):
+                since = (rng.choice(reference)[0] if reference and rng.random() < 0.7
+                         else rng.uniform(-1, k + 1))  # a sample's own time: ties
+                want = [r for r in reference if r[0] >= since]
+                for x, y, c in zip(queued.tail(since), single.tail(since),
+                                   zip(*want) if want else ((), (), ())):
                     np.testing.assert_array_equal(x, y)
+                    assert x.tolist() == list(c)
+                got = queued.arrays()[1]
+                kept.append((got, got.tolist()))
             else:
                 queued.clear()
                 single.clear()
-        assert (queued.t, queued.a, queued.b) == (single.t, single.a, single.b)
-        for x, y in zip(queued.arrays(), single.arrays()):
+                reference.clear()
+            if rng.random() < 0.2:  # the newest sample, as the averaging loop reads it
+                newest = reference[-1] if reference else None
+                assert queued.last() == single.last() == newest
+        assert len(queued) == len(single) == len(reference)
+        for x, y, c in zip(queued.arrays(), single.arrays(),
+                           zip(*reference) if reference else ((), (), ())):
             np.testing.assert_array_equal(x, y)
+            assert x.tolist() == list(c)
+            assert not x.flags.writeable
+        for view, values in kept:
+            assert view.tolist() == values
+
+
+def test_the_plot_thread_hands_its_error_to_the_caller() -> None:
+    """run_tob draws the plot on a thread while the recorder closes: its failure is raised
+    where the plot used to be drawn (after the results files), and waited for either way."""
+    import threading
+
+    from rig.commands.run import _in_background
+
+    done = threading.Event()
+
+    def fails() -> None:
+        done.wait(5)
+        raise OSError("disk full")
+
+    wait = _in_background(fails)
+    done.set()
+    with pytest.raises(OSError, match="disk full"):
+        wait()
+    wait_quiet = _in_background(fails)
+    wait_quiet(raise_error=False)  # joined, nothing raised: the first error is the caller's
+    ran: list[int] = []
+    _in_background(lambda: ran.append(1))()
+    assert ran == [1]

@@ -207,8 +207,24 @@ def test_the_decimating_callback_buffers_what_sample_buffers(tmp_path: Path) -> 
                     one(s)
             else:
                 kind = type(part[0])
-                many(SampleBatch(kind, {f.name: np.array([getattr(s, f.name) for s in part])
-                                        for f in dataclasses.fields(kind)}))
+                columns = {f.name: np.array([getattr(s, f.name) for s in part])
+                           for f in dataclasses.fields(kind)}
+                if size % 2:
+                    many(SampleBatch(kind, columns))
+                else:  # as the compiled chunk decoder's: rows of a float and an int matrix
+                    names = list(columns)
+                    is_float = [columns[n].dtype.kind == "f" for n in names]
+                    floats = np.array([columns[n] for n, f in zip(names, is_float) if f])
+                    ints = np.array([columns[n] for n, f in zip(names, is_float) if not f],
+                                    dtype=np.int64).reshape(-1, len(part))
+                    layout, fi, ii = {}, 0, 0
+                    for n, f in zip(names, is_float):
+                        if f:
+                            layout[n], fi = ("f", fi), fi + 1
+                        else:
+                            kind_i = "b" if columns[n].dtype.kind == "b" else "i"
+                            layout[n], ii = (kind_i, ii), ii + 1
+                    many(SampleBatch.from_rows(kind, floats, ints, layout))
             k += size
     for entity, series in views[1]._series.items():
         assert series.times == views[2]._series[entity].times, entity

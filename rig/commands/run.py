@@ -298,7 +298,7 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
     from rig.plans.tob import iter_steps, tob_plan
     from rig.run.engine import Sinks
     from rig.run.operator import KeyboardControl
-    from rig.run.results import plot_tob_curves, write_results_csv, write_results_json
+    from rig.run.results import write_results_csv, write_results_json
     from rig.run.tob import REQUIRED_DEVICES, TobRunner
     from rig.run.validate import validate_tob_run
     from rig.signals import shielded
@@ -389,24 +389,66 @@ def run_tob(options: TobRunOptions) -> TobRunOutcome:
             raise
     finally:
         with shielded():  # a stop signal now waits until the files are finished
-            stack.close()  # progress, keyboard, live view, recorder (finishes the file), session
-            if summary is not None:
-                with atomic_output(results_csv) as tmp:
-                    write_results_csv(tmp, summary.results)
-                with atomic_output(results_json) as tmp:
-                    write_results_json(tmp, summary.results, {
-                        "session": session_id, "status": summary.status,
-                        "reason": summary.reason, "protocol": cfg.path,
-                        "recording": str(recording),
-                        "wob_checks": [_plain(w) for w in summary.wob_checks],
-                        "duration_sim_s": summary.duration_sim_s, "wall_s": summary.wall_s,
-                    })
-                with atomic_output(plot) as tmp:
-                    plot_tob_curves(tmp, summary.results,
-                                    title=f"TOB characteristic, session {session_id}")
+            # the plot is drawn meanwhile, on its own thread (the recorder's close waits for
+            # its writer process to finish the file); waited for before returning
+            results = summary.results if summary is not None else None
+            plotted = None if results is None else _in_background(
+                lambda: _write_plot(plot, results, session_id))
+            try:
+                stack.close()  # progress, keyboard, live view, recorder (the file), session
+                if summary is not None:
+                    with atomic_output(results_csv) as tmp:
+                        write_results_csv(tmp, summary.results)
+                    with atomic_output(results_json) as tmp:
+                        write_results_json(tmp, summary.results, {
+                            "session": session_id, "status": summary.status,
+                            "reason": summary.reason, "protocol": cfg.path,
+                            "recording": str(recording),
+                            "wob_checks": [_plain(w) for w in summary.wob_checks],
+                            "duration_sim_s": summary.duration_sim_s,
+                            "wall_s": summary.wall_s,
+                        })
+            except BaseException:
+                if plotted is not None:
+                    plotted(raise_error=False)  # the first error is the one raised
+                raise
+            if plotted is not None:
+                plotted()
     assert summary is not None
     return TobRunOutcome(session_id, summary.status, summary.reason, rec_dir, recording,
                          results_csv, results_json, plot, rrd_path, summary)
+
+
+def _write_plot(plot: Path, results: Any, session_id: str) -> None:
+    from rig.output import atomic_output
+    from rig.run.results import plot_tob_curves
+
+    with atomic_output(plot) as tmp:
+        plot_tob_curves(tmp, results, title=f"TOB characteristic, session {session_id}")
+
+
+def _in_background(work: Callable[[], None]) -> Callable[..., None]:
+    """Run ``work`` on a thread now; the returned ``wait(raise_error=True)`` joins it and
+    raises what ``work`` raised."""
+    import threading
+
+    failed: list[BaseException] = []
+
+    def target() -> None:
+        try:
+            work()
+        except BaseException as err:
+            failed.append(err)
+
+    thread = threading.Thread(target=target, name="tob plot", daemon=True)
+    thread.start()
+
+    def wait(raise_error: bool = True) -> None:
+        thread.join()
+        if failed and raise_error:
+            raise failed[0]
+
+    return wait
 
 
 def _check_options(options: TobRunOptions, bus_spec: str) -> None:

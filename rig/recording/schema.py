@@ -292,13 +292,14 @@ class SampleEncoder:
         (:mod:`rig.recording._record_kernel`) and packed: the messages' bytes one after
         another, or None when the batch is not one the kernel takes (then
         :meth:`encode_batch`). A batch from rows (``SampleBatch.from_rows``) is taken as it
-        is, one of columns as two matrices (:meth:`_matrices`). A row with a value out of the kernel's ranges is encoded by
-        :meth:`encode`: the same bytes and time as :meth:`encode_batch` in every case."""
+        is, one of columns as two matrices (:meth:`_matrices`). A row with a value out of
+        the kernel's ranges is encoded by :meth:`encode`: the same bytes and time as
+        :meth:`encode_batch` in every case."""
         if batch.sample_type is not self._type or self._batch is None:
             return None
         import numpy as np
 
-        rows = getattr(batch, "_rows", None)
+        rows = batch.rows()
         if rows is None:
             rows = self._matrices(batch.columns)
             if rows is None:

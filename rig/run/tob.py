@@ -204,10 +204,23 @@ class TobRunner:
         def batch_callback(series: _Series, a: str, b: str,
                            a_scale: float = 1.0) -> Callable[[Any], None]:
             """The columnar twin of the callbacks above (the same values, in order): the
-            batch's columns are queued, and joined when the runner reads the series."""
-            add = series.add_batch
+            batch is queued (the decoder's float matrix itself, with the rows of ``t_s``,
+            ``a`` and ``b``, found once per layout), and joined when the runner reads the
+            series."""
+            add, add_rows = series.add_batch, series.add_rows
+            names = ("t_s", a, b)
+            known: dict[int, tuple[Any, tuple[int, int, int] | None]] = {}
 
             def on_batch(batch: Any) -> None:
+                rows = batch.rows()
+                if rows is not None:
+                    floats, _, layout = rows
+                    entry = known.get(id(layout))
+                    if entry is None or entry[0] is not layout:  # (kept: the id stays its)
+                        entry = known[id(layout)] = (layout, _float_rows(layout, names))
+                    if entry[1] is not None:
+                        add_rows(floats, entry[1], a_scale)
+                        return
                 add(batch["t_s"], batch[a], batch[b], a_scale)
 
             return on_batch
@@ -282,23 +295,25 @@ class TobRunner:
 
     def _latest_sample_time(self) -> float:
         for series in (self.bottom, self.dyn):
-            if series.t:
-                return series.t[-1]
+            last = series.last_t()
+            if last is not None:
+                return last
         return self.clock.now()
 
     def _average(self, msg: Average) -> StepMeasurement:
         a = self.cfg.averaging
         wait, tick = self.engine.wait, self.engine.tick_s
         # the window starts at the newest bottom-encoder sample: whole turns from its angle
-        while not self.bottom.t:
+        first = self.bottom.last()
+        while first is None:
             wait(tick)
-        t_start = self.bottom.t[-1]
-        angle0 = self.bottom.b[-1]
+            first = self.bottom.last()
+        t_start, _, angle0 = first
         target: int | None = None
         t_end: float
         while True:
-            t_last = self.bottom.t[-1]
-            revs = (self.bottom.b[-1] - angle0) / TWO_PI
+            t_last, _, angle = self.bottom.last() or first
+            revs = (angle - angle0) / TWO_PI
             if target is None and t_last - t_start >= a.min_s:
                 # fixed once known: the turns made in min_s, rounded up, at least N
                 bt, _, bang = self.bottom.tail(t_start)
@@ -320,8 +335,7 @@ class TobRunner:
             guess = max((goal - revs) / rate, a.min_s - (t_last - t_start), tick)
             wait(min(guess, 1.0, a.max_s))
         # every device must have delivered samples up to the window's end
-        wait(1.0, until=lambda: bool(self.dyn.t) and self.dyn.t[-1] >= t_end
-             and bool(self.top.t) and self.top.t[-1] >= t_end)
+        wait(1.0, until=lambda: _reached(self.dyn, t_end) and _reached(self.top, t_end))
         return self._measure(t_start, t_end, revolutions)
 
     def _measure(self, t0: float, t1: float, revolutions: float) -> StepMeasurement:
@@ -502,3 +516,18 @@ class TobRunner:
         tmp = self.checkpoint_path.with_name(self.checkpoint_path.name + ".tmp")
         tmp.write_text(json.dumps(doc, indent=1, allow_nan=False), encoding="utf-8")
         os.replace(tmp, self.checkpoint_path)
+
+
+def _reached(series: _Series, t_s: float) -> bool:
+    """Whether ``series`` has a sample at ``t_s`` or later."""
+    last = series.last_t()
+    return last is not None and last >= t_s
+
+
+def _float_rows(layout: Any, names: tuple[str, str, str]) -> tuple[int, int, int] | None:
+    """The float rows of ``names`` in a ``SampleBatch.from_rows`` layout, None unless all
+    three are float rows."""
+    found = [layout.get(name) for name in names]
+    if any(f is None or f[0] != "f" for f in found):
+        return None
+    return found[0][1], found[1][1], found[2][1]

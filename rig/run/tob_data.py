@@ -5,6 +5,7 @@ the step handlers fill from the driver callbacks."""
 from __future__ import annotations
 
 import collections
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -92,104 +93,155 @@ class RunSummary:
 
 
 class _Series:
-    """Sample columns of one signal group, appended from driver callbacks (cheap).
+    """Sample columns of one signal group (time, ``a``, ``b``), appended from driver callbacks.
 
-    Samples come one by one (:meth:`append`) or as column batches (:meth:`add_batch`): a
-    batch is only queued (its numpy columns), and the queued batches are joined into the
-    lists when the lists are next read (``t``, ``a``, ``b``, :meth:`tail`, :meth:`arrays`),
-    once for many batches; a sample one by one first joins what is queued, so the order is
-    always the order of arrival."""
+    Samples come one by one (:meth:`append`) or as batches: a batch is only queued (as a
+    matrix with the rows of time, ``a`` and ``b``: :meth:`add_rows`, :meth:`add_batch`), and
+    the queued batches are joined into the float64 buffer when the series is next read
+    (``len``, :meth:`last`, :meth:`tail`, :meth:`arrays`), with one ``np.concatenate`` for
+    each run of batches of the same rows; a sample one by one first joins what is queued, so
+    the order is always the order of arrival.
 
-    __slots__ = ("_a", "_b", "_pending", "_t")
+    Rows once written are never written again (the buffer grows into a new one, and
+    :meth:`clear` starts a new one), so the columns read are read-only views that stay what
+    they were. Callbacks may run on another thread (a real bus's notifier): writing and
+    joining hold a lock, and a read takes the row count before the buffer."""
+
+    __slots__ = ("_buf", "_lock", "_n", "_pending")
+
+    _START = 4096
+    _COLUMNS = (0, 1, 2)  # the rows of a batch given as columns (add_batch)
 
     def __init__(self) -> None:
-        self._t: list[float] = []
-        self._a: list[float] = []
-        self._b: list[float] = []
-        self._pending: collections.deque[tuple[Any, Any, Any, float]] = collections.deque()
+        self._buf = np.empty((3, self._START))
+        self._n = 0
+        self._pending: collections.deque[tuple[tuple[int, int, int], Any, float]] = (
+            collections.deque())
+        self._lock = threading.Lock()
 
     def append(self, t: float, a: float, b: float) -> None:
         """One sample."""
-        if self._pending:
-            self._join()
-        self._t.append(t)
-        self._a.append(a)
-        self._b.append(b)
+        with self._lock:
+            if self._pending:
+                self._join_locked()
+            n = self._n
+            if n == self._buf.shape[1]:
+                self._grow(n + 1)
+            buf = self._buf
+            buf[0, n] = t
+            buf[1, n] = a
+            buf[2, n] = b
+            self._n = n + 1
+
+    def add_rows(self, matrix: Any, rows: tuple[int, int, int], a_scale: float = 1.0) -> None:
+        """A batch of samples as a float64 matrix with a column per sample: ``rows`` are its
+        rows of time, ``a`` (to be multiplied by ``a_scale``) and ``b``. Queued whole: the
+        matrix must not change afterwards (a ``drivers.SampleBatch``'s never does); batches
+        of the same ``rows`` object and matrix height are joined with one concatenate."""
+        self._pending.append((rows, matrix, a_scale))
 
     def add_batch(self, t: Any, a: Any, b: Any, a_scale: float = 1.0) -> None:
-        """A batch of samples as float64 columns (``a`` to be multiplied by ``a_scale``),
-        queued whole: the columns must not change afterwards (a ``drivers.SampleBatch``'s
-        never do)."""
-        self._pending.append((t, a, b, a_scale))
+        """A batch of samples as columns (``a`` to be multiplied by ``a_scale``)."""
+        self._pending.append((self._COLUMNS, np.vstack((t, a, b)).astype(float, copy=False),
+                              a_scale))
+
+    def _grow(self, need: int) -> None:
+        cap = max(need, 2 * self._buf.shape[1])
+        buf = np.empty((3, cap))
+        buf[:, : self._n] = self._buf[:, : self._n]
+        self._buf = buf
 
     def _join(self) -> None:
-        """The queued batches into the lists (``a * a_scale`` in float64: the product a
+        with self._lock:
+            self._join_locked()
+
+    def _join_locked(self) -> None:
+        """The queued batches into the buffer (``a * a_scale`` in float64: the product a
         sample one by one gets)."""
         pending = self._pending
         taken = [pending.popleft() for _ in range(len(pending))]
-        if not taken:
+        m = len(taken)
+        if not m:
             return
-        columns: list[Any] = []
-        for c in range(3):
-            parts = [item[c] for item in taken]
-            columns.append(np.concatenate(parts) if len(parts) > 1 else parts[0])
-        t, a, b = columns
-        scales = [item[3] for item in taken]
-        if any(scale != 1.0 for scale in scales):
-            a = a * np.repeat(scales, [len(item[1]) for item in taken])
-        self._t.extend(t.tolist())
-        self._a.extend(a.tolist())
-        self._b.extend(b.tolist())
-
-    @property
-    def t(self) -> list[float]:
-        if self._pending:
-            self._join()
-        return self._t
-
-    @property
-    def a(self) -> list[float]:
-        if self._pending:
-            self._join()
-        return self._a
-
-    @property
-    def b(self) -> list[float]:
-        if self._pending:
-            self._join()
-        return self._b
+        n = self._n
+        end = n + sum([item[1].shape[1] for item in taken])
+        if end > self._buf.shape[1]:
+            self._grow(end)
+        buf = self._buf
+        i = 0
+        while i < m:
+            rows, matrix, scale = taken[i]
+            height = matrix.shape[0]
+            j = i + 1
+            while j < m and taken[j][0] is rows and taken[j][2] == scale and (
+                    taken[j][1].shape[0] == height):
+                j += 1
+            joined = (matrix if j == i + 1
+                      else np.concatenate([item[1] for item in taken[i:j]], axis=1))
+            k = n + joined.shape[1]
+            t_row, a_row, b_row = rows
+            buf[0, n:k] = joined[t_row]
+            if scale != 1.0:
+                np.multiply(joined[a_row], scale, out=buf[1, n:k])
+            else:
+                buf[1, n:k] = joined[a_row]
+            buf[2, n:k] = joined[b_row]
+            n = k
+            i = j
+        self._n = end
 
     def clear(self) -> None:
-        self._pending.clear()
-        self._t.clear()
-        self._a.clear()
-        self._b.clear()
+        with self._lock:
+            self._pending.clear()
+            self._buf = np.empty((3, self._START))
+            self._n = 0
 
-    def _length(self) -> int:
-        """Rows complete in every column (a callback may be appending on another thread)."""
+    def __len__(self) -> int:
         if self._pending:
             self._join()
-        return min(len(self._t), len(self._a), len(self._b))
+        return self._n
+
+    def _rows(self) -> np.ndarray:
+        """The rows written so far, read-only (the count is taken before the buffer)."""
+        if self._pending:
+            self._join()
+        n = self._n
+        rows = self._buf[:, :n]
+        rows.flags.writeable = False
+        return rows
+
+    def last(self) -> tuple[float, float, float] | None:
+        """The newest sample (time, a, b), or None before the first."""
+        if self._pending:
+            self._join()
+        n = self._n
+        if n == 0:
+            return None
+        t, a, b = self._buf[:, n - 1].tolist()
+        return t, a, b
+
+    def last_t(self) -> float | None:
+        """The newest sample's time, or None before the first."""
+        last = self.last()
+        return None if last is None else last[0]
 
     def tail(self, since_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Columns of the samples with ``t >= since_s`` (searched from the end)."""
-        n = self._length()
-        t = self._t
-        i = n
-        while i > 0 and t[i - 1] >= since_s:
-            i = max(i - 256, 0)
-        ta = np.asarray(t[i:n], dtype=float)
-        lo = int(np.searchsorted(ta, since_s, side="left"))
-        return (
-            ta[lo:],
-            np.asarray(self._a[i + lo : n], dtype=float),
-            np.asarray(self._b[i + lo : n], dtype=float),
-        )
+        """Columns of the samples with ``t >= since_s`` (searched from the end, in steps of
+        256 samples, then by bisection within the last step)."""
+        rows = self._rows()
+        t = rows[0]
+        n = t.shape[0]
+        i = 0
+        if n:
+            # the samples before each step back: t[n-1], t[n-257], ...; the first of them
+            # earlier than since_s ends the search there
+            before = t[n - 1 :: -256] < since_s
+            j = int(np.argmax(before))
+            if before[j]:
+                i = n - 256 * j
+        lo = i + int(np.searchsorted(t[i:], since_s, side="left"))
+        return rows[0, lo:], rows[1, lo:], rows[2, lo:]
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        n = self._length()
-        return (
-            np.asarray(self._t[:n], dtype=float),
-            np.asarray(self._a[:n], dtype=float),
-            np.asarray(self._b[:n], dtype=float),
-        )
+        rows = self._rows()
+        return rows[0], rows[1], rows[2]

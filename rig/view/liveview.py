@@ -17,6 +17,7 @@ Sinks: ``spawn`` (a viewer window, where there is a display), ``rrd`` (a file), 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import os
@@ -68,6 +69,29 @@ def _fields_shown(device: str) -> tuple[str, ...]:
     if device == "lvdt":
         fields.append("position_m")
     return tuple(dict.fromkeys(fields))
+
+
+class _Lists(Mapping[str, list[Any]]):
+    """A sample batch's columns as lists, each made when first read (the live view reads
+    two to four of a device's columns)."""
+
+    __slots__ = ("_batch", "_made")
+
+    def __init__(self, batch: Any) -> None:
+        self._batch = batch
+        self._made: dict[str, list[Any]] = {}
+
+    def __getitem__(self, name: str) -> list[Any]:
+        made = self._made.get(name)
+        if made is None:
+            made = self._made[name] = self._batch.column_list(name)
+        return made
+
+    def __iter__(self) -> Any:
+        return iter(f.name for f in dataclasses.fields(self._batch.sample_type))
+
+    def __len__(self) -> int:
+        return len(dataclasses.fields(self._batch.sample_type))
 
 
 class _Series:
@@ -231,7 +255,7 @@ class LiveView:
                 self.sample(device, sample)
 
             def show_all(batch: Any) -> None:
-                self.sample_columns(device, batch.lists())
+                self.sample_columns(device, _Lists(batch))
 
             return show, show_all
         entities = [entity for entity, _, _ in SERIES.get(device, ())]
@@ -264,7 +288,7 @@ class LiveView:
             if last < gate[0]:  # none of them
                 self._last_t = last
                 return
-            self.sample_columns(device, batch.lists())
+            self.sample_columns(device, _Lists(batch))
             update_gate()
 
         return show_decimated, show_batch
