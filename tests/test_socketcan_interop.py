@@ -117,10 +117,20 @@ def test_candump_capture_decoded_with_the_dbc_matches_the_drivers(vcan_sim: Any,
         captured = expected.get(name, [])
         at = 0
         unmatched: list[int] = []
+        without_fxy = 0
         for sample in got:
             k = at
             while k < len(captured) and not _same(sample, *captured[k]):
                 k += 1
+            if (k == len(captured) and name == "dynamometer" and math.isnan(sample.fx_N)
+                    and math.isnan(sample.fy_N)):
+                # its DYN_FXY did not reach the drivers' socket (Fx/Fy NaN, as documented):
+                # the DYN_FZMZ values must still be the capture's
+                k = at
+                while k < len(captured) and not _same(sample, captured[k][0], {
+                        f: v for f, v in captured[k][1].items() if f in ("fz_N", "mz_Nm")}):
+                    k += 1
+                without_fxy += k < len(captured)
             if k == len(captured):
                 unmatched.append(sample.counter)
                 continue
@@ -130,6 +140,11 @@ def test_candump_capture_decoded_with_the_dbc_matches_the_drivers(vcan_sim: Any,
             f"{name}: {len(unmatched)} of {len(got)} samples not in the capture in bus order "
             f"with the same counter and values (candump lost {dump.dropped} frames); "
             f"counters: {unmatched[:8]}")
+        # and one lacks its DYN_FXY only where the driver counted that frame lost (a starved
+        # guest's socket drops frames; the drivers' counter check must have seen each)
+        assert without_fxy <= rig.drivers[name].health.lost, (
+            f"{name}: {without_fxy} samples without their DYN_FXY, the driver counted "
+            f"{rig.drivers[name].health.lost} frames lost")
     # the motor really turned: the values compared were not all zeros
     assert max(s.speed_rad_s for s in samples["top_encoder"]) * RPM_PER_RAD_S > 5.0
 
