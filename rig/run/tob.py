@@ -216,7 +216,7 @@ class TobRunner:
                 if rows is not None:
                     floats, _, layout = rows
                     entry = known.get(id(layout))
-                    if entry is None or entry[0] is not layout:  # (kept: the id stays its)
+                    if entry is None or entry[0] is not layout:  # (held: its id is not reused)
                         entry = known[id(layout)] = (layout, _float_rows(layout, names))
                     if entry[1] is not None:
                         add_rows(floats, entry[1], a_scale)

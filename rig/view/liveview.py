@@ -17,7 +17,6 @@ Sinks: ``spawn`` (a viewer window, where there is a display), ``rrd`` (a file), 
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import os
@@ -71,27 +70,9 @@ def _fields_shown(device: str) -> tuple[str, ...]:
     return tuple(dict.fromkeys(fields))
 
 
-class _Lists(Mapping[str, list[Any]]):
-    """A sample batch's columns as lists, each made when first read (the live view reads
-    two to four of a device's columns)."""
-
-    __slots__ = ("_batch", "_made")
-
-    def __init__(self, batch: Any) -> None:
-        self._batch = batch
-        self._made: dict[str, list[Any]] = {}
-
-    def __getitem__(self, name: str) -> list[Any]:
-        made = self._made.get(name)
-        if made is None:
-            made = self._made[name] = self._batch.column_list(name)
-        return made
-
-    def __iter__(self) -> Any:
-        return iter(f.name for f in dataclasses.fields(self._batch.sample_type))
-
-    def __len__(self) -> int:
-        return len(dataclasses.fields(self._batch.sample_type))
+def _shown_lists(device: str, batch: Any) -> dict[str, list[Any]]:
+    """The columns of ``batch`` the live view reads (:func:`_fields_shown`), as lists."""
+    return {name: batch.column_list(name) for name in _fields_shown(device)}
 
 
 class _Series:
@@ -255,7 +236,7 @@ class LiveView:
                 self.sample(device, sample)
 
             def show_all(batch: Any) -> None:
-                self.sample_columns(device, _Lists(batch))
+                self.sample_columns(device, _shown_lists(device, batch))
 
             return show, show_all
         entities = [entity for entity, _, _ in SERIES.get(device, ())]
@@ -288,7 +269,7 @@ class LiveView:
             if last < gate[0]:  # none of them
                 self._last_t = last
                 return
-            self.sample_columns(device, _Lists(batch))
+            self.sample_columns(device, _shown_lists(device, batch))
             update_gate()
 
         return show_decimated, show_batch
