@@ -152,27 +152,51 @@ class SampleBatch(Generic[SampleT]):
         tick)."""
         if self._lists is None and self._rows is not None:
             floats, ints, layout = self._rows
-            f, n = floats[:, i].tolist(), ints[:, i].tolist()
-            return self.sample_type(*(f[row] if src == "f" else n[row] if src == "i"
-                                      else bool(n[row]) for src, row in layout.values()))
+            sample: SampleT = _sample_builder(layout)(self.sample_type, floats[:, i].tolist(),
+                                                      ints[:, i].tolist())
+            return sample
         return self.sample_type(*(column[i] for column in self.lists().values()))
 
 
-_BUILDERS: dict[int, tuple[Mapping[str, tuple[str, int]], Callable[[Any, Any], Any]]] = {}
+_Builders = dict[int, tuple[Mapping[str, tuple[str, int]], Callable[..., Any]]]
+_BUILDERS: _Builders = {}
+_SAMPLE_BUILDERS: _Builders = {}
+
+
+def _layout_values(layout: Mapping[str, tuple[str, int]], f: str, i: str,
+                   as_bool: str) -> list[tuple[str, str]]:
+    """``(field, expression)`` per entry of ``layout``, in order: ``f[row]`` for a float row,
+    ``i[row]`` for an integer row, ``as_bool`` (formatted with ``i[row]``) for a bool row."""
+    items = []
+    for name, (src, row) in layout.items():
+        if src not in ("f", "i", "b") or not name.isidentifier():
+            raise ValueError(f"bad sample layout entry {name!r}: {(src, row)!r}")
+        value = (f"{f}[{int(row)}]" if src == "f" else f"{i}[{int(row)}]" if src == "i"
+                 else as_bool.format(f"{i}[{int(row)}]"))
+        items.append((name, value))
+    return items
+
+
+def _cached(cache: _Builders, layout: Mapping[str, tuple[str, int]],
+            make: Callable[[], str]) -> Callable[..., Any]:
+    """The function ``eval(make())``, made once per layout (kept by the layout's id, with the
+    layout itself, so that a new layout at a reused id is not given another's)."""
+    entry = cache.get(id(layout))
+    if entry is None or entry[0] is not layout:
+        entry = cache[id(layout)] = (layout, eval(make()))  # our layout: checked in make
+    return entry[1]
 
 
 def _list_builder(layout: Mapping[str, tuple[str, int]]) -> Callable[[Any, Any], Any]:
     """``(float rows, int rows) -> {field: list}`` for ``layout``, generated once per layout
     (one dict display instead of a comprehension with tests: the hot path of every batch)."""
-    entry = _BUILDERS.get(id(layout))
-    if entry is None or entry[0] is not layout:
-        items = []
-        for name, (src, row) in layout.items():
-            if src not in ("f", "i", "b") or not name.isidentifier():
-                raise ValueError(f"bad sample layout entry {name!r}: {(src, row)!r}")
-            value = (f"fl[{int(row)}]" if src == "f" else f"il[{int(row)}]" if src == "i"
-                     else f"list(map(bool, il[{int(row)}]))")
-            items.append(f"{name!r}: {value}")
-        build = eval("lambda fl, il: {" + ", ".join(items) + "}")  # our layout: checked above
-        entry = _BUILDERS[id(layout)] = (layout, build)
-    return entry[1]
+    return _cached(_BUILDERS, layout, lambda: "lambda fl, il: {" + ", ".join(
+        f"{name!r}: {value}" for name, value in _layout_values(
+            layout, "fl", "il", "list(map(bool, {}))")) + "}")
+
+
+def _sample_builder(layout: Mapping[str, tuple[str, int]]) -> Callable[[Any, Any, Any], Any]:
+    """``(sample_type, one column's floats, its ints) -> sample`` for ``layout``, generated
+    once per layout (``latest`` makes one sample every engine tick)."""
+    return _cached(_SAMPLE_BUILDERS, layout, lambda: "lambda T, f, n: T(" + ", ".join(
+        value for _, value in _layout_values(layout, "f", "n", "bool({})")) + ")")

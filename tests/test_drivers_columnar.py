@@ -439,3 +439,45 @@ def test_the_compiled_extremes_are_numpys_with_nan_anywhere() -> None:
             part = fout[r, :, :rows]
             np.testing.assert_array_equal(ext[r, 0], part.min(axis=1))  # NaN propagates
             np.testing.assert_array_equal(ext[r, 1], part.max(axis=1))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_one_sample_of_a_batch_of_rows_is_that_of_its_lists(data: Any) -> None:
+    """``SampleBatch.sample(i)`` (what ``latest`` gives, from a generated builder per layout)
+    is sample ``i`` of ``samples()`` and of the same batch made of columns: the same values,
+    NaN and -0.0 included, and the same Python types (bool rows as bool)."""
+    from drivers.batches import SampleBatch
+
+    kinds = data.draw(st.lists(st.sampled_from("fib"), min_size=1, max_size=8), label="kinds")
+    n = data.draw(st.integers(1, 5), label="n")
+    n_f = sum(k == "f" for k in kinds)
+    n_i = len(kinds) - n_f
+    floats = np.array(data.draw(st.lists(st.lists(
+        st.floats(allow_nan=True, allow_infinity=True), min_size=n, max_size=n),
+        min_size=n_f, max_size=n_f), label="floats"), dtype=np.float64).reshape(n_f, n)
+    ints = np.array(data.draw(st.lists(st.lists(
+        st.integers(-(2**63), 2**63 - 1), min_size=n, max_size=n),
+        min_size=n_i, max_size=n_i), label="ints"), dtype=np.int64).reshape(n_i, n)
+    # rows in a drawn order (a layout need not take the rows in order)
+    f_rows = data.draw(st.permutations(range(n_f)), label="f_rows")
+    i_rows = data.draw(st.permutations(range(n_i)), label="i_rows")
+    layout: dict[str, tuple[str, int]] = {}
+    fi = ii = 0
+    for j, kind in enumerate(kinds):
+        if kind == "f":
+            layout[f"c{j}"] = ("f", f_rows[fi])
+            fi += 1
+        else:
+            layout[f"c{j}"] = (kind, i_rows[ii])
+            ii += 1
+    sample_type = dataclasses.make_dataclass("S", list(layout))
+    rows = SampleBatch.from_rows(sample_type, floats, ints, layout)
+    columns = SampleBatch(sample_type, {name: rows[name] for name in layout})
+    i = data.draw(st.integers(-n, n - 1), label="i")
+    want = SampleBatch.from_rows(sample_type, floats, ints, layout).samples()[i]
+    _same_samples([rows.sample(i)], [want])
+    _same_samples([columns.sample(i)], [want])
+    for name, (src, _) in layout.items():
+        value = getattr(rows.sample(i), name)
+        assert type(value) is (float if src == "f" else int if src == "i" else bool)

@@ -92,6 +92,10 @@ class RunSummary:
         return sum(1 for r in self.results if r.tripped)
 
 
+#: a run of queued batches in :class:`_Series`: rows, scale, matrix height, the matrices
+_Run = tuple[tuple[int, int, int], float, int, list[Any]]
+
+
 class _Series:
     """Sample columns of one signal group (time, ``a``, ``b``), appended from driver callbacks.
 
@@ -107,7 +111,7 @@ class _Series:
     they were. Callbacks may run on another thread (a real bus's notifier): writing and
     joining hold a lock, and a read takes the row count before the buffer."""
 
-    __slots__ = ("_buf", "_lock", "_n", "_pending")
+    __slots__ = ("_buf", "_lock", "_n", "_pending", "_tail")
 
     _START = 4096
     _COLUMNS = (0, 1, 2)  # the rows of a batch given as columns (add_batch)
@@ -115,8 +119,10 @@ class _Series:
     def __init__(self) -> None:
         self._buf = np.empty((3, self._START))
         self._n = 0
-        self._pending: collections.deque[tuple[tuple[int, int, int], Any, float]] = (
-            collections.deque())
+        #: the queued batches in runs of the same rows, scale and matrix height:
+        #: ``(rows, a_scale, height, [matrix, ...])``, the newest run last (``_tail``)
+        self._pending: collections.deque[_Run] = collections.deque()
+        self._tail: _Run | None = None
         self._lock = threading.Lock()
 
     def append(self, t: float, a: float, b: float) -> None:
@@ -137,13 +143,20 @@ class _Series:
         """A batch of samples as a float64 matrix with a column per sample: ``rows`` are its
         rows of time, ``a`` (to be multiplied by ``a_scale``) and ``b``. Queued whole: the
         matrix must not change afterwards (a ``drivers.SampleBatch``'s never does); batches
-        of the same ``rows`` object and matrix height are joined with one concatenate."""
-        self._pending.append((rows, matrix, a_scale))
+        of the same ``rows`` object, scale and matrix height in a row are joined with one
+        concatenate (the run is extended here: joining does no work per batch)."""
+        height = matrix.shape[0]
+        with self._lock:
+            run = self._tail
+            if run is not None and run[0] is rows and run[1] == a_scale and run[2] == height:
+                run[3].append(matrix)
+            else:
+                run = self._tail = (rows, a_scale, height, [matrix])
+                self._pending.append(run)
 
     def add_batch(self, t: Any, a: Any, b: Any, a_scale: float = 1.0) -> None:
         """A batch of samples as columns (``a`` to be multiplied by ``a_scale``)."""
-        self._pending.append((self._COLUMNS, np.vstack((t, a, b)).astype(float, copy=False),
-                              a_scale))
+        self.add_rows(np.vstack((t, a, b)).astype(float, copy=False), self._COLUMNS, a_scale)
 
     def _grow(self, need: int) -> None:
         cap = max(need, 2 * self._buf.shape[1])
@@ -159,25 +172,19 @@ class _Series:
         """The queued batches into the buffer (``a * a_scale`` in float64: the product a
         sample one by one gets)."""
         pending = self._pending
-        taken = [pending.popleft() for _ in range(len(pending))]
-        m = len(taken)
-        if not m:
+        if not pending:
             return
+        runs = [(rows, scale, matrices[0] if len(matrices) == 1
+                 else np.concatenate(matrices, axis=1))
+                for rows, scale, _, matrices in pending]
+        pending.clear()
+        self._tail = None
         n = self._n
-        end = n + sum([item[1].shape[1] for item in taken])
+        end = n + sum([joined.shape[1] for _, _, joined in runs])
         if end > self._buf.shape[1]:
             self._grow(end)
         buf = self._buf
-        i = 0
-        while i < m:
-            rows, matrix, scale = taken[i]
-            height = matrix.shape[0]
-            j = i + 1
-            while j < m and taken[j][0] is rows and taken[j][2] == scale and (
-                    taken[j][1].shape[0] == height):
-                j += 1
-            joined = (matrix if j == i + 1
-                      else np.concatenate([item[1] for item in taken[i:j]], axis=1))
+        for rows, scale, joined in runs:
             k = n + joined.shape[1]
             t_row, a_row, b_row = rows
             buf[0, n:k] = joined[t_row]
@@ -187,12 +194,12 @@ class _Series:
                 buf[1, n:k] = joined[a_row]
             buf[2, n:k] = joined[b_row]
             n = k
-            i = j
         self._n = end
 
     def clear(self) -> None:
         with self._lock:
             self._pending.clear()
+            self._tail = None
             self._buf = np.empty((3, self._START))
             self._n = 0
 
