@@ -121,3 +121,61 @@ def test_the_first_time_fixes_the_timeline(tmp_path: Path, t0: float, kind: str)
     chunks = _chunks(rrd)
     assert _time_type(chunks) == {kind}
     assert [r.split()[0] for r in _texts(chunks, EVENTS_ENTITY)] == ["0.00", "0.20"]
+
+
+def test_the_tob_chart_shows_the_same_at_every_step_when_only_its_changes_are_logged(
+        tmp_path: Path) -> None:
+    """The live view logs an entity of the TOB chart again only when its drawing changed;
+    read back with rerun's reader, at every step's time each chart entity's latest value is
+    the one a view that logs the whole chart at every step shows (and it logged fewer rows)."""
+    from rig.view.layout import CURVES_ORIGIN
+
+    class _LogsAll(dict):  # type: ignore[type-arg]
+        def get(self, *args: Any) -> Any:
+            return object()  # never what was logged: every entity again
+
+    results = []
+    t = 0.0
+    for stack, wob in ((0, 4e3), (1, 6e3), (2, 8e3)):
+        for k, rpm in enumerate((20.0, 40.0, 60.0, 80.0, 100.0, 120.0)):
+            t += 5.0
+            results.append({"stack_index": stack, "n_disks": stack + 2, "window_end_s": t,
+                            "bottom_speed_mean_rpm": rpm * (1.0 + 0.1 * stack),
+                            "tob_mean_Nm": 6.0 + stack + 0.5 * k - 0.02 * k * k,
+                            "wob_nominal_N": wob})
+    rows: dict[str, list[tuple[float, str, Any]]] = {}
+    for name in ("changed", "all"):
+        rrd = tmp_path / f"{name}.rrd"
+        view = LiveView(name, sink="rrd", rrd_path=rrd)
+        if name == "all":
+            view._chart_logged = _LogsAll()
+        for result in results:
+            view.step_result(result)
+        view.close()
+        assert view.warning is None
+        found = rows[name] = []
+        for chunk in _chunks(rrd):
+            if not chunk.entity_path.startswith(f"/{CURVES_ORIGIN}"):
+                continue
+            batch = chunk.to_record_batch()
+            times = batch.column(TIMELINE).to_pylist()
+            parts = [n for n in batch.schema.names if ":" in n and not n.startswith("rerun.")]
+            columns = [batch.column(n).to_pylist() for n in parts]
+            for i, when in enumerate(times):
+                seconds = when.total_seconds() if hasattr(when, "total_seconds") else when
+                found.append((seconds, chunk.entity_path,
+                              tuple(zip(parts, (c[i] for c in columns)))))
+    assert 0 < len(rows["changed"]) < 0.6 * len(rows["all"])
+    entities = {e for _, e, _ in rows["all"]}
+    assert {e for _, e, _ in rows["changed"]} == entities and len(entities) >= 16
+
+    def latest(found: list[tuple[float, str, Any]], at: float) -> dict[str, Any]:
+        shown: dict[str, tuple[float, Any]] = {}
+        for when, entity, values in sorted(found, key=lambda r: r[0]):
+            if when <= at + 1e-9:
+                shown[entity] = (when, values)
+        return {e: v for e, (_, v) in shown.items()}
+
+    for result in results:
+        at = result["window_end_s"]
+        assert latest(rows["changed"], at) == latest(rows["all"], at), at

@@ -182,6 +182,9 @@ def test_the_decimating_callback_buffers_what_sample_buffers(tmp_path: Path) -> 
         "lvdt": [LvdtSample(k * 1e-2, k * 1e-2, k & 255, 0.1 + 1e-6 * k, 1.0, 0)
                  for k in range(300)],
     }
+    mix = random.Random(5)  # views[2]: the sizes of the parts, single samples or batches
+    singles = batches = 0
+    layouts: dict[Any, dict[str, tuple[str, int]]] = {}
     views = [LiveView(f"v{i}", sink="rrd", rrd_path=tmp_path / f"v{i}.rrd",
                       send_interval_s=1e9) for i in range(3)]
     import dataclasses
@@ -200,16 +203,18 @@ def test_the_decimating_callback_buffers_what_sample_buffers(tmp_path: Path) -> 
         one, many = views[2]._callbacks(device)
         k = 0
         while k < len(samples):
-            size = 1 + k % 12
+            size = mix.randint(1, 12)
             part = samples[k:k + size]
-            if size % 3 == 0:
+            if mix.random() < 0.3:
+                singles += 1
                 for s in part:
                     one(s)
             else:
+                batches += 1
                 kind = type(part[0])
                 columns = {f.name: np.array([getattr(s, f.name) for s in part])
                            for f in dataclasses.fields(kind)}
-                if size % 2:
+                if mix.random() < 0.5:
                     many(SampleBatch(kind, columns))
                 else:  # as the compiled chunk decoder's: rows of a float and an int matrix
                     names = list(columns)
@@ -224,8 +229,15 @@ def test_the_decimating_callback_buffers_what_sample_buffers(tmp_path: Path) -> 
                         else:
                             kind_i = "b" if columns[n].dtype.kind == "b" else "i"
                             layout[n], ii = (kind_i, ii), ii + 1
+                    # one layout object per kind, as the decoder's (its joined fast path)
+                    layout = layouts.setdefault(kind, layout)
                     many(SampleBatch.from_rows(kind, floats, ints, layout))
             k += size
+    # batches and single samples were mixed; the batches since the last single sample are
+    # still queued (decimated when the view next sends or takes a single sample): now
+    assert singles > 20 and batches > 50
+    views[2]._take_queued()
+    assert not views[2]._queued
     for entity, series in views[1]._series.items():
         assert series.times == views[2]._series[entity].times, entity
         assert series.values == views[2]._series[entity].values, entity
@@ -243,3 +255,35 @@ def test_the_decimating_callback_buffers_what_sample_buffers(tmp_path: Path) -> 
     assert _math.isclose(direct._last_t, gated._last_t)
     for view in views:
         view.close()
+
+
+def test_the_bulk_decimation_keeps_the_points_the_per_sample_rule_keeps() -> None:
+    """``_kept`` (bisection jumps over a batch's times) against the per-sample rule (keep
+    ``t`` when ``t >= next_t``, then ``next_t = t + min_dt``) on random times in order, with
+    ties, steps much finer and much coarser than ``min_dt``, epoch-sized times, and ``next_t``
+    before, inside and after the batch."""
+    import math
+
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    from rig.view.liveview import _finite_in_order, _kept
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.lists(st.sampled_from([0.0, 1e-4, 1e-3, 2e-3, 4.999e-3, 5e-3, 0.2]), max_size=80),
+           st.sampled_from([0.0, 1.7e9]), st.sampled_from([0.0, 1e-9, 5e-3, 0.05]),
+           st.one_of(st.just(-math.inf), st.floats(-0.01, 0.5)))
+    def check(steps: list[float], origin: float, min_dt: float, due: float) -> None:
+        times = origin + np.cumsum(np.array(steps, dtype=np.float64))
+        assert _finite_in_order(times)
+        next_t = due if due == -math.inf else origin + due
+        want, t_next = [], next_t
+        for i, t in enumerate(times.tolist()):
+            if t >= t_next:
+                t_next = t + min_dt
+                want.append(i)
+        assert _kept(times, next_t, min_dt).tolist() == want
+
+    check()
+    assert not _finite_in_order(np.array([0.0, 2.0, 1.0]))
+    assert not _finite_in_order(np.array([0.0, math.nan]))

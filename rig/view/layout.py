@@ -53,6 +53,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from rig.view.charts import CHART_X_RANGE, CHART_Y_RANGE, StackCurve, circle, tob_chart
 
 log = logging.getLogger(__name__)
@@ -251,46 +253,48 @@ def log_clearance(rr: Any, rec: Any, clearance_mm: float | None) -> None:
     )
 
 
-def log_tob_chart(rr: Any, rec: Any, curves: Mapping[Any, StackCurve]) -> None:
-    """The TOB-vs-bottom-speed chart, whole (drawn again at each finished step)."""
+def log_tob_chart(rr: Any, rec: Any, curves: Mapping[Any, StackCurve],
+                  logged: dict[str, Any] | None = None) -> None:
+    """The TOB-vs-bottom-speed chart, whole (drawn again at each finished step).
+
+    ``logged`` (kept by the caller from one call to the next): what each of the chart's
+    entities was last logged with; an entity whose drawing is the same is not logged again
+    (the viewer shows its last value: the same chart at every time, for a fraction of the
+    calls: mostly only the growing stack's curve changes)."""
     chart = tob_chart(curves)
     root = CURVES_ORIGIN
-    rec.log(f"{root}/grid", rr.LineStrips2D(chart.grid, colors=[(225, 225, 225)], radii=[0.15]))
-    rec.log(f"{root}/axes", rr.LineStrips2D(chart.axes, colors=[(60, 60, 60)], radii=[0.25]))
-    rec.log(
-        f"{root}/ticks",
-        rr.Points2D(
-            chart.tick_positions,
-            radii=[0.01],
-            colors=[(60, 60, 60)],
-            labels=chart.tick_labels,
-            show_labels=True,
-        ),
-    )
-    rec.log(
-        f"{root}/titles",
-        rr.Points2D(
-            [p for p, _ in chart.titles],
-            radii=[0.01],
-            colors=[(60, 60, 60)],
-            labels=[text for _, text in chart.titles],
-            show_labels=True,
-        ),
-    )
+    seen: dict[str, Any] = {} if logged is None else logged
+
+    def log(entity: str, key: Any, archetype: Any, *args: Any, **kwargs: Any) -> None:
+        if seen.get(entity) != key:
+            rec.log(entity, archetype(*args, **kwargs))
+            seen[entity] = key
+
+    def arrays(items: Any) -> tuple[bytes, ...]:
+        return tuple(np.ascontiguousarray(a, dtype=np.float64).tobytes() for a in items)
+
+    grey = [(60, 60, 60)]
+    log(f"{root}/grid", arrays(chart.grid), rr.LineStrips2D, chart.grid,
+        colors=[(225, 225, 225)], radii=[0.15])
+    log(f"{root}/axes", arrays(chart.axes), rr.LineStrips2D, chart.axes, colors=grey,
+        radii=[0.25])
+    log(f"{root}/ticks", (arrays([chart.tick_positions]), tuple(chart.tick_labels)),
+        rr.Points2D, chart.tick_positions, radii=[0.01], colors=grey,
+        labels=chart.tick_labels, show_labels=True)
+    log(f"{root}/titles", tuple((tuple(p), text) for p, text in chart.titles), rr.Points2D,
+        [p for p, _ in chart.titles], radii=[0.01], colors=grey,
+        labels=[text for _, text in chart.titles], show_labels=True)
     for i, (stack, line, anchor, text) in enumerate(chart.legend):
         colour = STACK_COLOURS[i % len(STACK_COLOURS)]
         entity = f"{root}/stack_{stack}"
-        rec.log(entity, rr.LineStrips2D([chart.curves[stack]], colors=[colour], radii=[0.5]))
-        rec.log(
-            f"{entity}/points", rr.Points2D(chart.curves[stack], colors=[colour], radii=[1.2])
-        )
-        rec.log(f"{entity}/legend", rr.LineStrips2D([line], colors=[colour], radii=[0.6]))
-        rec.log(
-            f"{entity}/label",
-            rr.Points2D(
-                [anchor], radii=[0.01], colors=[colour], labels=[text], show_labels=True
-            ),
-        )
+        curve = chart.curves[stack]
+        drawn = (arrays([curve]), colour)
+        log(entity, drawn, rr.LineStrips2D, [curve], colors=[colour], radii=[0.5])
+        log(f"{entity}/points", drawn, rr.Points2D, curve, colors=[colour], radii=[1.2])
+        log(f"{entity}/legend", (arrays([line]), colour), rr.LineStrips2D, [line],
+            colors=[colour], radii=[0.6])
+        log(f"{entity}/label", (tuple(anchor), text, colour), rr.Points2D, [anchor],
+            radii=[0.01], colors=[colour], labels=[text], show_labels=True)
 
 
 def _short(value: Any) -> str:

@@ -6,7 +6,9 @@ and the step markers are drawn).
 
 It never makes the run fall behind: samples are decimated to ``display_rate_hz`` per series
 (device time), buffered in bounded lists and sent with ``rr.send_columns`` a few times a
-second. Any failure of rerun only warns (once) and turns the view off; the run and the
+second. Sample batches (the columnar path of an accelerated session, one per device and 10 ms
+chunk) are only queued when they arrive, and decimated in bulk, device by device in the order
+of arrival, when the view next sends or takes a single sample. Any failure of rerun only warns (once) and turns the view off; the run and the
 recording go on.
 
 Sinks: ``spawn`` (a viewer window, where there is a display), ``rrd`` (a file), ``serve``
@@ -75,6 +77,48 @@ def _shown_lists(device: str, batch: Any) -> dict[str, list[Any]]:
     return {name: batch.column_list(name) for name in _fields_shown(device)}
 
 
+def _joined_columns(device: str, batches: list[Any]) -> dict[str, np.ndarray]:
+    """The columns of ``batches`` the live view reads (:func:`_fields_shown`), each joined
+    in order into one float64 array (batches of the compiled decoder's rows, all of one
+    layout: their float matrices joined once)."""
+    fields = _fields_shown(device)
+    first = batches[0].rows()
+    if first is not None:
+        layout = first[2]
+        spots = [layout.get(name) for name in fields]
+        if all(spot is not None and spot[0] == "f" for spot in spots) and all(
+                (rows := b.rows()) is not None and rows[2] is layout for b in batches):
+            floats = (first[0] if len(batches) == 1
+                      else np.concatenate([b.rows()[0] for b in batches], axis=1))
+            return {name: floats[spot[1]]  # type: ignore[index]
+                    for name, spot in zip(fields, spots)}
+    return {name: np.concatenate([np.asarray(b[name], dtype=np.float64) for b in batches])
+            for name in fields}
+
+
+def _finite_in_order(times: np.ndarray) -> bool:
+    """Whether ``times`` are finite and never decrease (what :func:`_kept` needs)."""
+    return bool(np.isfinite(times).all()) and bool((times[1:] >= times[:-1]).all())
+
+
+def _kept(times: np.ndarray, next_t: float, min_dt: float) -> np.ndarray:
+    """The indices the per-sample decimation keeps of ``times`` (finite, in order), from a
+    series whose next point is due at ``next_t``: sample ``i`` is kept when ``t[i] >=
+    next_t``, and then the next is due at ``t[i] + min_dt`` (each jump found by bisection,
+    with the same float sums)."""
+    n = times.shape[0]
+    k = int(np.searchsorted(times, next_t, side="left"))
+    if min_dt <= 0.0:
+        return np.arange(k, n)
+    jump = np.searchsorted(times, times + min_dt, side="left").tolist()
+    kept = []
+    while k < n:
+        kept.append(k)
+        j = jump[k]
+        k = j if j > k else k + 1
+    return np.array(kept, dtype=np.intp)
+
+
 class _Series:
     """Bounded buffer of one scalar series, decimated in device time."""
 
@@ -130,6 +174,8 @@ class LiveView:
         self._orbit_y: list[float] = []
         self._rop_estimator = TrailingRop(ROP_WINDOW_S, self.rop_interval_s)
         self._curves: dict[Any, StackCurve] = {}
+        #: what each entity of the TOB chart was last logged with (:func:`log_tob_chart`)
+        self._chart_logged: dict[str, Any] = {}
         #: the last chunk sent of each series (times, values): step markers take their height
         self._recent: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         self._whirl_tail = (np.zeros(0), np.zeros((0, 2)))
@@ -144,6 +190,10 @@ class LiveView:
         #: on a real bus the samples arrive on the Notifier's thread and events on the
         #: engine's: one lock over the buffers and what is sent
         self._lock = threading.RLock()
+        #: batches queued by :meth:`watch`'s ``on_batch`` (device, its columns shown), in order
+        #: of arrival, and the gate updates of the devices watched (see :meth:`_take_queued`)
+        self._queued: list[tuple[str, Any]] = []
+        self._gates: dict[str, list[Any]] = {}
         self._server: subprocess.Popen[bytes] | None = None
         self.url: str | None = None
         self.sink = sink
@@ -215,6 +265,95 @@ class LiveView:
             return
         self.sample_columns(device, columns)
 
+    #: queued batches at most before they are decimated whatever the wall clock says
+    MAX_QUEUED = 4096
+
+    def _queue(self, device: str, batch: Any, last_t: float) -> None:
+        """Queue a batch (its samples are shown in order, as :meth:`sample_columns` would
+        show them now); ``last_t`` (its last sample time) is the view's newest time at once."""
+        if not self.enabled:
+            return
+        with self._lock:
+            try:
+                queued = self._queued
+                queued.append((device, batch))
+                self._last_t = last_t
+                if len(queued) >= self.MAX_QUEUED:
+                    self._take_queued()
+                if time.monotonic() - self._last_send >= self._send_interval_s:
+                    self.send()
+            except Exception as err:
+                self._fail(err)
+
+    def _take_queued(self) -> None:
+        """Decimate the queued batches into the series buffers: per device, its batches
+        joined in order of arrival (a device's series, orbit or ROP estimate depend on its
+        own samples only, so the devices' order among each other does not matter), then the
+        device's gates updated. The view's newest time stays that of the last arrival."""
+        queued = self._queued
+        if not queued:
+            return
+        self._queued = []
+        by_device: dict[str, list[Any]] = {}
+        for device, batch in queued:
+            by_device.setdefault(device, []).append(batch)
+        last_t = self._last_t
+        try:
+            for device, batches in by_device.items():
+                columns = _joined_columns(device, batches)
+                if not self._add_arrays(device, columns):
+                    self._add_columns(device, {k: v.tolist() for k, v in columns.items()})
+                for update in self._gates.get(device, ()):
+                    update()
+        finally:
+            self._last_t = last_t
+
+    def _add_arrays(self, device: str, columns: Mapping[str, np.ndarray]) -> bool:
+        """:meth:`_add_columns` on arrays, the decimation done by :func:`_kept` (the same
+        points); False (nothing done) unless the times are finite and in order."""
+        times = columns["t_s"]
+        if not _finite_in_order(times):
+            return False
+        if device == ORBIT_DEVICE:
+            orbit = self._orbit
+            kept = _kept(times, orbit.next_t, orbit.min_dt)
+            if len(kept):
+                orbit.next_t = float(times[kept[-1]]) + orbit.min_dt
+                self._extend(orbit, times[kept].tolist(), (columns["x_m"][kept] * 1e3).tolist())
+                ys = self._orbit_y
+                ys.extend((columns["y_m"][kept] * 1e3).tolist())
+                if len(ys) > orbit.limit:
+                    del ys[: len(ys) - orbit.limit]
+        else:
+            same: dict[tuple[float, float], np.ndarray] = {}  # a device's series keep alike
+            for entity, field, scale in SERIES.get(device, ()):
+                series = self._series.get(entity)
+                if series is None:
+                    series = self._series[entity] = _Series(self._min_dt, self._max_buffered)
+                key = (series.next_t, series.min_dt)
+                if key not in same:
+                    same[key] = _kept(times, series.next_t, series.min_dt)
+                kept = same[key]
+                if len(kept):
+                    series.next_t = float(times[kept[-1]]) + series.min_dt
+                    self._extend(series, times[kept].tolist(),
+                                 (columns[field][kept] * scale).tolist())
+            if device == "lvdt":
+                for t, position in zip(times.tolist(), columns["position_m"].tolist()):
+                    self._rop(t, position)
+        if len(times):
+            self._last_t = float(times[-1])
+        return True
+
+    @staticmethod
+    def _extend(series: _Series, times: list[float], values: list[float]) -> None:
+        """:meth:`_append` of each point, in order (the same buffer at the end)."""
+        series.times.extend(times)
+        series.values.extend(values)
+        if len(series.times) > series.limit:
+            drop = len(series.times) - series.limit
+            del series.times[:drop], series.values[:drop]
+
     def sample_callback(self, device: str) -> Any:
         """A callback for ``driver.subscribe(...)`` showing ``device``'s samples.
 
@@ -236,11 +375,12 @@ class LiveView:
                 self.sample(device, sample)
 
             def show_all(batch: Any) -> None:
-                self.sample_columns(device, _shown_lists(device, batch))
+                self._queue(device, batch, float(batch["t_s"][-1]))
 
             return show, show_all
         entities = [entity for entity, _, _ in SERIES.get(device, ())]
         gate = [-math.inf]
+        queue = self._queue
 
         known: list[_Series] = []  # the device's series, once they all exist (never removed)
 
@@ -258,7 +398,7 @@ class LiveView:
 
         def show_decimated(sample: Any) -> None:
             t = sample.t_s
-            if t < gate[0]:
+            if t < gate[0] and not self._queued:
                 self._last_t = t
                 return
             self.sample(device, sample)
@@ -266,12 +406,12 @@ class LiveView:
 
         def show_batch(batch: Any) -> None:
             last = float(batch["t_s"][-1])
-            if last < gate[0]:  # none of them
+            if last < gate[0]:  # none of them (the gate may lag: queued ones are not counted)
                 self._last_t = last
                 return
-            self.sample_columns(device, _shown_lists(device, batch))
-            update_gate()
+            queue(device, batch, last)
 
+        self._gates.setdefault(device, []).append(update_gate)
         return show_decimated, show_batch
 
     def sample_columns(self, device: str, columns: Mapping[str, list[Any]]) -> None:
@@ -281,38 +421,45 @@ class LiveView:
             return
         with self._lock:
             try:
-                times = columns["t_s"]
-                if not times:
-                    return
-                if device == ORBIT_DEVICE:
-                    orbit, ys = self._orbit, self._orbit_y
-                    for t, x, y in zip(times, columns["x_m"], columns["y_m"]):
-                        if t >= orbit.next_t:
-                            orbit.next_t = t + orbit.min_dt
-                            self._append(orbit, t, x * 1e3)
-                            ys.append(y * 1e3)
-                            if len(ys) > orbit.limit:
-                                del ys[: len(ys) - orbit.limit]
-                else:
-                    for entity, field, scale in SERIES.get(device, ()):
-                        series = self._series.get(entity)
-                        if series is None:
-                            series = self._series[entity] = _Series(self._min_dt,
-                                                                    self._max_buffered)
-                        next_t, min_dt, append = series.next_t, series.min_dt, self._append
-                        for t, value in zip(times, columns[field]):
-                            if t >= next_t:
-                                next_t = t + min_dt
-                                series.next_t = next_t
-                                append(series, t, value * scale)
-                    if device == "lvdt":
-                        for t, position in zip(times, columns["position_m"]):
-                            self._rop(t, position)
-                self._last_t = times[-1]
-                if time.monotonic() - self._last_send >= self._send_interval_s:
+                if self._queued:  # the batches before these samples first
+                    self._take_queued()
+                if self._add_columns(device, columns) and (
+                        time.monotonic() - self._last_send >= self._send_interval_s):
                     self.send()
             except Exception as err:
                 self._fail(err)
+
+    def _add_columns(self, device: str, columns: Mapping[str, list[Any]]) -> bool:
+        """The decimation of :meth:`sample_columns` (under the lock); False for no samples."""
+        times = columns["t_s"]
+        if not times:
+            return False
+        if device == ORBIT_DEVICE:
+            orbit, ys = self._orbit, self._orbit_y
+            for t, x, y in zip(times, columns["x_m"], columns["y_m"]):
+                if t >= orbit.next_t:
+                    orbit.next_t = t + orbit.min_dt
+                    self._append(orbit, t, x * 1e3)
+                    ys.append(y * 1e3)
+                    if len(ys) > orbit.limit:
+                        del ys[: len(ys) - orbit.limit]
+        else:
+            for entity, field, scale in SERIES.get(device, ()):
+                series = self._series.get(entity)
+                if series is None:
+                    series = self._series[entity] = _Series(self._min_dt,
+                                                            self._max_buffered)
+                next_t, min_dt, append = series.next_t, series.min_dt, self._append
+                for t, value in zip(times, columns[field]):
+                    if t >= next_t:
+                        next_t = t + min_dt
+                        series.next_t = next_t
+                        append(series, t, value * scale)
+            if device == "lvdt":
+                for t, position in zip(times, columns["position_m"]):
+                    self._rop(t, position)
+        self._last_t = times[-1]
+        return True
 
     @staticmethod
     def _append(series: _Series, t: float, value: float) -> None:
@@ -345,6 +492,7 @@ class LiveView:
     def _send(self) -> None:
         self._last_send = time.monotonic()
         try:
+            self._take_queued()
             for entity, series in self._series.items():
                 if series.times:
                     self.columns(entity, series.times, series.values)
@@ -551,7 +699,7 @@ class LiveView:
                 curve.wob_N = nominal if math.isfinite(nominal) else wob
                 n_disks = result.get("n_disks")
                 curve.n_disks = n_disks if isinstance(n_disks, int) else None
-                log_tob_chart(self._rr, self._rec, self._curves)
+                log_tob_chart(self._rr, self._rec, self._curves, self._chart_logged)
             self.send()
         except Exception as err:
             self._fail(err)
