@@ -8,8 +8,8 @@ It never makes the run fall behind: samples are decimated to ``display_rate_hz``
 (device time), buffered in bounded lists and sent with ``rr.send_columns`` a few times a
 second. Sample batches (the columnar path of an accelerated session, one per device and 10 ms
 chunk) are only queued when they arrive, and decimated in bulk, device by device in the order
-of arrival, when the view next sends or takes a single sample. Any failure of rerun only warns (once) and turns the view off; the run and the
-recording go on.
+of arrival, when the view next sends or takes a single sample. Any failure of rerun only warns
+(once) and turns the view off; the run and the recording go on.
 
 Sinks: ``spawn`` (a viewer window, where there is a display), ``rrd`` (a file), ``serve``
 (a rerun server hosting gRPC and the web viewer bound to 127.0.0.1 only; the SDK's own
@@ -70,11 +70,6 @@ def _fields_shown(device: str) -> tuple[str, ...]:
     if device == "lvdt":
         fields.append("position_m")
     return tuple(dict.fromkeys(fields))
-
-
-def _shown_lists(device: str, batch: Any) -> dict[str, list[Any]]:
-    """The columns of ``batch`` the live view reads (:func:`_fields_shown`), as lists."""
-    return {name: batch.column_list(name) for name in _fields_shown(device)}
 
 
 def _joined_columns(device: str, batches: list[Any]) -> dict[str, np.ndarray]:
@@ -190,8 +185,8 @@ class LiveView:
         #: on a real bus the samples arrive on the Notifier's thread and events on the
         #: engine's: one lock over the buffers and what is sent
         self._lock = threading.RLock()
-        #: batches queued by :meth:`watch`'s ``on_batch`` (device, its columns shown), in order
-        #: of arrival, and the gate updates of the devices watched (see :meth:`_take_queued`)
+        #: batches queued by :meth:`watch`'s ``on_batch`` as ``(device, batch)``, in order of
+        #: arrival, and the gate updates of the devices watched (see :meth:`_take_queued`)
         self._queued: list[tuple[str, Any]] = []
         self._gates: dict[str, list[Any]] = {}
         self._server: subprocess.Popen[bytes] | None = None
