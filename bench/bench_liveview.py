@@ -57,6 +57,10 @@ def main() -> int:
     parser.add_argument("--against", metavar="LIVEVIEW_PY",
                         help="another rig/view/liveview.py to compare with")
     args = parser.parse_args()
+    for option, path in (("--protocol", args.protocol), ("--against", args.against)):
+        if path is not None and not Path(path).is_file():
+            print(f"bench_liveview: {option}: no such file: {path}", file=sys.stderr)
+            return 2
     with tempfile.TemporaryDirectory(prefix="bench_liveview_") as tmp:
         batches = _capture(args.protocol, Path(tmp) / "run")
         from rig.view import liveview
