@@ -30,7 +30,6 @@ BLOCK = 5000
 
 def _capture(protocol: str, out: Path) -> list[tuple[str, Any]]:
     from rig.commands.run import TobRunOptions, run_tob
-    from rig.view import liveview
 
     captured: list[tuple[str, Any]] = []
 
@@ -44,7 +43,6 @@ def _capture(protocol: str, out: Path) -> list[tuple[str, Any]]:
         def __getattr__(self, name: str) -> Any:  # the sink API: every call does nothing
             return lambda *args, **kwargs: None
 
-    del liveview  # (the view under test is imported below, after the run)
     run_tob(TobRunOptions(protocol=protocol, out=str(out), quiet=True, live=False,
                           keyboard=False, view=_Capture()))
     return captured

@@ -77,14 +77,13 @@ def _joined_columns(device: str, batches: list[Any]) -> dict[str, np.ndarray]:
     in order into one float64 array (batches of the compiled decoder's rows, all of one
     layout: their float matrices joined once)."""
     fields = _fields_shown(device)
-    first = batches[0].rows()
-    if first is not None:
-        layout = first[2]
-        spots = [layout.get(name) for name in fields]
-        if all(spot is not None and spot[0] == "f" for spot in spots) and all(
-                (rows := b.rows()) is not None and rows[2] is layout for b in batches):
-            floats = (first[0] if len(batches) == 1
-                      else np.concatenate([b.rows()[0] for b in batches], axis=1))
+    rows = [b.rows() for b in batches]
+    first = rows[0]
+    if first is not None and all(r is not None and r[2] is first[2] for r in rows):
+        spots = [first[2].get(name) for name in fields]
+        if all(spot is not None and spot[0] == "f" for spot in spots):
+            floats = (first[0] if len(rows) == 1
+                      else np.concatenate([r[0] for r in rows], axis=1))  # type: ignore[index]
             return {name: floats[spot[1]]  # type: ignore[index]
                     for name, spot in zip(fields, spots)}
     return {name: np.concatenate([np.asarray(b[name], dtype=np.float64) for b in batches])
@@ -336,8 +335,6 @@ class LiveView:
             if device == "lvdt":
                 for t, position in zip(times.tolist(), columns["position_m"].tolist()):
                     self._rop(t, position)
-        if len(times):
-            self._last_t = float(times[-1])
         return True
 
     @staticmethod
