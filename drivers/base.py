@@ -118,8 +118,9 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
         self.name: str = str(self.config.get("name", self.device))
         self.codec = Codec.for_database(db)
         self.health = DriverHealth()
-        self._latest: SampleT | None = None
-        self._latest_batch: SampleBatch[SampleT] | None = None  # latest = its last sample
+        # the last sample published, or the last batch (latest is then its last sample, made
+        # when asked for: most batches are never looked at); one slot, one store a sample
+        self._latest: SampleT | SampleBatch[SampleT] | None = None
         self.calibration: dict[str, Any] = dict(self.config.get("calibration") or {})
         self.limits: dict[str, Any] = dict(self.config.get("limits") or {})
         self.stale_periods = int(self.config.get("stale_periods", 5))
@@ -349,21 +350,19 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
     @property
     def latest(self) -> SampleT | None:
         """The last sample published (None before the first)."""
-        batch = self._latest_batch
-        if batch is not None:  # made when asked for: most batches are never looked at
-            self._latest = batch.sample(-1)
-            self._latest_batch = None
-        return self._latest
+        latest = self._latest
+        if isinstance(latest, SampleBatch):
+            latest = self._latest = latest.sample(-1)
+        return latest
 
     @latest.setter
     def latest(self, sample: SampleT | None) -> None:
         self._latest = sample
-        self._latest_batch = None
 
     def _publish_batch(self, batch: SampleBatch[SampleT]) -> None:
         """Publish the samples of ``batch`` (at least one): batch subscribers get it whole,
         the others sample by sample."""
-        self._latest_batch = batch
+        self._latest = batch
         samples: list[SampleT] | None = None
         for callback, on_batch in self._batch_subscribers:
             try:
@@ -381,7 +380,6 @@ class DeviceDriver(can.Listener, Generic[SampleT]):
 
     def _publish(self, sample: SampleT) -> None:
         self._latest = sample
-        self._latest_batch = None
         for callback in self._subscribers:
             try:
                 callback(sample)

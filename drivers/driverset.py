@@ -160,8 +160,8 @@ class DriverSet(can.Listener):
 
     # ----- listener -------------------------------------------------------------------
     def on_message_received(self, msg: can.Message) -> None:
-        if self._chunks is not None and self._chunks.owns_state:
-            self._chunks.release()
+        # (no check per frame of the compiled chunk decoder: while it holds the drivers'
+        # state, _receive_released is this instance's on_message_received)
         health = self.health
         health.received += 1
         try:
@@ -212,6 +212,7 @@ class DriverSet(can.Listener):
         elif self.compiled_chunks:
             self._on_chunk(frames)
         else:
+            self._release_chunks()
             self._on_rows(frames)
 
     #: the smallest batch decoded with numpy (measured: below ~200 frames the per-frame
@@ -229,20 +230,31 @@ class DriverSet(can.Listener):
                 chunks = self._chunks = ChunkDecoder(self._routes)
             done = chunks.run(frames)
         except Exception as err:  # nothing was handled: all of it per frame, from now on
-            if chunks is not None:  # (the loop raises before it starts, as numba does)
-                chunks.release()
+            self._release_chunks()  # (the loop raises before it starts, as numba does)
             self.compiled_chunks = False
             self._note("chunk_decoder", "compiled chunk decoding failed (per frame from now "
                        "on): %r", err)
             self._on_rows(frames)
             return
+        if chunks.owns_state:  # a frame handed in per frame gives the state back first
+            vars(self)["on_message_received"] = self._receive_released
         self.health.received += done
         chunks.deliver(done)
         if done < len(frames):
-            chunks.release()
+            self._release_chunks()
             self._on_rows(frames.take(slice(done, len(frames))))
 
+    def _receive_released(self, msg: can.Message) -> None:
+        """:meth:`on_message_received` while the compiled chunk decoder holds the drivers'
+        state (set as this instance's attribute then): the state back first, then the frame
+        (and the method itself is the listener again)."""
+        self._release_chunks()
+        self.on_message_received(msg)
+
     def _release_chunks(self) -> None:
+        """The drivers' state back from the compiled chunk decoder (if it holds it), and the
+        plain :meth:`on_message_received` the listener again."""
+        vars(self).pop("on_message_received", None)
         if self._chunks is not None:
             self._chunks.release()
 

@@ -318,6 +318,44 @@ def test_the_compiled_chunk_decoder_is_the_per_frame_path(edits: list[tuple[int,
     assert chunks is not None and chunks.frames_compiled > 0.5 * compiled.health.received
 
 
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(per_frame=st.lists(st.booleans(), min_size=1, max_size=200),
+       edits=st.lists(st.tuples(st.integers(0, 199), st.integers(0, 6), st.integers(0, 20),
+                                st.integers(0, 4000)), max_size=6))
+def test_frames_one_at_a_time_between_compiled_chunks_see_the_state_the_chunks_left(
+        per_frame: list[bool], edits: list[tuple[int, int, int, int]], db: Any,
+        rig_raw: dict[str, Any]) -> None:
+    """An accelerated session hands a chunk's frames over as a batch (compiled decoder) and
+    fault-mode or late frames one at a time, as ``can.Message`` objects, through the listener
+    bound once per drain: chunk ``k`` goes one way or the other as ``per_frame`` says (cycled).
+    Sample clocks, counters and pending halves pass between the compiled loop and the per-frame
+    path in both directions: the same samples, bit for bit, and counts as all of it per frame."""
+    ids = sorted({int(i) for b in _stream(db, rig_raw) for i in b.arbitration_id}) + [0x555]
+    batches = _mutated(_stream(db, rig_raw), edits, ids, Codec(db))
+    reference = DriverSet.from_config(None, db, rig_raw)
+    mixed = DriverSet.from_config(None, db, rig_raw)
+    ref_seen, mixed_seen = _record(reference), _record(mixed)
+    for k, b in enumerate(batches):
+        messages = b.messages()
+        for msg in messages:
+            reference.on_message_received(msg)
+        if per_frame[k % len(per_frame)]:
+            handle = mixed.on_message_received  # (bound once, as the clock's drain does)
+            for msg in messages:
+                handle(msg)
+        else:
+            mixed.on_frame_batch(b)
+    for name in reference.drivers:
+        _same_samples(ref_seen[name], mixed_seen[name])
+        assert reference[name].health.as_dict() == mixed[name].health.as_dict(), name
+        assert reference[name].last_rx_s == mixed[name].last_rx_s, name
+    assert reference.health == mixed.health
+    if not all(per_frame):
+        chunks = mixed._chunks
+        assert chunks is not None and chunks.frames_compiled > 0
+    mixed.close()
+
+
 @pytest.mark.parametrize("ranges", ["rig", "narrowed"])
 def test_every_signal_at_its_telling_values_through_the_compiled_decoder(
         ranges: str, db: Any, rig_raw: dict[str, Any]) -> None:
