@@ -5,11 +5,13 @@
 The per-frame path of a real bus (``DriverSet.on_message_received``, the rig's bus mix of
 ``bench_drivers.py``) run under ``valgrind --tool=callgrind`` twice, with one and with two
 passes over the same frames (a fresh ``DriverSet`` each): the difference of the two totals is
-one pass, whatever the start-up costs (the two run side by side; ``PYTHONHASHSEED=0``, else
-the dicts' layouts move the counts by a few per cent from run to run). Instruction counts do not move with the machine's speed,
-which on a shared machine moves more than a change of a few per cent: two versions are
-compared by their counts (``--against`` another checkout: a ``git worktree`` of another
-commit; its ``bench/bench_drivers.py`` makes the frames). Needs valgrind (Debian's package).
+one pass, whatever the start-up costs. The two run side by side, with ``PYTHONHASHSEED=0``:
+without it the dicts' layouts moved the count a frame by 3 and 6 % between two runs of one
+commit, with it by 0.2 %.
+Instruction counts do not move with the machine's speed, which on a shared machine moves more
+than a change of a few per cent: two versions are compared by their counts (``--against``
+another checkout: a ``git worktree`` of another commit; its ``bench/bench_drivers.py`` makes
+the frames). Needs valgrind (Debian's package).
 """
 
 from __future__ import annotations
