@@ -11,7 +11,7 @@ commit, with it by 0.2 %.
 Instruction counts do not move with the machine's speed, which on a shared machine moves more
 than a change of a few per cent: two versions are compared by their counts (``--against``
 another checkout: a ``git worktree`` of another commit; its ``bench/bench_drivers.py`` makes
-the frames). Needs valgrind (Debian's package).
+the frames). Needs valgrind (Debian's package); skipped without it (exit 0).
 """
 
 from __future__ import annotations
@@ -76,10 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--against", metavar="CHECKOUT",
                         help="another checkout (a git worktree) to count the same way")
     args = parser.parse_args(argv)
-    if shutil.which("valgrind") is None:
-        print("bench_driver_instructions: valgrind not found (apt install valgrind)",
+    if shutil.which("valgrind") is None:  # (skipped, not failed: `make bench` runs them all)
+        print("bench_driver_instructions: skipped, valgrind not found (apt install valgrind)",
               file=sys.stderr)
-        return 2
+        return 0
     if args.frames < 1000:
         print(f"bench_driver_instructions: --frames: expected >= 1000, got {args.frames}",
               file=sys.stderr)
