@@ -7,7 +7,8 @@ The per-frame path of a real bus (``DriverSet.on_message_received``, the rig's b
 passes over the same frames (a fresh ``DriverSet`` each): the difference of the two totals is
 one pass, whatever the start-up costs. The two run side by side, with ``PYTHONHASHSEED=0``:
 without it the dicts' layouts moved the count a frame by 3 and 6 % between two runs of one
-commit, with it by 0.2 %.
+commit, with it by up to 2 % over 7 runs (objects' addresses still vary): compare versions
+over several runs each.
 Instruction counts do not move with the machine's speed, which on a shared machine moves more
 than a change of a few per cent: two versions are compared by their counts (``--against``
 another checkout: a ``git worktree`` of another commit; its ``bench/bench_drivers.py`` makes
