@@ -236,8 +236,9 @@ class DriverSet(can.Listener):
                        "on): %r", err)
             self._on_rows(frames)
             return
-        if chunks.owns_state:  # a frame handed in per frame gives the state back first
-            vars(self)["on_message_received"] = self._receive_released
+        # the compiled loop holds the drivers' state now (run takes it): a frame handed in
+        # per frame gives it back first
+        vars(self)["on_message_received"] = self._receive_released
         self.health.received += done
         chunks.deliver(done)
         if done < len(frames):
